@@ -18,11 +18,11 @@ of a ``holds/3`` (or ``inside/4``) fact; the programs read them back as the cons
 from __future__ import annotations
 
 import functools
+import importlib.resources
 import math
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import clingo
 from clingo import ast
@@ -39,8 +39,9 @@ from clorm import (
 from cobt.errors import LogicError
 from cobt.grounding import VARIABLES, GroundedState
 
-LOGIC_DIR = Path(__file__).resolve().parent.parent / "logic"
-"""The project's ``logic/`` directory: the ASP programs, next to the ``cobt`` package."""
+LOGIC = importlib.resources.files("cobt") / "logic"
+"""The ASP programs: package data of ``cobt`` (``cobt/logic/*.lp``; the repository's top-level
+``logic/`` is a link to that folder)."""
 
 CONDITION_PROGRAMS = ("conditions.lp", "conflicts.lp", "explanations.lp", "output.lp")
 """The programs that derive conditions, conflicts and reasons, in load order."""
@@ -489,15 +490,12 @@ def program(name: str) -> str:
     Raises:
         LogicError: the ``logic/`` directory or the program is missing.
     """
-    if not LOGIC_DIR.is_dir():
-        raise LogicError(
-            f"the ASP programs directory {LOGIC_DIR} is missing "
-            "(expected logic/ next to the cobt package)"
-        )
-    path = LOGIC_DIR / name
+    path = LOGIC / name
     if not path.is_file():
-        available = ", ".join(sorted(p.name for p in LOGIC_DIR.glob("*.lp"))) or "none"
-        raise LogicError(f"ASP program {path} is missing (available: {available})")
+        available = ", ".join(
+            sorted(p.name for p in LOGIC.iterdir() if p.name.endswith(".lp"))
+        ) if LOGIC.is_dir() else "none: the package's logic/ folder is missing"
+        raise LogicError(f"ASP program {name} is not in the cobt package (available: {available})")
     return path.read_text(encoding="utf-8")
 
 
@@ -508,7 +506,7 @@ def _parsed(name: str) -> tuple[ast.AST, ...]:
     try:
         ast.parse_string(program(name), statements.append)
     except RuntimeError as error:
-        raise LogicError(f"ASP program {LOGIC_DIR / name} does not parse: {error}") from error
+        raise LogicError(f"ASP program logic/{name} does not parse: {error}") from error
     return tuple(statements)
 
 

@@ -309,7 +309,7 @@ def cmd_bench(args) -> int:
         bench.bench_query(skills=args.skills, repeats=args.repeats, seed=args.seed)
         return 0
     if what == "services":
-        from services.bench import run_from_args
+        from cobt.services.bench import run_from_args
 
         run_from_args(args)
         return 0
@@ -422,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     kb_arg(sp)
     sp.add_argument("--delete", metavar="NAME", help="delete this skill")
 
-    from services.cli import register as register_services
+    from cobt.services.cli import register as register_services
 
     register_services(sub, add, kb_arg)
 
@@ -468,7 +468,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="novice: keep the CSVs and the knowledge base here (default: a temporary dir)")
     sp.add_argument("--skills", type=_positive_int, default=100,
                     help="query: skills in the knowledge base (default 100)")
-    from services.bench import add_bench_args
+    from cobt.services.bench import add_bench_args
 
     add_bench_args(sp)
     return p

@@ -99,7 +99,7 @@ CASES = [
 
 @pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
 def test_composition_lp(case: Case) -> None:
-    solver = Clingo(["0"], case.facts, [str(asp.LOGIC_DIR / "composition.lp")])
+    solver = Clingo(["0"], case.facts, [str(asp.LOGIC / "composition.lp")])
     test = Assert(All(), case.assertion)
     solver.solve(test)
     test.assert_()

@@ -99,7 +99,7 @@ def _run(case: Case, programs: tuple[str, ...]) -> None:
     solver = Clingo(
         ["0"],
         case.facts() + case.extra,
-        [str(asp.LOGIC_DIR / name) for name in programs],
+        [str(asp.LOGIC / name) for name in programs],
     )
     test = Assert(All(), case.assertion)
     solver.solve(test)
@@ -148,7 +148,7 @@ def test_repairs_lp(case: RepairCase) -> None:
     solver = Clingo(
         ["0", "--opt-mode=optN", "--warn=none"],
         asp.facts_text(asp.condition_facts(parse_states(case.states))),
-        [str(asp.LOGIC_DIR / name) for name in asp.REPAIR_PROGRAMS],
+        [str(asp.LOGIC / name) for name in asp.REPAIR_PROGRAMS],
     )
     test = And(
         Assert(All(), Implies(Optimal(), Or(*case.optimal))),
@@ -162,7 +162,7 @@ def test_repairs_lp_has_no_model_when_the_state_never_changes() -> None:
     solver = Clingo(
         ["0"],
         asp.facts_text(asp.condition_facts(parse_states("(_,_,near) (_,_,near) (_,_,near)"))),
-        [str(asp.LOGIC_DIR / name) for name in asp.REPAIR_PROGRAMS],
+        [str(asp.LOGIC / name) for name in asp.REPAIR_PROGRAMS],
     )
     test = Assert(Exact(0), True_())
     solver.solve(test)
@@ -570,7 +570,7 @@ def test_every_shown_atom_is_read_back_as_a_typed_predicate() -> None:
 
 
 def test_every_program_opens_with_input_used_and_output_headers() -> None:
-    for path in sorted(asp.LOGIC_DIR.glob("*.lp")):
+    for path in sorted(asp.LOGIC.glob("*.lp")):
         header = path.read_text(encoding="utf-8").split("\n\n")[0]
         for word in ("Input", "Used", "Output"):
             assert f"% {word}" in header, f"{path.name} header has no '{word}' section"
@@ -578,11 +578,11 @@ def test_every_program_opens_with_input_used_and_output_headers() -> None:
 
 def test_a_missing_logic_directory_is_a_logic_error_naming_it(monkeypatch, tmp_path) -> None:
     missing = tmp_path / "no_logic_here"
-    monkeypatch.setattr(asp, "LOGIC_DIR", missing)
+    monkeypatch.setattr(asp, "LOGIC", missing)
     asp.program.cache_clear()
     asp._parsed.cache_clear()
     try:
-        with pytest.raises(LogicError, match="no_logic_here"):
+        with pytest.raises(LogicError, match="logic/ folder is missing"):
             asp.solve(("conditions.lp",))
     finally:
         asp.program.cache_clear()

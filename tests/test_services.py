@@ -23,8 +23,8 @@ from synthetic import pick_place
 
 from cobt import demonstration, pipeline
 from cobt.cli import learn_summary
-from services import protocol as p
-from services.bench import (
+from cobt.services import protocol as p
+from cobt.services.bench import (
     READY_S,
     ServiceProcess,
     concurrent_clients,
@@ -34,8 +34,8 @@ from services.bench import (
     wait_listening,
     wait_ready,
 )
-from services.client import Client
-from services.config import Network, zenoh_config
+from cobt.services.client import Client
+from cobt.services.config import Network, zenoh_config
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -1,6 +1,6 @@
 """The Python client of CoBT's services: one method per RPC (``cobt call`` is built on it).
 
-    from services.client import Client
+    from cobt.services.client import Client
 
     with Client() as c:                                  # peer mode on this machine
         c.learn_file("demo.csv", "cube_to_tray")

@@ -1,4 +1,4 @@
-"""``cobt bench services`` (or ``python -m services.bench``): the acceptance figures of the zenoh
+"""``cobt bench services`` (or ``python -m cobt.services.bench``): the acceptance figures of the zenoh
 services, printed, never asserted.
 
 It starts a planner and a robot as separate processes on free loopback ports (peer mode,
@@ -675,7 +675,7 @@ def bench_services(
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m services.bench", description=__doc__.split("\n\n")[0]
+        prog="python -m cobt.services.bench", description=__doc__.split("\n\n")[0]
     )
     add_bench_args(ap)
     args = ap.parse_args(argv)
