@@ -77,19 +77,15 @@ class FinishSkill(py_trees.behaviour.Behaviour):
         return Status.SUCCESS
 
 
-def task_goal(skill: Skill) -> tuple[str, str]:
-    """The condition a skill exists to achieve: its last action's ``o`` effect (o=on_goal)."""
-    return "o", skill.actions[-1].eff.get("o", "on_goal")
-
-
 def skill_subtree(position: int, skill: Skill, world: World | None,
                   memory: CompositeMemory) -> py_trees.behaviour.Behaviour:
     """One skill of a composite: skipped while its target is on its goal and it has completed,
     else its chained tree runs."""
-    variable, value = task_goal(skill)
+    variable, value = skill.task_goal
+    goal = Condition(skill.name, variable, value, world, skill.accepted_values(variable, value))
     done = py_trees.composites.Parallel(
         name=f"{skill.name} done", policy=ParallelPolicy.SuccessOnAll(),
-        children=[Condition(skill.name, variable, value, world), SkillCompleted(skill.name, memory)],
+        children=[goal, SkillCompleted(skill.name, memory)],
     )
     run = py_trees.composites.Sequence(
         name=f"run {skill.name}", memory=False,

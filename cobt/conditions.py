@@ -95,6 +95,10 @@ class Reason:
 class ConditionSet:
     """Everything derived from one sequence of grounded states.
 
+    ``entails`` the (variable, value, condition value) triples of the logic's ``entails/3``: a
+    condition ``variable = condition value`` holds while the variable has ``value``;
+    ``task_goal`` the (variable, value) the task aims at (``task_goal/2``). Both are read from
+    ``logic/conditions.lp``, never re-coded.
     ``facts`` is the ASP text of the input facts (boundaries, times in milliseconds, known
     values, interior samples with consecutive repeats collapsed), as stored in the knowledge base.
     """
@@ -103,6 +107,8 @@ class ConditionSet:
     conflicts: tuple[Conflict, ...]
     reasons: tuple[Reason, ...]
     facts: str
+    entails: tuple[tuple[str, str, str], ...] = ()
+    task_goal: tuple[str, str] = ("o", "on_goal")
 
     def reasons_for(
         self, action: int, role: str | None = None, variable: str | None = None
@@ -248,7 +254,9 @@ def derive_from_facts(facts: str, times: Sequence[float] | None = None) -> Condi
     """
     atoms = asp.solve_conditions(texts=[facts])
     clock = _Clock(None if times is None else [float(t) for t in times])
-    return ConditionSet(_actions(atoms), _conflicts(atoms, clock), _reasons(atoms, clock), facts)
+    return ConditionSet(
+        _actions(atoms), _conflicts(atoms, clock), _reasons(atoms, clock), facts, *_domain(atoms)
+    )
 
 
 def load_states_json(path: str | Path) -> list[GroundedState]:
@@ -365,6 +373,8 @@ def _derive(
         conflicts=_conflicts(atoms, clock),
         reasons=_reasons(atoms, clock),
         facts=asp.facts_text(facts),
+        entails=_domain(atoms)[0],
+        task_goal=_domain(atoms)[1],
     )
 
 
@@ -532,6 +542,13 @@ class _Clock:
         if self.times is None:
             return f"boundaries {k0}–{k1}"
         return f"t={self.times[k0]:.2f}–{self.times[k1]:.2f} s"
+
+
+def _domain(atoms: asp.ConditionAtoms) -> tuple[tuple[tuple[str, str, str], ...], tuple[str, str]]:
+    """The entailment triples and the task goal the logic derived."""
+    entails = tuple((str(e.v), str(e.y), str(e.x)) for e in atoms.entails)
+    (goal,) = atoms.task_goal
+    return entails, (str(goal.v), str(goal.g))
 
 
 def _actions(atoms: asp.ConditionAtoms) -> tuple[ActionConditions, ...]:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .conditions import Conflict
+from .conditions import Conflict, derive_from_facts
 from .errors import KnowledgeBaseError, SkillNotFoundError
 from .geometry import Pose
 from .grounding import GroundedState, Grounder, Roles
@@ -283,6 +283,8 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
         meta["measurements"] = skill.measurements.as_dict()
     if skill.repairs:
         meta["repairs"] = [r.as_dict() for r in skill.repairs]
+    meta["entails"] = [list(e) for e in skill.entails]
+    meta["task_goal"] = list(skill.task_goal)
     return meta, arrays
 
 
@@ -331,7 +333,20 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
         created=meta.get("created", ""),
         measurements=Measurements.from_dict(meta["measurements"]) if meta.get("measurements") else None,
         repairs=tuple(AppliedRepair.from_dict(r) for r in meta.get("repairs", ())),
+        **_domain(meta, facts),
     )
+
+
+def _domain(meta: dict, facts: str) -> dict:
+    """``entails`` and ``task_goal`` as stored, or derived again from the facts (skills stored
+    before they were recorded)."""
+    if "entails" in meta and "task_goal" in meta:
+        return {
+            "entails": tuple((str(v), str(y), str(x)) for v, y, x in meta["entails"]),
+            "task_goal": (str(meta["task_goal"][0]), str(meta["task_goal"][1])),
+        }
+    derived = derive_from_facts(facts)
+    return {"entails": derived.entails, "task_goal": derived.task_goal}
 
 
 def _write(path: Path, text: str) -> None:

@@ -109,6 +109,8 @@ def learn(
         created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
         measurements=measurements,
         repairs=repairs,
+        entails=cset.entails,
+        task_goal=cset.task_goal,
     )
     with timer.stage("tree"):
         tree.build_tree(skill)

@@ -140,7 +140,8 @@ class Skill:
     ``boundaries`` sample indices of the demonstration, ``times`` their seconds, ``states`` the
     grounded state at each boundary; ``facts`` the ASP facts the conditions were derived from;
     ``measurements`` the distances behind the states (None for skills stored without them);
-    ``repairs`` the repairs applied at learn time (empty: none).
+    ``repairs`` the repairs applied at learn time (empty: none); ``entails`` and ``task_goal``
+    the domain knowledge the logic derived with the conditions (:class:`ConditionSet`).
     """
 
     name: str
@@ -161,10 +162,21 @@ class Skill:
     created: str = ""
     measurements: Measurements | None = None
     repairs: tuple[AppliedRepair, ...] = ()
+    entails: tuple[tuple[str, str, str], ...] = ()
+    task_goal: tuple[str, str] = ("o", "on_goal")
 
     @property
     def conflicted(self) -> bool:
         return bool(self.conflicts)
+
+    def accepted_values(self, variable: str, value: str) -> frozenset[str]:
+        """The values of ``variable`` under which the condition ``variable = value`` holds, as
+        the logic's ``entails/3`` says (o = on_goal entails o = near)."""
+        return frozenset(y for v, y, x in self.entails if v == variable and x == value)
+
+    def satisfies(self, state: GroundedState, variable: str, value: str) -> bool:
+        """Whether ``state`` meets the condition ``variable = value`` of this skill."""
+        return state.value(variable) in self.accepted_values(variable, value)
 
 
 def _conflicts(records) -> tuple[Conflict, ...]:

@@ -47,25 +47,21 @@ class TreeMemory:
     completed: dict[tuple[str, int], bool] = field(default_factory=dict)
 
 
-def satisfies(state: GroundedState, variable: str, value: str) -> bool:
-    """Whether ``state`` meets the condition ``variable=value``; ``o=on_goal`` entails ``o=near``."""
-    have = state.value(variable)
-    if variable == "o" and value == "near":
-        return have in ("near", "on_goal")
-    return have == value
-
-
 class Condition(py_trees.behaviour.Behaviour):
-    """Checks ``variable=value`` of a skill's grounded state against the live world each tick."""
+    """Checks ``variable=value`` of a skill's grounded state against the live world each tick;
+    ``accepted`` the values under which it holds (the logic's ``entails/3``:
+    :meth:`cobt.skill.Skill.accepted_values`)."""
 
-    def __init__(self, skill: str, variable: str, value: str, world: World | None):
+    def __init__(self, skill: str, variable: str, value: str, world: World | None,
+                 accepted: frozenset[str] | None = None):
         super().__init__(name=f"{variable}={value}?")
         self.skill, self.variable, self.value, self.world = skill, variable, value, world
+        self.accepted = frozenset({value}) if accepted is None else accepted
 
     def update(self) -> Status:
         if self.world is None:
             return Status.FAILURE
-        ok = satisfies(self.world.state(self.skill), self.variable, self.value)
+        ok = self.world.state(self.skill).value(self.variable) in self.accepted
         return Status.SUCCESS if ok else Status.FAILURE
 
 
@@ -133,15 +129,18 @@ class Action(py_trees.behaviour.Behaviour):
             self.runner = None
 
 
-def atomic_tree(skill: str, action: LearnedAction, previous: py_trees.behaviour.Behaviour | None,
+def atomic_tree(skill: Skill, action: LearnedAction, previous: py_trees.behaviour.Behaviour | None,
                 world: World | None, memory: TreeMemory) -> py_trees.behaviour.Behaviour:
     """The atomic tree of one action, wrapping the tree of the actions before it."""
-    checks = [Condition(skill, v, x, world) for v, x in sorted(action.eff.items())]
-    checks.append(Completed(skill, action.index, memory))
+    checks: list[py_trees.behaviour.Behaviour] = [
+        Condition(skill.name, v, x, world, skill.accepted_values(v, x))
+        for v, x in sorted(action.eff.items())
+    ]
+    checks.append(Completed(skill.name, action.index, memory))
     done = py_trees.composites.Parallel(
         name=f"effects of {action.index} hold", policy=ParallelPolicy.SuccessOnAll(), children=checks
     )
-    act = Action(skill, action, world, memory)
+    act = Action(skill.name, action, world, memory)
     run = py_trees.composites.Sequence(
         name=f"achieve {action.index}", memory=False,
         children=[previous, act] if previous is not None else [act],
@@ -157,7 +156,7 @@ def build_tree(skill: Skill, world: World | None = None,
     memory = memory if memory is not None else TreeMemory()
     root = None
     for action in skill.actions:
-        root = atomic_tree(skill.name, action, root, world, memory)
+        root = atomic_tree(skill, action, root, world, memory)
     return root
 
 

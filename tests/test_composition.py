@@ -12,7 +12,7 @@ import pytest
 
 from cobt import composition as comp
 from cobt.cli import main
-from cobt.composite import build_composite_tree, task_goal
+from cobt.composite import build_composite_tree
 from cobt.composition import (
     CompositionError,
     GoalScene,
@@ -333,5 +333,5 @@ def test_the_composite_tree_runs_each_skill_once_guarded_by_its_task_goal(synthe
     guard, run = root.children[0].children
     assert [c.name for c in run.children][0] == "start first"
     assert [c.name for c in run.children][-1] == "first completed"
-    assert task_goal(a) == ("o", "on_goal")
+    assert a.task_goal == ("o", "on_goal")
     assert len(guard.children) == 2

@@ -578,7 +578,7 @@ def test_every_program_opens_with_input_used_and_output_headers() -> None:
 
 def test_a_missing_logic_directory_is_a_logic_error_naming_it(monkeypatch, tmp_path) -> None:
     missing = tmp_path / "no_logic_here"
-    monkeypatch.setattr(asp, "LOGIC", missing)
+    monkeypatch.setattr(asp.solver, "LOGIC", missing)
     asp.program.cache_clear()
     asp._parsed.cache_clear()
     try:

@@ -3,7 +3,7 @@ from py_trees.common import Status
 
 from cobt.geometry import Pose
 from cobt.grounding import GroundedState
-from cobt.tree import Action, Completed, Condition, build_tree, render_text, satisfies, to_btcpp_xml
+from cobt.tree import Action, Completed, Condition, build_tree, render_text, to_btcpp_xml
 
 
 def test_chain_nests_one_atomic_tree_per_action_with_the_last_at_the_root(synthetic_skill):
@@ -24,9 +24,10 @@ def test_chain_nests_one_atomic_tree_per_action_with_the_last_at_the_root(synthe
     assert depth == len(synthetic_skill.actions) == 5
 
 
-def test_on_goal_satisfies_a_near_condition():
-    assert satisfies(GroundedState("close", "on_goal", "near"), "o", "near")
-    assert not satisfies(GroundedState("close", "near", "near"), "o", "on_goal")
+def test_on_goal_satisfies_a_near_condition_as_the_logic_says(synthetic_skill):
+    assert synthetic_skill.satisfies(GroundedState("close", "on_goal", "near"), "o", "near")
+    assert not synthetic_skill.satisfies(GroundedState("close", "near", "near"), "o", "on_goal")
+    assert ("o", "on_goal", "near") in synthetic_skill.entails
 
 
 def test_text_and_xml_show_the_same_tree(synthetic_skill):

@@ -10,6 +10,8 @@
 %   reason(A,Role,V,X,Why)                                    explanations.lp
 %   merge(K), drop(A,V), accept(A,V) (only with repairs.lp)  repairs.lp
 %   why_not(A,Role,V,X,Why) (only when why_not.lp is loaded)  why_not.lp
+%   entails(V,Y,X), task_goal(V,G)                            conditions.lp (the domain
+%                                                             knowledge the tree's checks read)
 
 #show action/1.
 #show start/2.
@@ -24,3 +26,5 @@
 #show drop/2.
 #show accept/2.
 #show why_not/5.
+#show entails/3.
+#show task_goal/2.

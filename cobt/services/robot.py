@@ -365,7 +365,6 @@ class RobotService:
     ) -> dict:
         """A status message; ``grounded`` and ``conditions`` are those of skill ``component``
         (the executed skill, or the running component of a composite)."""
-        from cobt.tree import satisfies
 
         message: dict[str, Any] = {
             "version": p.VERSION,
@@ -386,7 +385,10 @@ class RobotService:
                     "sim_time_s": round(robot.time, 3),
                     "running": tip.name if tip is not None else None,
                     "grounded": grounded.as_dict(),
-                    "conditions": {f"{v}={x}": satisfies(grounded, v, x) for v, x in conditions},
+                    "conditions": {
+                        f"{v}={x}": world.skills[component or skill].satisfies(grounded, v, x)
+                        for v, x in conditions
+                    },
                     "ee_pose": {
                         "position": [round(float(c), 5) for c in ee.position],
                         "quaternion": [round(float(c), 5) for c in ee.quaternion],
