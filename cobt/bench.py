@@ -13,17 +13,32 @@
 from __future__ import annotations
 
 import dataclasses
+import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from .composition import GoalScene, SceneObject, compose_from_kb, renamed
+from .executor import RobotWorld
+from .geometry import Pose
 from .knowledge_base import KnowledgeBase
 from .pipeline import learn_file
+from .primitives import DMP_DT
+from .query import query
+from .sim.recorder import NOVICE_MISTAKES, record, write_csv
+from .sim.robot import SimRobot
+from .sim.tasks import sample_placements
+from .sim.trial import run_trial
+from .skill import Skill
+from .tree import TreeMemory, build_tree
 
 BENCH_DEMO_S = 25.0  # s: the issue's figure is for a 25 s, 500 Hz demonstration
 
@@ -44,13 +59,7 @@ def _lasting(rec, seconds: float):
     )
 
 
-def bench(repeats: int = 5, seed: int = 0, out=print) -> dict:
-    from .executor import SimWorld
-    from .primitives import DMP_DT
-    from .recorder import record, write_csv
-    from .sim.robot import SimRobot
-    from .sim.tasks import sample_placements
-    from .tree import TreeMemory, build_tree
+def bench(repeats: int = 5, seed: int = 0, out: Callable[[str], None] = lambda line: None) -> dict:
 
     figures: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -69,13 +78,11 @@ def bench(repeats: int = 5, seed: int = 0, out=print) -> dict:
         figures["learn_s"] = med
         out(f"learning (median of {repeats}): " + ", ".join(f"{s} {v * 1000:.1f} ms" for s, v in med.items()))
         skill = kb.load("bench")
-        from .composition import bench_composition
-
         figures["composition_s"] = bench_composition(skill, Path(tmp) / "kb200", out=out)
 
     rng = np.random.default_rng(seed)
     robot = SimRobot("pick_place", sample_placements("pick_place", rng), seed=seed)
-    world = SimWorld(robot, [skill])
+    world = RobotWorld(robot, [skill])
     root = build_tree(skill, world, TreeMemory())
     steps = int(round(DMP_DT / robot.dt))
     tick_t, step_t = [], []
@@ -159,14 +166,12 @@ def bench_novice(
     trial_seed: int = 100,
     task: str = "pick_place",
     out_dir: str | Path | None = None,
-    out=print,
+    out: Callable[[str], None] = lambda line: None,
 ) -> list[NoviceRow]:
     """Novice demonstrations, one per seed: record (``cobt record TASK --novice --seed N``),
     learn as segmented (the conflicts), learn with ``--repair``, and run the repaired skill once
     in a fresh scene (``cobt run --trials 1 --seed trial_seed``). Prints a row per seed and the
     totals; CSVs and the knowledge base go to ``out_dir`` (default: a temporary directory)."""
-    from .executor import run_trial
-    from .recorder import record, write_csv
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -238,8 +243,6 @@ def _repair_kind(skill) -> str:
 
 
 def _novice_totals(rows: list[NoviceRow], out) -> None:
-    from .recorder import NOVICE_MISTAKES
-
     n = len(rows)
     out("")
     for m in NOVICE_MISTAKES:
@@ -266,17 +269,12 @@ QUERIES = (
 
 
 def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int = 0,
-                out=print) -> dict:
+                out: Callable[[str], None] = lambda line: None) -> dict:
     """``cobt query`` over a knowledge base of ``skills`` skills, learned from ``demos``
     recorded pick-and-place demonstrations (half of them a novice's) and stored under distinct
     names: the median time of each query in the process (``query()``: reading every skill's
     derived facts, grounding and solving) and of one whole ``cobt query`` command (interpreter
     start and imports included)."""
-    import subprocess
-    import sys
-
-    from .query import query
-    from .recorder import record, write_csv
 
     figures: dict = {"skills": skills, "query_ms": {}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -321,7 +319,31 @@ def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int =
 
 def _children_cpu() -> float:
     """CPU seconds (user + system) used by finished child processes so far."""
-    import resource
-
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     return usage.ru_utime + usage.ru_stime
+
+
+def bench_composition(skill: Skill, kb_dir: str | Path, n_skills: int = 200, n_objects: int = 20,
+                      repeats: int = 5, out: Callable[[str], None] = lambda line: None) -> dict[str, Any]:
+    """Compose an ``n_objects`` goal scene (2 trays, the rest pieces on them) against a knowledge
+    base of ``n_skills`` skills (``skill`` renamed: piece k → tray k mod 2, half the pieces
+    carried by two skills). Prints and returns the median wall time per stage, seconds."""
+    kb = KnowledgeBase(kb_dir)
+    n_pieces = n_skills // 2
+    for i in range(n_skills):
+        kb.save(renamed(skill, f"s{i:03d}", {skill.target: f"piece{i % n_pieces}",
+                                              skill.goal: f"tray{i % 2}"}))
+    objects = [SceneObject(f"tray{k}", Pose.of([0.35 + 0.2 * k, -0.3, 0.01])) for k in range(2)]
+    for i in range(n_objects - 2):
+        tray = objects[i % 2].pose.position
+        objects.append(SceneObject(f"piece{i}", Pose.of(tray + [0.05 * (i // 2 % 3) - 0.05,
+                                                                0.05 * (i // 6) - 0.05, 0.02])))
+    scene = GoalScene(tuple(objects), "benchmark scene")
+    runs = [compose_from_kb(scene, "bench_composite", kb).timing_s for _ in range(repeats)]
+    median = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    out(f"composition ({n_objects}-object goal scene, {n_skills}-skill knowledge base, median of "
+        f"{repeats}): total {median['total'] * 1000:.0f} ms (read {median['read'] * 1000:.0f} ms, "
+        f"facts {median['facts'] * 1000:.0f} ms, logic {median['logic'] * 1000:.0f} ms, adapt "
+        f"{median['adapt'] * 1000:.0f} ms) for {n_objects - 2} matched skills")
+    return median
+

@@ -1,34 +1,35 @@
-"""The executor: ticks a skill's behaviour tree against a live simulated robot.
+"""The executor: ticks a behaviour tree against a robot (:class:`cobt.robot.Robot`).
 
 The tree ticks at 100 Hz (each tick advances the DMP of the running action one step and re-checks
 every condition on the way there); the robot's servo runs at 500 Hz between ticks, like UR's RTDE.
+A single skill runs its chained tree; a composite (design §9) runs the composite tree of its
+goal-adapted skills. Judging a trial is the simulator's business (:mod:`cobt.sim.trial`).
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import py_trees
 from py_trees.common import Status
 
-from .errors import ExecutionError, SimulationError
+from .errors import ExecutionError
 from .geometry import Pose
 from .grounding import GroundedState
 from .primitives import DMP_DT
+from .robot import Robot
 from .skill import Skill
-from .tree import TreeMemory, build_tree
+from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree
 
-SETTLE_S = 0.6
+OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
 
 
-class SimWorld:
-    """The tree's view of a :class:`cobt.sim.robot.SimRobot`: grounded states of each skill
-    computed from the physics, once per tick."""
+class RobotWorld:
+    """The tree's view of a :class:`~cobt.robot.Robot`: the grounded state of each skill computed
+    from what the robot observes, once per tick."""
 
-    def __init__(self, robot, skills: list[Skill]):
+    def __init__(self, robot: Robot, skills: Sequence[Skill]):
         self.robot = robot
         self.skills = {s.name: s for s in skills}
         for s in skills:
@@ -79,49 +80,31 @@ class SimWorld:
         self.robot.command(pose, gripper)
 
 
-# Why a trial failed (TrialResult.failure).
-SLIPPED = "object slipped"  # the held target left the closed gripper
-JOINT_LIMIT = "joint limit"  # the IK found no motion within the joint limits
-TIMEOUT = "timeout"  # the tree was still running at the time limit
-WRONG_FINAL_STATE = "wrong final state"  # the tree finished, the task's success check disagrees
-SIMULATION = "simulation error"  # anything else the simulation refused
+def time_limit(skills: Sequence[Skill]) -> float:
+    """Simulated seconds a tree may run: twice each skill's demonstration, plus 20 s each."""
+    return sum(2.0 * (s.times[-1] - s.times[0]) + 20.0 for s in skills)
 
 
-@dataclass(frozen=True)
-class TrialResult:
-    """One trial: ``seed``, whether it succeeded (judged from the physics), why, ``sim_time_s``,
-    ``wall_time_s``, ``ticks``; for a failure, ``failure`` names its kind (SLIPPED, JOINT_LIMIT,
-    TIMEOUT, WRONG_FINAL_STATE, SIMULATION) and ``reason`` gives the details."""
-
-    seed: int
-    reverse: bool
-    success: bool
-    reason: str
-    sim_time_s: float
-    wall_time_s: float
-    ticks: int
-    failure: str = ""
-
-    def as_dict(self) -> dict:
-        return dict(self.__dict__)
-
-
-def execute(robot, skill: Skill, max_time_s: float | None = None,
-            on_tick: Callable[[int, py_trees.behaviour.Behaviour], None] | None = None) -> tuple[Status, int, str]:
-    """Tick the skill's tree until it succeeds or ``max_time_s`` of simulated time pass.
-
-    Returns the final status, the number of ticks, and the name of the node running at the end.
-    """
-    world = SimWorld(robot, [skill])
-    root = build_tree(skill, world, TreeMemory())
-    demo_time = skill.times[-1] - skill.times[0]
-    limit = max_time_s if max_time_s is not None else 2.0 * demo_time + 20.0
+def execute(robot: Robot, skills: Sequence[Skill], composite: str | None = None,
+            max_time_s: float | None = None, on_tick: OnTick | None = None,
+            ) -> tuple[Status, int, str]:
+    """Tick the tree of one skill (``composite`` None) or the composite tree named ``composite``
+    of the goal-adapted ``skills`` until it succeeds or ``max_time_s`` (default
+    :func:`time_limit`) of robot time pass. Returns the final status, the number of ticks and the
+    name of the node running at the end."""
+    if composite is None and len(skills) != 1:
+        raise ExecutionError(f"one skill runs alone, {len(skills)} only as a composite")
+    world = RobotWorld(robot, skills)
+    if composite is None:
+        root = build_tree(skills[0], world, TreeMemory())
+    else:
+        root = build_composite_tree(composite, skills, world, CompositeMemory())
+    limit = max_time_s if max_time_s is not None else time_limit(skills)
     return run_tree(robot, root, limit, on_tick)
 
 
-def run_tree(robot, root: py_trees.behaviour.Behaviour, limit_s: float,
-             on_tick: Callable[[int, py_trees.behaviour.Behaviour], None] | None = None,
-             ) -> tuple[Status, int, str]:
+def run_tree(robot: Robot, root: py_trees.behaviour.Behaviour, limit_s: float,
+             on_tick: OnTick | None = None) -> tuple[Status, int, str]:
     """Tick a tree built against ``robot`` every DMP_DT until it succeeds or ``limit_s`` of
     simulated time pass; the robot's servo steps between ticks. Returns what :func:`execute` does."""
     root.setup_with_descendants()
@@ -140,80 +123,3 @@ def run_tree(robot, root: py_trees.behaviour.Behaviour, limit_s: float,
         robot.step(steps)
     tip = root.tip()
     return status, ticks, tip.name if tip is not None else ""
-
-
-def run_trial(skill: Skill, task: str, seed: int, reverse: bool = False,
-              perturb: Callable | None = None, render: str | None = None) -> TrialResult:
-    """A fresh scene with objects placed at random (seeded), the skill executed, the outcome judged
-    from the physics by the task's success check. ``render``: a .mp4/.png file to draw the trial in."""
-    recorder = None
-    if render is not None:
-        from .render import TrialRecorder  # sets MUJOCO_GL before mujoco loads
-    from .sim.robot import SimRobot
-    from .sim.tasks import sample_placements, success
-
-    rng = np.random.default_rng(seed)
-    placements = sample_placements(task, rng, reverse=reverse)
-    robot = SimRobot(task=task, placements=placements, seed=seed)
-    if render is not None:
-        recorder = TrialRecorder(robot, render)
-    wall = time.perf_counter()
-
-    slip = SlipWatch(skill)
-
-    def hook(ticks, root):
-        slip(robot)
-        if perturb is not None:
-            perturb(robot, root, ticks)
-        if recorder is not None:
-            recorder(ticks, root)
-
-    try:
-        status, ticks, tip = execute(robot, skill, on_tick=hook)
-    except SimulationError as exc:
-        kind = JOINT_LIMIT if "joint limits" in str(exc) else SIMULATION
-        return TrialResult(seed, reverse, False, f"{kind}: {exc}", round(robot.time, 3),
-                           round(time.perf_counter() - wall, 3), 0, kind)
-    robot.command(None, None)
-    for _ in range(int(SETTLE_S / DMP_DT)):
-        robot.step(int(round(DMP_DT / robot.dt)))
-        if recorder is not None:
-            recorder()
-    if recorder is not None:
-        recorder.save()
-    ok, why = success(robot, task)
-    failure = ""
-    if status != Status.SUCCESS:
-        ok, failure = False, TIMEOUT
-        why = f"timeout: the tree was still running '{tip}' after {robot.time:.1f} s ({why})"
-    elif not ok:
-        failure = WRONG_FINAL_STATE
-        why = f"wrong final state: {why}"
-    if not ok and slip.slipped_at is not None:
-        failure = SLIPPED
-        why = f"object slipped: {skill.target} left the closed gripper at t={slip.slipped_at:.1f} s ({why})"
-    return TrialResult(seed, reverse, bool(ok), why, round(robot.time, 3),
-                       round(time.perf_counter() - wall, 3), ticks, failure)
-
-
-class SlipWatch:
-    """Notices the target leaving a closed gripper: held (gripper closed, TCP within the grounding
-    threshold of the target), then, with the gripper still closed, the TCP beyond twice that."""
-
-    def __init__(self, skill: Skill):
-        self.target = skill.target
-        self.near = skill.grounder.threshold
-        self.closed_above = skill.grounder.gripper_threshold
-        self.held = False
-        self.slipped_at: float | None = None
-
-    def __call__(self, robot) -> None:
-        closed = robot.gripper() > self.closed_above
-        d = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose(self.target).position))
-        if not closed:
-            self.held = False
-        elif d <= self.near:
-            self.held = True
-        elif self.held and d > 2 * self.near and self.slipped_at is None:
-            self.slipped_at = robot.time
-            self.held = False

@@ -11,9 +11,7 @@ of the cube (measured 0.8 cm, threshold 5 cm)".
 
 from __future__ import annotations
 
-import json
 import re
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -489,23 +487,3 @@ def repair_report(skill: Skill) -> str:
             "reached or a flip inside an action needs a new demonstration"
         )
     return "\n".join(lines).lstrip("\n")
-
-
-# --- the command -----------------------------------------------------------------------------
-
-
-def command(args) -> int:
-    """``cobt explain NAME [--kb DIR] [--action K] [--why-not ATOM] [--json]``."""
-    from .knowledge_base import KnowledgeBase
-
-    skill = KnowledgeBase(args.kb).load(args.name)
-    if args.why_not is not None:
-        answer: WhyNotAnswer | SkillExplanation = why_not(skill, args.why_not)
-    else:
-        answer = explain(skill, args.action)
-    if args.json:
-        json.dump(answer.as_dict(), sys.stdout, indent=2)
-        print()
-    else:
-        print(answer.text())
-    return 0

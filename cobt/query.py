@@ -10,8 +10,6 @@ only (a skill stored without one, or with one of an older schema, is derived at 
 
 from __future__ import annotations
 
-import json
-import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,16 +160,3 @@ def _derived_texts(kb: KnowledgeBase, names: Sequence[str]) -> Iterable[str]:
         if not text.startswith(asp.DERIVED_HEADER + "\n"):
             text = derived_facts(kb.load(name))
         yield text
-
-
-def command(args) -> int:
-    """``cobt query QUERY [--kb DIR] [--json]``."""
-    from .knowledge_base import KnowledgeBase
-
-    answers = query(KnowledgeBase(args.kb), args.query)
-    if args.json:
-        json.dump(answers.as_dict(), sys.stdout, indent=2)
-        print()
-    else:
-        print(answers.text())
-    return 0

@@ -179,6 +179,35 @@ class Skill:
         return state.value(variable) in self.accepted_values(variable, value)
 
 
+def skill_summary(skill: Skill) -> dict[str, Any]:
+    """The JSON summary of a learned skill (``cobt learn --json``, the planner's ``learn``)."""
+    return {
+        "skill": skill.name,
+        "target": skill.target,
+        "goal": skill.goal,
+        "n_samples": skill.n_samples,
+        "boundaries": list(skill.boundaries),
+        "states": [s.as_dict() for s in skill.states],
+        "actions": [
+            {
+                "index": a.index,
+                "label": a.label,
+                "start": a.start,
+                "end": a.end,
+                "t_start": round(a.t_start, 4),
+                "t_end": round(a.t_end, 4),
+                "pre": a.pre,
+                "eff": a.eff,
+                "relative_object": a.primitive.relative_object,
+            }
+            for a in skill.actions
+        ],
+        "conflicts": [c.as_dict() for c in skill.conflicts],
+        "repairs": [r.as_dict() for r in skill.repairs],
+        "timing_s": skill.timing_s,
+    }
+
+
 def _conflicts(records) -> tuple[Conflict, ...]:
     return tuple(
         Conflict(c["kind"], tuple(c["actions"]), tuple(c["variables"]), tuple(c["times"]),

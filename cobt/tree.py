@@ -12,6 +12,7 @@ is rendered as text, exported to BehaviorTree.CPP v4 XML and drawn — the pictu
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 from xml.sax.saxutils import quoteattr
@@ -20,6 +21,7 @@ import numpy as np
 import py_trees
 from py_trees.common import ParallelPolicy, Status
 
+from .errors import ExecutionError
 from .geometry import Pose
 from .grounding import GroundedState
 from .primitives import DMP_DT, PrimitiveRunner
@@ -158,6 +160,98 @@ def build_tree(skill: Skill, world: World | None = None,
     for action in skill.actions:
         root = atomic_tree(skill, action, root, world, memory)
     return root
+
+
+# --- composites (design §9) --------------------------------------------------------------------
+#
+#     Sequence( for each skill S, in the composition's order:
+#               Fallback( Parallel[SuccessOnAll]( S's task goal?, "S completed?" ),
+#                         Sequence( "start S", <chained tree of S>, "S completed" ) ) )
+#
+# Each skill's subtree is its own chained tree, unchanged. It is guarded by the skill's task goal
+# and its completion only, not by the effects of its last action: placing piece 2 next to piece 1
+# brings the end effector near piece 1 (piece 1's e=not_near breaks), and that must not re-run
+# piece 1's retreat. A skill whose target is moved off its goal fails its guard and runs again from
+# where its chain says; "start S" forgets S's completion, so a re-run counts only once it has ended
+# again. The root sequence re-checks every guard at every tick and runs one action at a time. A
+# single skill is a one-part composite that needs no guard: its tree is its chained tree.
+
+
+@dataclass
+class CompositeMemory(TreeMemory):
+    """:class:`~cobt.tree.TreeMemory` plus which skills of the composite have completed since
+    they were last started."""
+
+    finished: dict[str, bool] = field(default_factory=dict)
+
+
+class SkillCompleted(py_trees.behaviour.Behaviour):
+    """Succeeds once the chained tree of ``skill`` has ended since it was last started."""
+
+    def __init__(self, skill: str, memory: CompositeMemory):
+        super().__init__(name=f"{skill} completed?")
+        self.skill, self.memory = skill, memory
+
+    def update(self) -> Status:
+        return Status.SUCCESS if self.memory.finished.get(self.skill) else Status.FAILURE
+
+
+class StartSkill(py_trees.behaviour.Behaviour):
+    """Forgets that ``skill`` completed: it is being run (again)."""
+
+    def __init__(self, skill: str, memory: CompositeMemory):
+        super().__init__(name=f"start {skill}")
+        self.skill, self.memory = skill, memory
+
+    def update(self) -> Status:
+        self.memory.finished[self.skill] = False
+        return Status.SUCCESS
+
+
+class FinishSkill(py_trees.behaviour.Behaviour):
+    """Records that the chained tree of ``skill`` has ended."""
+
+    def __init__(self, skill: str, memory: CompositeMemory):
+        super().__init__(name=f"{skill} completed")
+        self.skill, self.memory = skill, memory
+
+    def update(self) -> Status:
+        self.memory.finished[self.skill] = True
+        return Status.SUCCESS
+
+
+def skill_subtree(position: int, skill: Skill, world: World | None,
+                  memory: CompositeMemory) -> py_trees.behaviour.Behaviour:
+    """One skill of a composite: skipped while its target is on its goal and it has completed,
+    else its chained tree runs."""
+    variable, value = skill.task_goal
+    goal = Condition(skill.name, variable, value, world, skill.accepted_values(variable, value))
+    done = py_trees.composites.Parallel(
+        name=f"{skill.name} done", policy=ParallelPolicy.SuccessOnAll(),
+        children=[goal, SkillCompleted(skill.name, memory)],
+    )
+    run = py_trees.composites.Sequence(
+        name=f"run {skill.name}", memory=False,
+        children=[StartSkill(skill.name, memory), build_tree(skill, world, memory),
+                  FinishSkill(skill.name, memory)],
+    )
+    return py_trees.composites.Selector(
+        name=f"{position}. {skill.name}: {skill.target} -> {skill.goal}", memory=False,
+        children=[done, run],
+    )
+
+
+def build_composite_tree(name: str, skills: Sequence[Skill], world: World | None = None,
+                         memory: CompositeMemory | None = None) -> py_trees.behaviour.Behaviour:
+    """The composite tree of goal-adapted ``skills`` in execution order; ``world=None`` builds
+    the structure only (for show/export)."""
+    if not skills:
+        raise ExecutionError(f"composite {name!r} has no skills")
+    memory = memory if memory is not None else CompositeMemory()
+    return py_trees.composites.Sequence(
+        name=f"composite {name}", memory=False,
+        children=[skill_subtree(i, s, world, memory) for i, s in enumerate(skills, start=1)],
+    )
 
 
 def render_text(root: py_trees.behaviour.Behaviour) -> str:

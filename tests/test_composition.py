@@ -1,4 +1,4 @@
-"""Composition (cobt.composition, logic/composition.lp, cobt.composite): goal scenes, the plan the
+"""Composition (cobt.composition, logic/composition.lp, cobt.tree): goal scenes, the plan the
 logic makes (matches, references, order, conflicts), goal adaptation, the stored composite and
 the commands."""
 
@@ -12,7 +12,6 @@ import pytest
 
 from cobt import composition as comp
 from cobt.cli import main
-from cobt.composite import build_composite_tree
 from cobt.composition import (
     CompositionError,
     GoalScene,
@@ -24,6 +23,7 @@ from cobt.composition import (
 )
 from cobt.geometry import Pose, quat_from_yaw
 from cobt.knowledge_base import KnowledgeBase
+from cobt.tree import build_composite_tree
 
 # --- goal scenes ------------------------------------------------------------------------------
 

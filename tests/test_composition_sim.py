@@ -9,15 +9,17 @@ import numpy as np
 import pytest
 
 from cobt.cli import main
-from cobt.composite import COMPOSITE_EVALUATIONS, trial_verdict
-from cobt.composition import SkillSummary, capture_scene, load_scene, plan
+from cobt.composition import SkillSummary, load_scene, plan
 from cobt.errors import SimulationError
 from cobt.geometry import Pose
 from cobt.grounding import Grounder, Roles
 from cobt.sim import tasks
+from cobt.sim.evaluation import COMPOSITE_EVALUATIONS
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import drawer_pick_place as dpp
 from cobt.sim.scenes import kitting
+from cobt.sim.tasks import goal_scene as capture_scene
+from cobt.sim.trial import trial_verdict
 
 
 def _pick_place_shaped(name, target, goal):

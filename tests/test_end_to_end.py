@@ -6,8 +6,8 @@ import pytest
 from cobt import pipeline
 from cobt.cli import main
 from cobt.demonstration import from_arrays, read_csv
-from cobt.executor import run_trial
-from cobt.recorder import record, write_csv
+from cobt.sim.recorder import record, write_csv
+from cobt.sim.trial import run_trial
 
 PICK_PLACE_TABLE = [
     ({"e": "not_near"}, {"e": "near"}),

@@ -5,8 +5,9 @@ from synthetic import pick_place
 
 from cobt import pipeline
 from cobt.errors import ExecutionError
-from cobt.evaluation import ReactiveHarness
-from cobt.executor import SimWorld, run_trial
+from cobt.executor import RobotWorld as SimWorld
+from cobt.sim.reactive import ReactiveHarness
+from cobt.sim.trial import run_trial
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,7 @@ def test_learned_tree_places_the_cube_in_the_tray_from_new_start_poses(skill, se
 
 
 def test_tree_reachieves_what_moving_the_objects_undid(skill):
-    harness = ReactiveHarness(skill, seed=3)
+    harness = ReactiveHarness(skill, "pick_place", seed=3)
     r = run_trial(skill, "pick_place", 3, perturb=harness)
     assert len(harness.log) == 3 and all("moved" in m for m in harness.log), harness.log
     assert r.success, r.reason
@@ -60,7 +61,7 @@ class _Hand:
 
 
 def test_slip_watch_tells_a_dropped_object_from_a_release(skill):
-    from cobt.executor import SlipWatch
+    from cobt.sim.trial import SlipWatch
 
     hand, watch = _Hand(), SlipWatch(skill)
     hand.closed = 1.0

@@ -10,7 +10,7 @@ from cobt import pipeline
 from cobt.conditions import derive_conditions, parse_states, propose_repairs
 from cobt.demonstration import Demonstration, from_arrays
 from cobt.grounding import gripper_events
-from cobt.recorder import record
+from cobt.sim.recorder import record
 
 PICK_PLACE = (
     "(_,_,not_near) (_,_,near) (close,_,near) (close,on_goal,near) (open,on_goal,near)"

@@ -5,8 +5,8 @@ import pytest
 
 from cobt.errors import SimulationError
 from cobt.geometry import Pose
-from cobt.recorder import Recording, record, write_csv
 from cobt.sim import model as mdl
+from cobt.sim.recorder import Recording, record, write_csv
 from cobt.sim.tasks import TASKS
 
 HEADER = (
@@ -117,7 +117,7 @@ def test_seeds_vary_the_demonstration_around_the_default_layout(rec):
 
 
 def test_a_novice_makes_one_or_two_of_the_pilot_studys_mistakes_and_still_succeeds():
-    from cobt.recorder import NOVICE_MISTAKES
+    from cobt.sim.recorder import NOVICE_MISTAKES
 
     novice = record("pick_place", seed=0, novice=True)
     assert 1 <= len(novice.mistakes) <= 2

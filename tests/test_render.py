@@ -12,7 +12,7 @@ from cobt.errors import SimulationError
 
 SCRIPT = """
 import sys
-from cobt.render import TrialRecorder
+from cobt.sim.render import TrialRecorder
 from cobt.errors import SimulationError
 from cobt.sim.robot import SimRobot
 robot = SimRobot("pick_place")
@@ -46,7 +46,7 @@ def test_a_trial_is_drawn_as_a_key_frame_sheet_and_a_video(tmp_path):
 
 
 def test_render_wants_a_png_or_mp4_file():
-    from cobt.render import TrialRecorder
+    from cobt.sim.render import TrialRecorder
 
     with pytest.raises(SimulationError, match=r"\.mp4.*\.png"):
         TrialRecorder(None, "trial.gif")

@@ -22,7 +22,6 @@ import pytest
 from synthetic import pick_place
 
 from cobt import demonstration, pipeline
-from cobt.cli import learn_summary
 from cobt.services import protocol as p
 from cobt.services.bench import (
     READY_S,
@@ -36,6 +35,7 @@ from cobt.services.bench import (
 )
 from cobt.services.client import Client
 from cobt.services.config import Network, zenoh_config
+from cobt.skill import skill_summary as learn_summary
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -7,9 +7,8 @@ import pytest
 from cobt import pipeline
 from cobt.demonstration import from_arrays
 from cobt.errors import SimulationError
-from cobt.evaluation import ReactiveHarness
-from cobt.executor import run_trial
-from cobt.recorder import record
+from cobt.sim.reactive import ReactiveHarness
+from cobt.sim.recorder import record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes.drawer import (
     CABINET_REGION,
@@ -19,6 +18,7 @@ from cobt.sim.scenes.drawer import (
     drawer_opening,
 )
 from cobt.sim.tasks import MIN_DIRECTION_DY, sample_placements, success
+from cobt.sim.trial import run_trial
 
 FIVE_ACTION_TABLE = [
     ({"e": "not_near"}, {"e": "near"}),
@@ -107,9 +107,9 @@ def test_trial_placements_keep_the_handle_to_the_demonstrated_side_or_the_other_
 def test_a_reactive_move_carries_the_drawer_with_the_cabinet_within_its_region(skill):
     robot = SimRobot("drawer")
     offset = robot.object_pose("drawer").relative_to(robot.object_pose("cabinet")).position
-    harness = ReactiveHarness(skill, seed=0, task="drawer")
+    harness = ReactiveHarness(skill, "drawer", seed=0)
     for _ in range(5):
-        harness._jump(robot, "cabinet")
+        harness._jump_in_region(robot, "cabinet")
         x, y = robot.object_pose("cabinet").position[:2]
         assert CABINET_REGION[0][0] <= x <= CABINET_REGION[0][1]
         assert CABINET_REGION[1][0] <= y <= CABINET_REGION[1][1]

@@ -7,13 +7,13 @@ import pytest
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
-from cobt.evaluation import ReactiveHarness
-from cobt.executor import run_trial
 from cobt.geometry import quat_from_yaw, quat_to_matrix
-from cobt.recorder import record
+from cobt.sim.reactive import ReactiveHarness
+from cobt.sim.recorder import record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import erasing
 from cobt.sim.tasks import get_task, sample_placements, success
+from cobt.sim.trial import run_trial
 
 # The published erasing structure (the extra o=near boundary of design §4).
 ERASING_STATES = [
@@ -128,7 +128,7 @@ def test_record_learn_run_wipes_the_strip_from_a_new_layout(skill):
 
 
 def test_the_tree_follows_a_duster_and_a_board_moved_while_it_runs(skill):
-    harness = ReactiveHarness(skill, seed=500, task="erasing")
+    harness = ReactiveHarness(skill, "erasing", seed=500)
     result = run_trial(skill, "erasing", seed=500, perturb=harness)
     assert [line.split("moved ")[1].split()[0] for line in harness.log] == ["duster", "board"]
     assert result.success, (result.reason, harness.log)

@@ -6,11 +6,11 @@ import pytest
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
-from cobt.executor import run_trial
-from cobt.recorder import record
+from cobt.sim.recorder import record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import insert
 from cobt.sim.tasks import get_task, success
+from cobt.sim.trial import run_trial
 
 # design §4 with the extra o=near boundary over the hole
 INSERT_STATES = [

@@ -7,12 +7,12 @@ import pytest
 from cobt import pipeline
 from cobt.demonstration import from_arrays
 from cobt.errors import SimulationError
-from cobt.executor import run_trial
 from cobt.geometry import quat_to_matrix
-from cobt.recorder import Move, Plan, record
+from cobt.sim.recorder import Move, Plan, record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import pouring as scene
 from cobt.sim.tasks import success
+from cobt.sim.trial import run_trial
 
 SEED = 0  # the recorder seed of the demonstration used here
 

@@ -1,4 +1,4 @@
-"""``cobt bench services`` (or ``python -m cobt.services.bench``): the acceptance figures of the zenoh
+"""``cobt bench services``: the acceptance figures of the zenoh
 services, printed, never asserted.
 
 It starts a planner and a robot as separate processes on free loopback ports (peer mode,
@@ -18,7 +18,6 @@ The tests (``tests/test_services.py``) run lighter versions of the same checks w
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import random
@@ -34,6 +33,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from cobt import demonstration, pipeline
+from cobt.demonstration import from_arrays, parse_csv
+from cobt.sim.recorder import record, write_csv
 
 from . import protocol as p
 from .client import Client
@@ -206,8 +209,6 @@ def hostile_requests(
         "\n".join([header] + [rows[0]] * 500),  # nothing moves
     ]
     out += [(f"{P}/learn", enc({"name": "bad", "csv": c})) for c in bad_csvs]
-    from cobt.demonstration import parse_csv
-
     arr = p.demonstration_arrays(parse_csv(demo_csv, "hostile"))
     small = {
         k: (v[:400] if isinstance(v, list) else {o: r[:400] for o, r in v.items()})
@@ -455,8 +456,6 @@ def concurrent_clients(
 
 def shifted_demos(demo_csv: str, n: int) -> list[str]:
     """``n`` distinct demonstrations: ``demo_csv`` with its clock shifted by k seconds."""
-    from cobt.demonstration import from_arrays, parse_csv
-
     demo = parse_csv(demo_csv, "bench")
     a = p.demonstration_arrays(demo)
     ee, objects = np.asarray(a["ee"]), {k: np.asarray(v) for k, v in a["objects"].items()}
@@ -511,9 +510,6 @@ def bench_services(
     out: Callable[[str], None] = print,
 ) -> dict:
     """Run the services benchmark (module docstring) and return its figures."""
-    from cobt import demonstration, pipeline
-    from cobt.recorder import record, write_csv
-
     figures: dict = {}
     procs: list[ServiceProcess] = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -673,26 +669,6 @@ def bench_services(
     return figures
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m cobt.services.bench", description=__doc__.split("\n\n")[0]
-    )
-    add_bench_args(ap)
-    args = ap.parse_args(argv)
-    run_from_args(args)
-    return 0
-
-
-def add_bench_args(ap) -> None:
-    """The options of the services benchmark (``cobt bench services`` shares them)."""
-    ap.add_argument("--clients", type=int, default=8, help="concurrent clients (default 8)")
-    ap.add_argument("--requests", type=int, default=50, help="requests per client (default 50)")
-    ap.add_argument("--hostile", type=int, default=1000, help="malformed requests (default 1000)")
-    ap.add_argument("--pings", type=int, default=1000, help="no-op round trips (default 1000)")
-    ap.add_argument("--kills", type=int, default=3, help="robots killed mid-execution (default 3)")
-    ap.add_argument("--json", action="store_true", help="also print the figures as one JSON object")
-
-
 def run_from_args(args) -> dict:
     figures = bench_services(
         args.clients, args.requests, args.hostile, args.pings, args.kills, getattr(args, "seed", 0)
@@ -701,6 +677,3 @@ def run_from_args(args) -> dict:
         print(json.dumps(figures))
     return figures
 
-
-if __name__ == "__main__":
-    sys.exit(main())

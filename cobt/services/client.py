@@ -31,6 +31,8 @@ from typing import Any
 
 import zenoh
 
+from cobt.knowledge_base import skill_from_record
+
 from . import protocol as p
 from .config import Network, open_session
 
@@ -347,8 +349,6 @@ class Client:
 
     def get(self, name: str):
         """The stored skill as a :class:`cobt.skill.Skill`."""
-        from cobt.knowledge_base import skill_from_record
-
         return p.decode_skill(self.get_record(name), skill_from_record)
 
     def delete(self, name: str) -> dict:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import json
 import threading
 import time
@@ -21,8 +20,14 @@ from typing import Any
 import zenoh
 
 from cobt import __version__ as cobt_version
+from cobt import composition, demonstration, pipeline
+from cobt import explain as explanations
+from cobt.conditions import conditions_to_json, derive_conditions, states_from_json
 from cobt.errors import CobtError
 from cobt.knowledge_base import KnowledgeBase, skill_to_record
+from cobt.query import query
+from cobt.skill import skill_summary
+from cobt.tree import build_tree, render_text
 
 from . import protocol as p
 
@@ -75,78 +80,46 @@ class _StageTimer:
         self.timing[name] = round(self.timing.get(name, 0.0) + time.perf_counter() - t0, 5)
 
 
-# The stages built outside this package: each RPC imports its module when called, so the RPC works
-# the day the module lands and until then answers "not available in this version". Keep every call
-# into them here.
-def _stage(module: str, function: str):
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name != module:
-            raise
-        mod = None
-    except ImportError as exc:  # the module exists but does not import (work in progress)
-        p.log.warning("%s does not import: %s", module, exc)
-        raise p.RequestError(
-            p.NOT_AVAILABLE,
-            f"{module}.{function} is not available in this version of CoBT ({cobt_version}): "
-            f"the module does not import ({exc})",
-        ) from None
-    fn = getattr(mod, function, None)
-    if fn is None:
-        raise p.RequestError(
-            p.NOT_AVAILABLE,
-            f"{module}.{function} is not available in this version of CoBT ({cobt_version})",
-        )
-    return fn
-
-
 def _encoded(skill) -> dict:
     meta, arrays = skill_to_record(skill)
     return p.encode_skill(meta, arrays, skill.facts)
 
 
 def _explain(planner: Planner, args: dict) -> dict:
-    why_not = _stage("cobt.explain", "why_not") if "why_not" in args else None
-    explain = _stage("cobt.explain", "explain")
     skill = planner.load(args["name"])
-    answer = why_not(skill, args["why_not"]) if why_not else explain(skill, args.get("action"))
+    if "why_not" in args:
+        answer: explanations.WhyNotAnswer | explanations.SkillExplanation = explanations.why_not(
+            skill, args["why_not"]
+        )
+    else:
+        answer = explanations.explain(skill, args.get("action"))
     return {**answer.as_dict(), "text": answer.text()}
 
 
 def _query(planner: Planner, args: dict) -> dict:
-    query = _stage("cobt.query", "query")
     with planner.kb_lock.read():
         answers = query(planner.kb, args["query"])
     return {**answers.as_dict(), "text": answers.text()}
 
 
 def _compose(planner: Planner, args: dict) -> dict:
-    scene_from_dict = _stage("cobt.composition", "scene_from_dict")
-    compose_from_kb = _stage("cobt.composition", "compose_from_kb")
-    to_record = _stage("cobt.composition", "composite_to_record")
-    explain = _stage("cobt.composition", "explain")
-    explanation_text = _stage("cobt.composition", "explanation_text")
-    save = _stage("cobt.composition", "save_composite") if args["store"] else None
-    scene_error = _stage("cobt.composition", "SceneError")
-    composition_error = _stage("cobt.composition", "CompositionError")
     try:
-        scene = scene_from_dict(args["scene"], "args.scene")
-    except scene_error as exc:
+        scene = composition.scene_from_dict(args["scene"], "args.scene")
+    except composition.SceneError as exc:
         raise p.RequestError(p.BAD_REQUEST, str(exc)) from None
     try:
         with planner.kb_lock.read():
-            composite = compose_from_kb(scene, args["name"], planner.kb)
-    except composition_error as exc:
+            composite = composition.compose_from_kb(scene, args["name"], planner.kb)
+    except composition.CompositionError as exc:
         raise p.RequestError(p.COMPOSITION_FAILED, str(exc)) from None
-    if save is not None:
+    if args["store"]:
         with planner.kb_lock.write():
-            save(planner.kb, composite)
-    why = explain(composite)
+            composition.save_composite(planner.kb, composite)
+    why = composition.explain(composite)
     return {
-        "composite": to_record(composite),
+        "composite": composition.composite_to_record(composite),
         "explanation": why,
-        "text": explanation_text(why),
+        "text": composition.explanation_text(why),
         "stored": bool(args["store"]),
         "timing_s": composite.timing_s,
     }
@@ -224,9 +197,6 @@ class Planner:
         }
 
     def _learn(self, args: dict) -> dict:
-        from cobt import demonstration, pipeline
-        from cobt.cli import learn_summary
-
         name = args["name"]
         timer = _StageTimer()
         t0 = time.perf_counter()
@@ -264,7 +234,7 @@ class Planner:
                     self.kb.save(dataclasses.replace(skill, timing_s=dict(timer.timing)))
         timing = dict(timer.timing)
         timing["total"] = round(time.perf_counter() - t0, 5)
-        summary = learn_summary(dataclasses.replace(skill, timing_s=timing))
+        summary = skill_summary(dataclasses.replace(skill, timing_s=timing))
         summary["stored"] = bool(args["store"])
         return summary
 
@@ -292,11 +262,8 @@ class Planner:
         return {"skills": skills, "composites": composites, "unreadable": unreadable}
 
     def _show(self, args: dict) -> dict:
-        from cobt.cli import learn_summary
-        from cobt.tree import build_tree, render_text
-
         skill = self.load(args["name"])
-        summary = learn_summary(skill)
+        summary = skill_summary(skill)
         summary.update(
             source=skill.source,
             created=skill.created,
@@ -309,8 +276,7 @@ class Planner:
         name = args["name"]
         with self.kb_lock.read():
             if name not in self.kb and self.kb.has_composite(name):
-                load_composite = _stage("cobt.composition", "load_composite")
-                composite = load_composite(self.kb, name)
+                composite = composition.load_composite(self.kb, name)
                 components = [_encoded(s) for s in composite.skills]
                 return {"skill": name, "kind": p.COMPOSITE, "components": components}
             skill = self.kb.load(name)
@@ -326,8 +292,6 @@ class Planner:
         return {"deleted": name, "kind": p.SKILL}
 
     def _conditions(self, args: dict) -> dict:
-        from cobt.conditions import conditions_to_json, derive_conditions, states_from_json
-
         states = states_from_json(args["states"], "args.states")
         times = p.check_times(args["times"]) if "times" in args else None
         if times is not None and len(times) != len(states):
@@ -336,26 +300,6 @@ class Planner:
                 f"args.times: {len(times)} times for {len(states)} states; give one per state",
             )
         return conditions_to_json(derive_conditions(states, times))
-
-
-WARM_MODULES = (
-    "cobt.pipeline",
-    "cobt.cli",
-    "cobt.tree",
-    "cobt.conditions",
-    "cobt.explain",
-    "cobt.query",
-    "cobt.composition",
-)
-
-
-def warm_up() -> None:
-    """Import the stages before serving, so that the first learn does not pay for them."""
-    for module in WARM_MODULES:
-        try:
-            importlib.import_module(module)
-        except ImportError as exc:  # its RPCs will answer not_available
-            p.log.warning("%s does not import: %s", module, exc)
 
 
 def run(
@@ -373,7 +317,6 @@ def run(
             f"a planner already serves prefix {prefix!r} "
             f"(liveliness token {token}); use another --prefix",
         )
-    warm_up()
     planner = Planner(session, kb, prefix, workers)
     planner.start()
     try:

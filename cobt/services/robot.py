@@ -5,7 +5,7 @@
 share no files), builds the scene, ticks the tree and answers when the tree finishes or is
 stopped, with the outcome judged from the physics by the task's success check. A composite
 (``cobt compose``) arrives as its goal-adapted component skills and runs as the composite tree,
-judged piece by piece (:func:`cobt.composite.composite_success`). While it runs the
+judged piece by piece (:func:`cobt.sim.trial.composite_success`). While it runs the
 robot publishes its status and the live tree on ``<prefix>/robot/<id>/status`` and ``…/tree``
 about 10 times a second. One execution at a time; ``stop`` ends it between two ticks.
 """
@@ -22,6 +22,12 @@ import zenoh
 from py_trees.common import Status
 
 from cobt.errors import ExecutionError, SimulationError
+from cobt.executor import RobotWorld, execute
+from cobt.knowledge_base import skill_from_record
+from cobt.primitives import DMP_DT
+from cobt.sim.robot import SimRobot
+from cobt.sim.tasks import get_task, sample_placements, success
+from cobt.sim.trial import SETTLE_S, composite_success
 
 from . import protocol as p
 from .client import call
@@ -62,8 +68,6 @@ class RobotService:
         planner_prefix: str | None = None,
         speed: float = 1.0,
     ):
-        from cobt.sim.tasks import get_task
-
         self.session = session
         self.id = p.check_id("robot id", robot_id)
         self.spec = get_task(task)
@@ -173,8 +177,6 @@ class RobotService:
 
     def _fetch(self, name: str) -> tuple[str, list]:
         """``(kind, skills)``: one skill, or a composite's goal-adapted component skills."""
-        from cobt.knowledge_base import skill_from_record
-
         key = p.planner_key(self.planner_prefix, "skills/get")
         try:
             record = call(self.session, key, {"name": name}, FETCH_TIMEOUT_S)
@@ -193,12 +195,6 @@ class RobotService:
         return p.SKILL, [p.decode_skill(record, skill_from_record)]
 
     def _execute_run(self, run: _Run, args: dict) -> dict:
-        from cobt.composite import composite_success, execute_composite
-        from cobt.executor import SETTLE_S, SimWorld, execute
-        from cobt.primitives import DMP_DT
-        from cobt.sim.robot import SimRobot
-        from cobt.sim.tasks import sample_placements, success
-
         placements = p.check_placements(args["placements"]) if "placements" in args else None
         name = args["skill"]
         kind, skills = self._fetch(name)
@@ -220,14 +216,14 @@ class RobotService:
             if "placements" not in args:
                 raise
             raise p.RequestError(p.BAD_REQUEST, f"args.placements: {exc}") from None
-        world = SimWorld(robot, skills)  # also checks that the scene has the skills' objects
+        world = RobotWorld(robot, skills)  # also checks that the scene has the skills' objects
         conditions = {
             s.name: sorted(
                 {(v, x) for a in s.actions for d in (a.pre, a.eff) for v, x in d.items()}
             )
             for s in skills
         }
-        # a composite's subtree k is named "k. <skill>: <target> -> <goal>" (cobt.composite)
+        # a composite's subtree k is named "k. <skill>: <target> -> <goal>" (cobt.tree)
         subtrees = {f"{i}. {s.name}: ": s.name for i, s in enumerate(skills, start=1)}
 
         def component(root) -> str:
@@ -291,14 +287,13 @@ class RobotService:
         publish(0, None, "starting", {"placements": {k: list(v) for k, v in placements.items()}})
         stopped = False
         try:
-            if kind == p.COMPOSITE:
-                status, ticks, tip = execute_composite(
-                    robot, name, skills, args.get("max_time_s"), on_tick=on_tick
-                )
-            else:
-                status, ticks, tip = execute(
-                    robot, skills[0], args.get("max_time_s"), on_tick=on_tick
-                )
+            status, ticks, tip = execute(
+                robot,
+                skills,
+                name if kind == p.COMPOSITE else None,
+                args.get("max_time_s"),
+                on_tick=on_tick,
+            )
         except _Stopped:
             stopped = True
             root = tree[0]

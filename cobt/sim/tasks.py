@@ -1,4 +1,5 @@
-"""Task registry: each task's scene objects, layouts, random trial placements and success check.
+"""Task registry: each task's scene objects, layouts, random trial placements and success check,
+registered by its scene module under ``cobt.sim.scenes`` (pick-and-place like every other).
 
 Placements are (x, y, yaw) of an object resting on the table: metres and radians in the robot base
 frame. Success is judged from the physics state only (design §10).
@@ -12,9 +13,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..composition.scene import GoalScene, SceneObject
 from ..errors import SimulationError
-from ..geometry import Pose, quat_to_matrix
-from . import model as mdl
+from ..geometry import Pose
 
 if TYPE_CHECKING:
     from .robot import SimRobot
@@ -88,17 +89,8 @@ class TaskSpec:
         return MIN_SEPARATION if self.min_separation is None else self.min_separation
 
 
-TASKS: dict[str, TaskSpec] = {
-    "pick_place": TaskSpec(
-        name="pick_place",
-        target="cube",
-        goal="tray",
-        objects=(("cube", "cube"), ("tray", "tray")),
-        # Cube on the left (+y), tray on the right: the demonstration carries towards −y.
-        default_layout=(("cube", (0.45, 0.22, 0.0)), ("tray", (0.45, -0.2, 0.0))),
-        description="pick the 4 cm cube and place it in the tray",
-    ),
-}
+TASKS: dict[str, TaskSpec] = {}
+"""Every registered task by name; the scene modules under ``cobt.sim.scenes`` fill it."""
 
 
 def get_task(task: str) -> TaskSpec:
@@ -149,7 +141,7 @@ def sample_placements(
     raise SimulationError(f"could not sample placements for task {task!r}")  # pragma: no cover
 
 
-# Success thresholds for pick_place.
+# Success thresholds shared by the tasks' checks.
 REST_SPEED = 0.02  # m/s: the cube counts as resting below this speed
 REST_ANGULAR_SPEED = 0.2  # rad/s
 OPEN_BELOW = 0.2  # measured closedness under which the gripper counts as open
@@ -157,42 +149,8 @@ TCP_CLEARANCE = 0.03  # m between TCP and cube centre
 FLOOR_TOLERANCE = 0.005  # m: the cube centre within this of CUBE_HALF above the tray floor
 
 
-def _pick_place_success(robot: SimRobot) -> tuple[bool, str]:
-    cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
-    in_tray = cube.relative_to(tray).position
-    hx, hy = mdl.TRAY_INNER_HALF
-    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("cube"))
-    tcp_distance = float(np.linalg.norm(robot.ee_pose().position - cube.position))
-    tray_up = quat_to_matrix(tray.quaternion)[:, 2]
-    problems = []
-    if abs(in_tray[0]) > hx or abs(in_tray[1]) > hy:
-        problems.append(
-            f"cube centre ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m in the tray frame is outside "
-            f"the inner bounds ±{hx:.3f} × ±{hy:.3f} m"
-        )
-    elif abs(in_tray[2] - mdl.CUBE_HALF) > FLOOR_TOLERANCE:
-        problems.append(
-            f"cube centre is {in_tray[2]:.3f} m above the tray floor, not resting on it "
-            f"({mdl.CUBE_HALF:.3f} m)"
-        )
-    if tray_up[2] < np.cos(np.radians(10)):
-        problems.append("the tray is tilted by more than 10°")
-    if speed > REST_SPEED or spin > REST_ANGULAR_SPEED:
-        problems.append(f"cube still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
-    if robot.gripper() > OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
-    if tcp_distance <= TCP_CLEARANCE:
-        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the cube")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (
-        f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre, "
-        f"gripper open, TCP {tcp_distance * 100:.1f} cm away"
-    )
-
-
 SuccessCheck = Callable[["SimRobot"], tuple[bool, str]]
-_SUCCESS: dict[str, SuccessCheck] = {"pick_place": _pick_place_success}
+_SUCCESS: dict[str, SuccessCheck] = {}
 
 
 def register_task(spec: TaskSpec, check: SuccessCheck) -> None:
@@ -230,4 +188,9 @@ def goal_arrangement(task: str, rng: np.random.Generator) -> dict[str, Pose]:
     return _ARRANGEMENTS[task](rng)
 
 
-from . import scenes as _scenes  # noqa: E402,F401 - registers the other tasks
+def goal_scene(task: str, seed: int = 0) -> GoalScene:
+    """A goal scene from ``task``'s goal arrangement (seeded), after physics settled: what
+    ``cobt scene capture TASK`` saves."""
+    poses = goal_arrangement(task, np.random.default_rng(seed))
+    return GoalScene(tuple(SceneObject(n, Pose.of(p.position, p.quaternion)) for n, p in poses.items()),
+                     source=f"{task} (seed {seed})")

@@ -16,7 +16,7 @@ half edge, in the drawer frame) and stands on its floor (within FLOOR_TOLERANCE 
 above it); the cube rests; the cabinet stands upright; the gripper is open and the TCP more than
 tasks.TCP_CLEARANCE from the cube. Where on the floor the cube stands is not judged: design §10's
 criterion for this task is the drawer's plus the cube in it, and the composite evaluation
-(cobt.composite.COMPOSITE_EVALUATIONS, ``judge_places=False``) reports the cube's distance to its
+(cobt.sim.evaluation.COMPOSITE_EVALUATIONS, ``judge_places=False``) reports the cube's distance to its
 composed place without requiring it within 2 cm, as it does for the kit's places.
 
 Trials place the cabinet as the drawer task does (its region, turned by at most tasks.MAX_YAW) and

@@ -8,7 +8,7 @@ The kit's places (SLOTS) are a row along the tray's x axis, 7 cm apart: open fin
 the tray's y axis (how the composite places a piece) clear the neighbours and the walls.
 
 Tasks. ``kit_cube``, ``kit_cylinder``, ``kit_block``: one piece and the tray; the demonstration
-(cobt.demonstrators.kitting) carries the piece towards −y into the tray, near its centre. Success:
+(cobt.sim.demonstrators.kitting) carries the piece towards −y into the tray, near its centre. Success:
 the piece's centre inside the tray's inner floor, resting on it (within FLOOR_TOLERANCE of its
 half height), the tray upright, the piece at rest, the gripper open, the TCP more than
 tasks.TCP_CLEARANCE from the piece. ``kitting``: all three pieces and the tray, never

@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SimulationError
-from .geometry import Pose, quat_multiply, quat_to_matrix
-from .sim import model as mdl
-from .sim.robot import SimRobot
-from .sim.tasks import get_task, success
+from ..errors import SimulationError
+from ..geometry import Pose, quat_multiply, quat_to_matrix
+from . import model as mdl
+from .robot import SimRobot
+from .tasks import get_task, success
 
 DT = 0.002  # s, the control period: one sample per step (500 Hz)
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # TCP pointing down, yaw 0 (fingers close along base y)
@@ -43,7 +43,6 @@ NOVICE_MISTAKES = ("regrasp", "merged_grasp", "merged_release", "sloppy_retreat"
 # Clearances the planner keeps while the hand moves near objects.
 FINGERTIP_BELOW_TCP = max(mdl.PAD_HALF[2], mdl.PAD_BUMP_SPREAD[1] + mdl.PAD_BUMP_RADIUS)  # m
 STRADDLE_TOLERANCE = 0.01  # m: TCP this close (xy) to the cube before the fingertips pass its top
-TRAY_MARGIN = 0.006  # m between the carried cube's corners and the tray walls
 
 
 @dataclass(frozen=True)
@@ -270,7 +269,12 @@ def _sign_continuous(q: np.ndarray) -> np.ndarray:
     return q
 
 
-# --- the pick-and-place script -----------------------------------------------------------------
+
+def yaw_of(q: np.ndarray) -> float:
+    x_axis = quat_to_matrix(q)[:, 0]
+    return float(np.arctan2(x_axis[1], x_axis[0]))
+
+
 
 
 def _demo_layout(task: str, rng: np.random.Generator) -> dict[str, tuple[float, float, float]]:
@@ -282,158 +286,17 @@ def _demo_layout(task: str, rng: np.random.Generator) -> dict[str, tuple[float, 
     return layout
 
 
-def _pick_place_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng: np.random.Generator | None = None,
-) -> Plan:
-    """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mistake_rng``
-    (the expert's own draws stay the same, so a novice's demonstration differs only there)."""
-    plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
-    mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
-    cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
-
-    t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
-
-    # Reach: one motion over the cube and down to grasp height, arriving from above, the fingers
-    # turning square to two of the cube's faces.
-    grasp_yaw = nearest_equivalent(yaw_of(cube.quaternion), plan.start_yaw, np.pi / 2)
-    grasp = cube.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-    peak = rng.uniform(0.25, 0.45)
-    for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-        reach = Move(t, 1.0, controls, grasp_yaw + rng.normal(0, 0.03) - plan.start_yaw, 1.0)
-        reach = Move(
-            t, duration_for(reach.length, peak), controls, reach.turn, rng.uniform(0.9, 1.1)
-        )
-        if _fingers_straddle(plan, reach, cube.position):
-            break
-    plan.moves.append(reach)
-    t = reach.end
-
-    # Grasp: rest, close, rest while the fingers settle on the cube.
-    pause, settle = rng.uniform(0.25, 0.5), rng.uniform(0.25, 0.5)
-    if "merged_grasp" in mistakes:
-        # Closes while the arm is still arriving (the pads meet the cube as it stops) and starts
-        # the lift before it has stopped: reach and grasp become one motion, with no pause.
-        plan.gripper.append((reach.end - mrng.uniform(0.3, 0.4), 1.0))
-        t = reach.end - mrng.uniform(0.0, 0.1)
-    else:
-        t += pause
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + settle
-    if "regrasp" in mistakes:
-        # Unhappy with the grasp: open, nudge the gripper a few millimetres, close again.
-        t += mrng.uniform(0.1, 0.4)
-        plan.gripper.append((t, 0.0))
-        t += 0.5
-        nudge = np.array([*mrng.normal(0, 0.004, 2), 0.0])
-        plan.moves.append(Move(t, 0.6, [np.zeros(3), nudge / 3, 2 * nudge / 3, nudge]))
-        t += 0.6 + mrng.uniform(0.2, 0.4)
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + mrng.uniform(0.25, 0.5)
-
-    # Transport: lift, carry over the tray and lower to place height in one motion, keeping the
-    # grasp's heading (open fingers clear the tray's walls at any heading).
-    here = plan.end_position()
-    # Lowered until the cube (nearly) touches the tray floor, so that it does not drop when released.
-    gap = rng.uniform(0.0005, 0.003)
-    place = tray.position + [*rng.normal(0, 0.006, 2), mdl.CUBE_HALF + gap] - here
-    lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.10, 0.16)])
-    peak = rng.uniform(0.3, 0.5)
-    turn = rng.normal(0, 0.03)
-    for above in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        lower = np.array([*rng.normal(0, 0.01, 2), above])
-        controls = [np.zeros(3), lift, place + lower, place]
-        transport = Move(t, 1.0, controls)
-        transport = Move(
-            t, duration_for(transport.length, peak), controls, turn, rng.uniform(0.9, 1.1)
-        )
-        if _clears_tray(plan, transport, tray):
-            break
-    plan.moves.append(transport)
-    t = transport.end
-
-    # Release: rest, open, rest.
-    t += rng.uniform(0.25, 0.5)
-    release = t
-    plan.gripper.append((t, 0.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
-
-    # Retreat: up about 15 cm, drifting back a little.
-    up = np.array([-abs(rng.normal(0, 0.02)), rng.normal(0, 0.02), rng.uniform(0.13, 0.17)])
-    retreat_peak = rng.uniform(0.15, 0.3)
-    side = np.zeros(3)
-    if "sloppy_retreat" in mistakes:
-        # Drags the open fingers sideways, across the fingers' closing axis, so that a pad pushes
-        # the cube a few millimetres, then lets go of the robot barely clear of the cube.
-        up = np.array(
-            [-abs(mrng.normal(0, 0.005)), mrng.normal(0, 0.005), mrng.uniform(0.035, 0.045)]
-        )
-        retreat_peak = mrng.uniform(0.05, 0.1)
-        closing_axis = quat_to_matrix(_yaw_quaternion(plan.end_yaw()))[:, 1]
-        reach_in = mdl.GRIPPER_STROKE / 2 - mdl.CUBE_HALF + mrng.uniform(0.002, 0.008)
-        side = mrng.choice([-1.0, 1.0]) * reach_in * closing_axis
-    if "merged_release" in mistakes:
-        # Opens while still lowering the cube and rises without a pause: transport, release and
-        # retreat become one motion.
-        release = transport.start + mrng.uniform(0.85, 0.92) * transport.duration
-        plan.gripper[-1] = (release, 0.0)
-        t = release + mrng.uniform(0.1, 0.2)
-    controls = lift_controls(up)
-    if side.any():
-        # One motion: sideways at grasp height first, rising only once the pad has pushed.
-        controls = [np.zeros(3), 1.3 * side, side + [0, 0, 0.3 * up[2]], side + up]
-    retreat = paced(t, controls, retreat_peak)
-    plan.moves.append(retreat)
-    t = plan.motion_end
-
-    return finish(plan, t, rng)
-
-
-def _yaw_quaternion(yaw: float) -> np.ndarray:
-    """The TCP pointing down, turned ``yaw`` rad about the base z axis (wxyz)."""
-    return quat_multiply(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), DOWN)
-
-
-def yaw_of(q: np.ndarray) -> float:
-    x_axis = quat_to_matrix(q)[:, 0]
-    return float(np.arctan2(x_axis[1], x_axis[0]))
-
-
-def _fingers_straddle(plan: Plan, reach: Move, cube: np.ndarray) -> bool:
-    """True when the open fingertips pass below the cube's top only with the TCP over the cube."""
-    t = np.linspace(reach.start, reach.end, 300)
-    p = plan.end_position() + reach.displacement(t)
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < cube[2] + mdl.CUBE_HALF + 0.01
-    off = np.linalg.norm(p[:, :2] - cube[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
-
-
-def _clears_tray(plan: Plan, transport: Move, tray: Pose) -> bool:
-    """True when the held cube goes below the tray's wall tops only inside the tray."""
-    t = np.linspace(transport.start, transport.end, 300)
-    p = plan.end_position() + transport.displacement(t)
-    rim = tray.position[2] + mdl.TRAY_WALL_HEIGHT + TRAY_MARGIN
-    low = p[:, 2] - mdl.CUBE_HALF < rim
-    local = (p[low] - tray.position) @ quat_to_matrix(tray.quaternion)
-    reach = mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN
-    hx, hy = mdl.TRAY_INNER_HALF
-    return bool(np.all((np.abs(local[:, 0]) <= hx - reach) & (np.abs(local[:, 1]) <= hy - reach)))
-
 
 # task -> its demonstrator script: (robot, rng, mistakes, mistake_rng) -> Plan. The script plans
 # from the robot's initial state; draws for the expert come from ``rng``, those for a novice's
 # mistakes from ``mistake_rng``, so that a novice's demonstration differs from the expert's only there.
 Planner = Callable[[SimRobot, np.random.Generator, frozenset, np.random.Generator], Plan]
-_PLANNERS: dict[str, Planner] = {"pick_place": _pick_place_plan}
-_NOVICE: set[str] = {"pick_place"}  # the tasks whose script makes every one of NOVICE_MISTAKES
+_PLANNERS: dict[str, Planner] = {}
+_NOVICE: set[str] = set()  # the tasks whose script makes every one of NOVICE_MISTAKES
 
 
 def register_demonstrator(task: str, planner: Planner, novice: bool = False) -> None:
-    """Make ``cobt record TASK`` use ``planner`` (task modules under ``cobt.demonstrators``);
+    """Make ``cobt record TASK`` use ``planner`` (task modules under ``cobt.sim.demonstrators``);
     ``novice``: the script makes every one of NOVICE_MISTAKES it is given."""
     _PLANNERS[task] = planner
     if novice:
@@ -441,9 +304,7 @@ def register_demonstrator(task: str, planner: Planner, novice: bool = False) -> 
 
 
 def demonstrators() -> tuple[str, ...]:
-    """The tasks that have a demonstrator script."""
-    from . import demonstrators as _scripts  # noqa: F401 - registers the other tasks' scripts
-
+    """The tasks that have a demonstrator script (``cobt.sim`` imports them all)."""
     return tuple(_PLANNERS)
 
 

@@ -1,7 +1,7 @@
 """The kitting demonstrations: one pick-and-place per piece (tasks ``kit_cube``, ``kit_cylinder``,
 ``kit_block``), each carrying its piece into the kit tray near the tray's centre.
 
-The script is the pick-and-place expert's (cobt.recorder): reach over the piece and down to its
+The script is the pick-and-place expert's (cobt.sim.recorder): reach over the piece and down to its
 centre from above, rest while the gripper closes, lift-carry-lower in one motion to just above the
 tray floor, rest while it opens, retreat upwards; speeds, pauses, paths and the whole length drawn
 from the seed. Novice mistakes are not modelled here (``mistakes`` is ignored).
@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import Pose, quat_to_matrix
+from ...geometry import Pose, quat_to_matrix
+from .. import model as mdl
 from ..recorder import (
     FINGERTIP_BELOW_TCP,
     Move,
@@ -23,9 +24,8 @@ from ..recorder import (
     release_and_leave,
     yaw_of,
 )
-from ..sim import model as mdl
-from ..sim.robot import SimRobot
-from ..sim.scenes.kitting import (
+from ..robot import SimRobot
+from ..scenes.kitting import (
     BLOCK_HALF,
     CYLINDER_RADIUS,
     KIT_TRAY_INNER_HALF,

@@ -21,8 +21,8 @@ import sys
 import threading
 from pathlib import Path
 
-from . import protocol as p
-from .config import LOCAL_ENDPOINT, add_network_args, network_from_args
+from ..services import protocol as p
+from ..services.config import LOCAL_ENDPOINT, Network
 
 EXIT_FAILED, EXIT_ERROR, EXIT_UNREACHABLE, EXIT_TIMEOUT = 1, 2, 3, 4
 
@@ -220,6 +220,50 @@ def register(sub, add, kb_arg) -> None:
 # --- argument helpers ---------------------------------------------------------------------------
 
 
+def add_network_args(parser, suppress: bool = False) -> None:
+    """``--connect``, ``--listen``, ``--mode``, ``--config`` on an argparse parser.
+    ``suppress``: the options repeat a parent parser's (given after a sub-command)."""
+    d = (lambda v: argparse.SUPPRESS) if suppress else (lambda v: v)
+    parser.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        default=d(None),
+        help="zenoh router (or peer) to connect to, e.g. tcp/10.0.0.2:7447; "
+        "repeatable; implies client mode (default: peer mode on this machine, "
+        f"meeting at {LOCAL_ENDPOINT})",
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        default=d(None),
+        help="endpoint to accept zenoh connections on; repeatable",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=("peer", "client"),
+        default=d(None),
+        help="zenoh mode (default: client with --connect, else peer)",
+    )
+    parser.add_argument(
+        "--zenoh-config",
+        dest="zenoh_config",
+        metavar="FILE",
+        default=d(None),
+        help="start from this zenoh JSON5 configuration file",
+    )
+
+
+def network_from_args(args) -> Network:
+    return Network(
+        mode=getattr(args, "mode", None),
+        listen=tuple(getattr(args, "listen", None) or ()),
+        connect=tuple(getattr(args, "connect", None) or ()),
+        config_file=getattr(args, "zenoh_config", None),
+    )
+
+
 def _positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -297,10 +341,9 @@ def _logging() -> None:
 
 
 def _serve_planner(args) -> int:
-    from cobt.knowledge_base import KnowledgeBase
-
-    from . import planner
-    from .config import open_session
+    from ..knowledge_base import KnowledgeBase
+    from ..services import planner
+    from ..services.config import open_session
 
     _logging()
     p.check_prefix(args.prefix)
@@ -321,10 +364,9 @@ def _serve_planner(args) -> int:
 
 
 def _serve_robot(args) -> int:
-    from cobt.sim.tasks import get_task
-
-    from . import robot
-    from .config import open_session
+    from ..services import robot
+    from ..services.config import open_session
+    from ..sim.tasks import get_task
 
     _logging()
     p.check_prefix(args.prefix)
@@ -347,7 +389,7 @@ def _serve_robot(args) -> int:
 
 
 def _serve_router(args) -> int:
-    from .config import Network, open_session
+    from ..services.config import open_session
 
     network = Network("router", tuple(args.listen or ()), tuple(args.connect or ()))
     stop = _stop_event()
@@ -367,7 +409,7 @@ def _calling(fn):
     """Run a ``cobt call`` method with a client, mapping failures to exit codes."""
 
     def run(args) -> int:
-        from .client import Client
+        from ..services.client import Client
 
         client = None
         try:

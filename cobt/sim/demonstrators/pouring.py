@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import Pose, quat_to_matrix
+from ...geometry import Pose, quat_to_matrix
+from .. import model as mdl
 from ..recorder import (
     DURATION_RANGE,
     FINGERTIP_BELOW_TCP,
@@ -33,9 +34,8 @@ from ..recorder import (
     release_and_leave,
     yaw_of,
 )
-from ..sim import model as mdl
-from ..sim.robot import SimRobot
-from ..sim.scenes import pouring as scene
+from ..robot import SimRobot
+from ..scenes import pouring as scene
 
 # The demonstration lasts longer than a pick-and-place: the pour adds ~8 s.
 POUR_DURATION_RANGE = (DURATION_RANGE[0] + 6.0, DURATION_RANGE[1] + 4.0)  # s

@@ -5,14 +5,14 @@ faces; rest, close, rest; carry it to a point straight above the hole, 8–12 cm
 fingers along the slot's finger groove; rest there (the hand steadies the peg over the hole: this
 rest is the boundary where the peg is near its goal but not yet on it); lower it straight down
 into the hole until it touches the hole's floor; rest, open, rest; retreat straight up out of the
-groove. Motions are single bells of speed (``cobt.recorder.Move``); the whole lasts 19–27 s.
+groove. Motions are single bells of speed (``cobt.sim.recorder.Move``); the whole lasts 19–27 s.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import Pose, quat_to_matrix
+from ...geometry import Pose, quat_to_matrix
 from ..recorder import (
     FINGERTIP_BELOW_TCP,
     STRADDLE_TOLERANCE,
@@ -25,8 +25,8 @@ from ..recorder import (
     register_demonstrator,
     yaw_of,
 )
-from ..sim.robot import SimRobot
-from ..sim.scenes.insert import PEG_HALF, SLOT_DEPTH, SLOT_HALF
+from ..robot import SimRobot
+from ..scenes.insert import PEG_HALF, SLOT_DEPTH, SLOT_HALF
 
 DURATION_RANGE = (19.0, 27.0)  # s, a demonstration's length is drawn from this range
 ABOVE_HOLE = (0.08, 0.12)  # m, the peg's centre over its place in the hole after the transport

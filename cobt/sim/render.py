@@ -14,7 +14,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .errors import SimulationError  # noqa: E402
+from ..errors import SimulationError  # noqa: E402
 
 FPS = 25
 SHEET_FRAMES = 8

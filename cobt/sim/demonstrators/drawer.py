@@ -4,9 +4,9 @@ Script, every part varied by the seed: reach the handle bar from above, the fing
 close across the bar (along the cabinet's x); rest, close, rest; pull the drawer out by
 ``DEMO_TRAVEL`` along its slide in one smooth motion (a single bell of speed, straight along the
 rail: the hand follows the slide's direction); rest, open, rest; retreat straight up, drifting a
-little. Motions are ``cobt.recorder.Move``; the whole lasts 17–24 s.
+little. Motions are ``cobt.sim.recorder.Move``; the whole lasts 17–24 s.
 
-A novice (``mistakes``, from ``cobt.recorder.NOVICE_MISTAKES``) makes the pilot study's mistakes on
+A novice (``mistakes``, from ``cobt.sim.recorder.NOVICE_MISTAKES``) makes the pilot study's mistakes on
 the handle as on the cube: closes, opens and closes again in the grasp pause with a nudge between
 (re-grasp); closes while still arriving at the bar and pulls without a pause (merged grasp); opens
 while the pull is still ending and rises without a pause (merged release); lets go of the robot
@@ -30,8 +30,8 @@ from ..recorder import (
     register_demonstrator,
     yaw_of,
 )
-from ..sim.robot import SimRobot
-from ..sim.scenes.drawer import DEMO_TRAVEL, HANDLE_HALF
+from ..robot import SimRobot
+from ..scenes.drawer import DEMO_TRAVEL, HANDLE_HALF
 
 # m, RMS error of the grasp point across the bar (the fingers centre it as they close) and along it.
 GRASP_ACROSS, GRASP_ALONG = 0.001, 0.006

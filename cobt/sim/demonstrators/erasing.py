@@ -5,7 +5,7 @@ of its faces; rest, close, rest; carry it onto the board in one motion (lift, ca
 down), turning its long side across the strip, and set it down at the strip's start pressed
 PRESS_DEPTH onto the board; rest there (this rest is the boundary where the duster is near its goal
 but not on it); wipe along the strip in one push away from the robot, keeping the duster pressed;
-rest, open, rest; retreat up. Motions are single bells of speed (``cobt.recorder.Move``), unequal
+rest, open, rest; retreat up. Motions are single bells of speed (``cobt.sim.recorder.Move``), unequal
 from one to the next; the whole lasts 17–25 s.
 """
 
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import Pose, quat_to_matrix
+from ...geometry import Pose, quat_to_matrix
 from ..recorder import (
     FINGERTIP_BELOW_TCP,
     STRADDLE_TOLERANCE,
@@ -25,8 +25,8 @@ from ..recorder import (
     release_and_leave,
     yaw_of,
 )
-from ..sim.robot import SimRobot
-from ..sim.scenes.erasing import (
+from ..robot import SimRobot
+from ..scenes.erasing import (
     BOARD_HALF,
     FELT_HALF,
     GRASP_ABOVE_BLOCK,

@@ -1,0 +1,7 @@
+"""``python -m cobt.cli``: the ``cobt`` command."""
+
+import sys
+
+from . import main
+
+sys.exit(main())

@@ -1,0 +1,75 @@
+"""What the commands share: argument types, the knowledge base of ``--kb``, and the tables the
+commands print."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..knowledge_base import KnowledgeBase
+from ..skill import Skill
+
+
+def kb(args: argparse.Namespace) -> KnowledgeBase:
+    """The knowledge base of ``--kb`` (default: $COBT_KB or ./kb)."""
+    return KnowledgeBase(args.kb)
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be at least 1")
+    return v
+
+
+def threshold(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (metres)") from None
+    if not 0.001 <= v <= 0.5:
+        raise argparse.ArgumentTypeError(f"{v} m is outside 0.001–0.5 m")
+    return v
+
+
+def metres(text: str) -> float:
+    """A distance between 0 and 0.5 m (``--collision-distance``)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (metres)") from None
+    if not 0.0 <= v <= 0.5:
+        raise argparse.ArgumentTypeError(f"{v} m is outside 0–0.5 m")
+    return v
+
+
+def seeds(text: str) -> range:
+    """``A-B`` (inclusive) or ``N`` as a range of seeds."""
+    first, _, last = text.partition("-")
+    try:
+        lo, hi = int(first), int(last or first)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a seed range like 0-19 or 7") from None
+    if hi < lo:
+        raise argparse.ArgumentTypeError(f"{text!r}: the last seed {hi} is below the first {lo}")
+    return range(lo, hi + 1)
+
+
+def cell(d: dict) -> str:
+    """Conditions as ``g=close, e=near`` in the order g, o, e; ``—`` for none."""
+    return ", ".join(f"{v}={d[v]}" for v in ("g", "o", "e") if v in d) or "—"
+
+
+def table(skill: Skill) -> str:
+    rows = [("action", "pre", "eff", "relative object", "t (s)")]
+    for a in skill.actions:
+        rows.append((f"{a.index} {a.label}", cell(a.pre), cell(a.eff), a.primitive.relative_object,
+                     f"{a.t_start:.2f}–{a.t_end:.2f}"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    for c in skill.conflicts:
+        lines.append(f"conflict [{c.kind}] {c.message}")
+    return "\n".join(lines)

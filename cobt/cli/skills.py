@@ -1,0 +1,112 @@
+"""``cobt learn``, ``show``, ``skills``, ``conditions``, ``explain``, ``query``: the knowledge base
+and the logic, no simulation."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .. import explain as explanations
+from ..conditions import conditions_to_json, derive_conditions, format_table, load_states_json
+from ..errors import CobtError
+from ..explain import repair_report
+from ..knowledge_base import KnowledgeBase
+from ..pipeline import learn_file
+from ..query import query
+from ..skill import skill_summary
+from ..tree import build_tree, render_text, to_btcpp_xml
+from . import common, compose
+
+
+def cmd_learn(args: argparse.Namespace) -> int:
+    kb = common.kb(args)
+    skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
+                       repair=getattr(args, "repair", False))
+    if args.json:
+        print(json.dumps(skill_summary(skill), indent=2))
+        return 0
+    print(f"learned {skill.name!r}: target {skill.target}, goal {skill.goal}, "
+          f"{len(skill.actions)} actions from {skill.n_samples} samples "
+          f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.root / skill.name}")
+    print(common.table(skill))
+    if getattr(args, "repair", False) and (skill.repairs or skill.conflicts):
+        print("\n" + repair_report(skill))
+    if skill.conflicts:
+        print(f"\n{len(skill.conflicts)} conflict(s): `cobt run` refuses this skill unless --force")
+    return 0
+
+
+def _composite(args: argparse.Namespace) -> KnowledgeBase | None:
+    """The knowledge base when ``args.name`` names a composite skill (and no skill), else None."""
+    kb = common.kb(args)
+    return kb if args.name not in kb and kb.has_composite(args.name) else None
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    if (kb := _composite(args)) is not None:
+        return compose.show(args, kb)
+    skill = common.kb(args).load(args.name)
+    print(f"skill {skill.name}: target {skill.target}, goal {skill.goal}, from {skill.source}")
+    print("states at the boundaries: " + " ".join(str(s) for s in skill.states))
+    print()
+    print(common.table(skill))
+    print()
+    root = build_tree(skill)
+    print(render_text(root))
+    if args.xml:
+        Path(args.xml).write_text(to_btcpp_xml(root, skill.name))
+        print(f"BehaviorTree.CPP v4 XML -> {args.xml}")
+    return 0
+
+
+def cmd_conditions(args: argparse.Namespace) -> int:
+    states = load_states_json(args.states)
+    cs = derive_conditions(states)
+    if args.json:
+        print(json.dumps(conditions_to_json(cs), indent=2))
+    else:
+        print(format_table(cs))
+    return 0
+
+
+def cmd_explain(args: argparse.Namespace) -> int:
+    """``cobt explain NAME [--action K] [--why-not ATOM] [--json]``: a skill's or a composite's."""
+    if (kb := _composite(args)) is not None:
+        return compose.explain(args, kb)
+    skill = common.kb(args).load(args.name)
+    if args.why_not is not None:
+        answer: explanations.WhyNotAnswer | explanations.SkillExplanation = explanations.why_not(
+            skill, args.why_not
+        )
+    else:
+        answer = explanations.explain(skill, args.action)
+    print(json.dumps(answer.as_dict(), indent=2) if args.json else answer.text())
+    return 0
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    """``cobt query QUERY [--kb DIR] [--json]``."""
+    answers = query(common.kb(args), args.query)
+    print(json.dumps(answers.as_dict(), indent=2) if args.json else answers.text())
+    return 0
+
+
+def cmd_skills(args: argparse.Namespace) -> int:
+    kb = common.kb(args)
+    if args.delete:
+        kb.delete(args.delete)
+        print(f"deleted {args.delete!r} from {kb.root}")
+        return 0
+    names = kb.names()
+    if not names:
+        print(f"no skills in {kb.root}")
+        return 0
+    for n in names:
+        try:
+            s = kb.load(n)
+            flag = f"  {len(s.conflicts)} conflict(s)" if s.conflicts else ""
+            print(f"{n:<24} {s.target} -> {s.goal}  {len(s.actions)} actions  {s.source}{flag}")
+        except CobtError as exc:
+            print(f"{n:<24} UNREADABLE: {exc}")
+    return 0

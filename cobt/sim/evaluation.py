@@ -1,0 +1,248 @@
+"""The evaluation protocol (design §10): each task learned from one recorded demonstration (a
+composite task from its single-skill demonstrations, composed), then run in fresh scenes — normal
+trials (for a single skill, every second one in the reverse direction; a composite has no reverse
+direction) and reactive trials, in which the harness moves the target or the goal object while the
+sub-tasks run.
+
+``cobt eval`` prints the paper's table beside the paper's figures and writes ``results.json`` and a
+chart.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from importlib import import_module
+from pathlib import Path
+
+import numpy as np
+
+from ..composition import compose_from_kb, load_composite, save_composite, save_scene
+from ..knowledge_base import KnowledgeBase
+from ..pipeline import learn_file
+from .reactive import ReactiveHarness
+from .recorder import record, write_csv
+from .tasks import goal_scene
+from .trial import TrialResult, run_trial
+
+
+@dataclass
+class TaskResult:
+    """The figures of one task: successes over trials, the demonstration's duration and the
+    programming time (demonstration → stored tree), seconds."""
+
+    task: str
+    normal_success: int = 0
+    normal_trials: int = 0
+    reactive_success: int = 0
+    reactive_trials: int = 0
+    demo_time_s: float = 0.0
+    programming_time_s: float = 0.0
+    failures: list[dict] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class CompositeEvaluation:
+    """How ``cobt eval`` runs a composite task: ``demonstrations`` (skill name, demonstrated task)
+    recorded and learned one by one; the goal scene captured from the task's goal arrangement;
+    ``reactive_moves`` for :class:`~cobt.sim.reactive.ReactiveHarness`; ``layout_ok`` the dotted path of the
+    task's start-layout rule (what a reactive move must keep); ``judge_places``: whether each
+    target must also lie within PLACE_TOLERANCE_M of its composed place (kitting: design §10's
+    criterion) or the task's own success check alone decides (drawer pick-and-place)."""
+
+    task: str
+    demonstrations: tuple[tuple[str, str], ...]
+    reactive_moves: tuple[tuple[int, str, str, float], ...]
+    layout_ok: str = ""
+    judge_places: bool = True
+
+    def layout_rule(self) -> Callable[[dict, str], bool] | None:
+        if not self.layout_ok:
+            return None
+        module, _, attr = self.layout_ok.rpartition(".")
+        return getattr(import_module(module), attr)
+
+
+COMPOSITE_EVALUATIONS: dict[str, CompositeEvaluation] = {
+    # Each piece moved while the hand reaches for it; the tray (the first piece on it, left
+    # behind) while the hand reaches for the second; the third piece, just placed, while the hand
+    # retreats from it.
+    "kitting": CompositeEvaluation(
+        "kitting",
+        (("kit_cube", "kit_cube"), ("kit_cylinder", "kit_cylinder"), ("kit_block", "kit_block")),
+        ((1, "reach", "target", 0.4), (2, "reach", "goal", 0.4), (3, "retreat", "target", 0.5)),
+        "cobt.sim.scenes.kitting.layout_ok",
+    ),
+    # The cube moved while the hand reaches for the drawer's handle and again while it reaches
+    # for the cube; the cabinet (drawer open) while the cube is carried to it.
+    "drawer_pick_place": CompositeEvaluation(
+        "drawer_pick_place",
+        (("open_drawer", "drawer"), ("cube_to_tray", "pick_place")),
+        ((1, "reach", "cube", 0.4), (2, "reach", "target", 0.4), (2, "transport", "goal", 0.3)),
+        "cobt.sim.scenes.drawer_pick_place.layout_ok",
+        judge_places=False,  # success: the cube anywhere inside the opened drawer (design §10)
+    ),
+}
+
+
+
+
+def _trial_job(args: tuple) -> TrialResult:
+    """One trial of the evaluation, in a worker process: (kb dir, skill or composite name, task,
+    seed, reverse, reactive)."""
+    kb_dir, name, task, seed, reverse, reactive = args
+    kb = KnowledgeBase(kb_dir)
+    spec = COMPOSITE_EVALUATIONS.get(task)
+    if spec is None:
+        skill = kb.load(name)
+        perturb = ReactiveHarness(skill, task, seed) if reactive else None
+        return run_trial(skill, task, seed, reverse=reverse, perturb=perturb)
+    composite = load_composite(kb, name)
+    perturb = (ReactiveHarness(composite.skills, task, seed, spec.reactive_moves,
+                               spec.layout_rule(), composite=True) if reactive else None)
+    return run_trial(composite.skills, task, seed, perturb=perturb, composite=name,
+                     judge_task=True, judge_places=spec.judge_places)
+
+
+def _learn(task: str, skill: str, seed: int, out_dir: Path, kb: KnowledgeBase,
+           progress: Callable[[str], None]) -> tuple[float, float, int]:
+    """Record one demonstration of ``task`` and learn it as ``skill``: (its duration s, the
+    programming time s, the number of actions)."""
+    rec = record(task, seed=seed)
+    csv = out_dir / f"{skill}.csv"
+    write_csv(rec, csv)
+    t0 = time.perf_counter()
+    learned = learn_file(csv, skill, kb)
+    return float(rec.t[-1] - rec.t[0]), time.perf_counter() - t0, len(learned.actions)
+
+
+def evaluate_task(task: str, trials: int, reactive: int, seed: int, out_dir: Path, jobs: int = 1,
+                  progress: Callable[[str], None] = lambda line: None) -> TaskResult:
+    """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
+    ``reactive`` reactive trials; ``progress`` gets a line per step and per trial."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    kb = KnowledgeBase(out_dir / "kb")
+    spec = COMPOSITE_EVALUATIONS.get(task)
+    if spec is None:
+        demo_s, programming, n = _learn(task, task, seed, out_dir, kb, progress)
+        result = TaskResult(task, demo_time_s=round(demo_s, 2),
+                            programming_time_s=round(programming, 3))
+        progress(f"{task}: demonstration {result.demo_time_s:.1f} s, learned {n} actions "
+                 f"in {programming:.2f} s")
+        reverse = [k % 2 == 1 for k in range(trials)]
+    else:
+        demo_s = programming = 0.0
+        for k, (skill, demo_task) in enumerate(spec.demonstrations):
+            # separate demonstrations, each its own seed
+            d, p, n = _learn(demo_task, skill, seed + k, out_dir, kb, progress)
+            demo_s, programming = demo_s + d, programming + p
+            progress(f"{task}: {skill} from one {demo_task} demonstration ({d:.1f} s), {n} actions")
+        scene = goal_scene(task, seed)
+        save_scene(scene, out_dir / "scene.json")
+        t0 = time.perf_counter()
+        composite = compose_from_kb(scene, task, kb)
+        save_composite(kb, composite)
+        programming += time.perf_counter() - t0
+        progress(f"{task}: composed {', '.join(c.step.skill for c in composite.components)} from "
+                 f"{out_dir / 'scene.json'} ({composite.timing_s['total'] * 1000:.0f} ms)")
+        result = TaskResult(task, demo_time_s=round(demo_s, 2),
+                            programming_time_s=round(programming, 3))
+        reverse = [False] * trials
+    jobs_list = [(str(kb.root), task, task, seed * 1000 + k, reverse[k], False)
+                 for k in range(trials)]
+    jobs_list += [(str(kb.root), task, task, seed * 1000 + 500 + k, False, True)
+                  for k in range(reactive)]
+    run_trials(result, _trial_job, jobs_list, [job[5] for job in jobs_list], kb.root, jobs, progress)
+    return result
+
+
+def run_trials(result: TaskResult, job_fn: Callable, jobs_list: list, reactive: list[bool], kb_root,
+               jobs: int, progress: Callable[[str], None]) -> None:
+    """Run ``job_fn`` on each of ``jobs_list`` (``jobs`` processes), adding each trial to ``result``
+    (``reactive[k]``: whether job k is a reactive trial), logging it, and recording each failure
+    with the command that replays it alone."""
+    task = result.task
+    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+    try:
+        results = pool.map(job_fn, jobs_list) if pool else map(job_fn, jobs_list)
+        for n, (is_reactive, r) in enumerate(zip(reactive, results, strict=True), 1):
+            kind = "reactive" if is_reactive else ("reverse" if r.reverse else "normal")
+            if is_reactive:
+                result.reactive_trials += 1
+                result.reactive_success += r.success
+            else:
+                result.normal_trials += 1
+                result.normal_success += r.success
+            if not r.success:
+                result.failures.append({**r.as_dict(), "kind": kind,
+                                        "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
+                                                  + (" --reverse" if r.reverse else "")
+                                                  + (" --reactive" if is_reactive else "")})
+            progress(f"  {task} {n:>3}/{len(jobs_list)} {kind:<8} seed {r.seed:<6} "
+                     f"{'ok  ' if r.success else 'FAIL'} {r.reason}")
+    finally:
+        if pool:
+            pool.shutdown()
+
+
+def write_results(results: list[TaskResult], out_dir: Path) -> Path:
+    path = out_dir / "results.json"
+    path.write_text(json.dumps({"tasks": [r.as_dict() for r in results]}, indent=2) + "\n")
+    return path
+
+
+# The paper reports these overall figures (design §10 and the paper's abstract); its per-task
+# table is not reproduced here.
+PAPER_OVERALL = {"success": 0.93, "programming_time_s": 7.5}
+# The paper's seven tasks, in its order: what ``cobt eval --tasks all`` runs. Other registered
+# tasks (the single-piece kitting demonstrations kit_cube, …) can be named one by one.
+PAPER_TASKS = ("pick_place", "insert", "erasing", "drawer", "pouring", "kitting", "drawer_pick_place")
+
+
+def format_table(results: list[TaskResult]) -> str:
+    rows = [("task", "normal", "reactive", "demo time", "programming time")]
+    for r in results:
+        rows.append((r.task, f"{r.normal_success}/{r.normal_trials}", f"{r.reactive_success}/{r.reactive_trials}",
+                     f"{r.demo_time_s:.1f} s", f"{r.programming_time_s:.2f} s"))
+    n = sum(r.normal_trials + r.reactive_trials for r in results)
+    k = sum(r.normal_success + r.reactive_success for r in results)
+    prog = np.mean([r.programming_time_s for r in results]) if results else 0.0
+    rows.append(("overall", f"{k}/{n} = {100 * k / max(n, 1):.0f} %", "", "", f"{prog:.2f} s (mean)"))
+    rows.append(("paper", f"~{PAPER_OVERALL['success'] * 100:.0f} %", "", "",
+                 f"{PAPER_OVERALL['programming_time_s']:.1f} s (mean)"))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def write_chart(results: list[TaskResult], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r.task for r in results]
+    normal = [100 * r.normal_success / max(r.normal_trials, 1) for r in results]
+    reactive = [100 * r.reactive_success / max(r.reactive_trials, 1) for r in results]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(names), 3.6))
+    ax.bar(x - 0.2, normal, 0.4, label="normal (half reverse)")
+    ax.bar(x + 0.2, reactive, 0.4, label="reactive")
+    ax.axhline(100 * PAPER_OVERALL["success"], color="gray", ls="--", lw=1, label="paper, overall")
+    ax.set_xticks(x, names)
+    ax.set_ylim(0, 105)
+    ax.set_ylabel("success (%)")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("CoBT in simulation: one demonstration per task")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

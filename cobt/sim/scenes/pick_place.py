@@ -1,0 +1,87 @@
+"""Pick-and-place (the paper's first task): a 4 cm cube carried into a tray. The tray's MJCF is the
+model's open box (``model.open_box_xml``); success: the cube resting inside the tray's inner bounds
+on its floor, the gripper open and the TCP clear of the cube. The goal arrangement
+(``cobt scene capture pick_place``) drops the cube into the tray at a seeded spot and turn.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from ...geometry import Pose, quat_from_yaw, quat_to_matrix
+from .. import model as mdl
+from .. import tasks
+from ..robot import SimRobot
+
+SETTLE_CAPTURE_S = 1.0  # s of physics after placing the cube, before the poses are read
+
+SPEC = tasks.TaskSpec(
+    name="pick_place",
+    target="cube",
+    goal="tray",
+    objects=(("cube", "cube"), ("tray", "tray")),
+    # Cube on the left (+y), tray on the right: the demonstration carries towards −y.
+    default_layout=(("cube", (0.45, 0.22, 0.0)), ("tray", (0.45, -0.2, 0.0))),
+    description="pick the 4 cm cube and place it in the tray",
+)
+
+
+def success(robot: SimRobot) -> tuple[bool, str]:
+    cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
+    in_tray = cube.relative_to(tray).position
+    hx, hy = mdl.TRAY_INNER_HALF
+    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("cube"))
+    tcp_distance = float(np.linalg.norm(robot.ee_pose().position - cube.position))
+    tray_up = quat_to_matrix(tray.quaternion)[:, 2]
+    problems = []
+    if abs(in_tray[0]) > hx or abs(in_tray[1]) > hy:
+        problems.append(
+            f"cube centre ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m in the tray frame is outside "
+            f"the inner bounds ±{hx:.3f} × ±{hy:.3f} m"
+        )
+    elif abs(in_tray[2] - mdl.CUBE_HALF) > tasks.FLOOR_TOLERANCE:
+        problems.append(
+            f"cube centre is {in_tray[2]:.3f} m above the tray floor, not resting on it "
+            f"({mdl.CUBE_HALF:.3f} m)"
+        )
+    if tray_up[2] < np.cos(np.radians(10)):
+        problems.append("the tray is tilted by more than 10°")
+    if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
+        problems.append(f"cube still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
+    if robot.gripper() > tasks.OPEN_BELOW:
+        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
+    if tcp_distance <= tasks.TCP_CLEARANCE:
+        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the cube")
+    if problems:
+        return False, "; ".join(problems)
+    return True, (
+        f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre, "
+        f"gripper open, TCP {tcp_distance * 100:.1f} cm away"
+    )
+
+
+def arrangement(rng: np.random.Generator) -> dict[str, Pose]:
+    """The cube dropped into the tray (seeded random spot and turn inside it), settled."""
+    robot = SimRobot("pick_place", placements=tasks.sample_placements("pick_place", rng), seed=0)
+    tray = robot.object_pose("tray")
+    margin = mdl.CUBE_HALF * np.sqrt(2) + 0.005
+    hx, hy = mdl.TRAY_INNER_HALF
+    spot = (rng.uniform(-hx + margin, hx - margin), rng.uniform(-hy + margin, hy - margin),
+            mdl.CUBE_HALF + 0.001)
+    cube = tray.compose(Pose.of(spot, quat_from_yaw(rng.uniform(-0.4, 0.4))))
+    # The world frame is the robot base frame (cobt.sim.model); the cube's free joint holds its
+    # world pose. It is set 1 mm above the tray floor and falls into place.
+    m, d = robot.model, robot.data
+    joint = m.body_jntadr[m.body("cube").id]
+    adr, dof = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
+    d.qpos[adr:adr + 3] = cube.position
+    d.qpos[adr + 3:adr + 7] = cube.quaternion
+    d.qvel[dof:dof + 6] = 0.0
+    mujoco.mj_forward(m, d)
+    robot.step(int(round(SETTLE_CAPTURE_S / robot.dt)))
+    return {n: robot.object_pose(n) for n in robot.object_names}
+
+
+tasks.register_task(SPEC, success)
+tasks.register_goal_arrangement("pick_place", arrangement)

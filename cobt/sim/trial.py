@@ -1,0 +1,226 @@
+"""One trial in simulation (design §10): a fresh scene with the objects placed at random (seeded),
+a skill or a composite executed by :func:`cobt.executor.execute`, the outcome judged from the
+physics by the task's success check, every failure named by its kind.
+
+A single skill's trial places the target and the goal with the task's sampler, in the
+demonstrated direction or (``reverse``) against it; a composite's trial places every object of
+the task at random (no reverse direction) and is judged piece by piece
+(:func:`composite_success`), and by the task's own check where the evaluation asks for it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import py_trees
+from py_trees.common import Status
+
+from ..errors import ExecutionError, SimulationError
+from ..executor import execute
+from ..primitives import DMP_DT
+from ..skill import Skill
+from . import tasks
+from .robot import SimRobot
+
+SETTLE_S = 0.6  # s of physics after the tree ends, before the outcome is judged
+PLACE_TOLERANCE_M = 0.02  # design §10: each kit piece within 2 cm of its place
+
+# Why a trial failed (TrialResult.failure).
+SLIPPED = "object slipped"  # the held target left the closed gripper
+JOINT_LIMIT = "joint limit"  # the IK found no motion within the joint limits
+TIMEOUT = "timeout"  # the tree was still running at the time limit
+WRONG_FINAL_STATE = "wrong final state"  # the tree finished, the task's success check disagrees
+SIMULATION = "simulation error"  # anything else the simulation refused
+
+Perturb = Callable[[SimRobot, py_trees.behaviour.Behaviour, int], None]
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """One trial: ``seed``, whether it succeeded (judged from the physics), why, ``sim_time_s``,
+    ``wall_time_s``, ``ticks``; for a failure, ``failure`` names its kind (SLIPPED, JOINT_LIMIT,
+    TIMEOUT, WRONG_FINAL_STATE, SIMULATION) and ``reason`` gives the details; ``moves`` what a
+    reactive harness did, in order."""
+
+    seed: int
+    reverse: bool
+    success: bool
+    reason: str
+    sim_time_s: float
+    wall_time_s: float
+    ticks: int
+    failure: str = ""
+    moves: tuple[str, ...] = field(default=())
+
+    def as_dict(self) -> dict:
+        return {**self.__dict__, "moves": list(self.moves)}
+
+
+class SlipWatch:
+    """Notices the target leaving a closed gripper: held (gripper closed, TCP within the grounding
+    threshold of the target), then, with the gripper still closed, the TCP beyond twice that."""
+
+    def __init__(self, skill: Skill):
+        self.target = skill.target
+        self.near = skill.grounder.threshold
+        self.closed_above = skill.grounder.gripper_threshold
+        self.held = False
+        self.slipped_at: float | None = None
+
+    def __call__(self, robot: SimRobot) -> None:
+        closed = robot.gripper() > self.closed_above
+        d = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose(self.target).position))
+        if not closed:
+            self.held = False
+        elif d <= self.near:
+            self.held = True
+        elif self.held and d > 2 * self.near and self.slipped_at is None:
+            self.slipped_at = robot.time
+            self.held = False
+
+
+def composite_success(robot: SimRobot, skills: Sequence[Skill]) -> tuple[bool, str]:
+    """Judged from the physics: every target resting within PLACE_TOLERANCE_M of its adapted goal
+    position (its reference's live pose ∘ the adapted goal offset), the gripper open and the TCP
+    clear of every target."""
+    problems, placed = [], []
+    tcp = robot.ee_pose().position
+    for s in skills:
+        where = robot.object_pose(s.target).position
+        goal = s.grounder.goal_position(robot.object_pose(s.goal))
+        off = float(np.linalg.norm(where - goal))
+        speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity(s.target))
+        if off > PLACE_TOLERANCE_M:
+            problems.append(f"{s.target} is {off * 100:.1f} cm from its place "
+                            f"(tolerance {PLACE_TOLERANCE_M * 100:.0f} cm)")
+        if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
+            problems.append(f"{s.target} still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
+        clearance = float(np.linalg.norm(tcp - where))
+        if clearance <= tasks.TCP_CLEARANCE:
+            problems.append(f"TCP only {clearance * 100:.1f} cm from {s.target}")
+        placed.append(f"{s.target} {off * 100:.1f} cm")
+    if robot.gripper() > tasks.OPEN_BELOW:
+        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
+    if problems:
+        return False, "; ".join(problems)
+    return True, "every piece resting at its place: " + ", ".join(placed) + ", gripper open"
+
+
+def trial_verdict(robot: SimRobot, skills: Sequence[Skill], task: str, judge_task: bool = False,
+                  judge_places: bool = True) -> tuple[bool, str]:
+    """A composite trial's success and reason: :func:`composite_success`, and with ``judge_task``
+    the task's own success check too; with ``judge_places`` False as well, the task's check alone
+    decides and the distances to the composed places are only reported."""
+    ok, why = composite_success(robot, skills)
+    if not judge_task:
+        return ok, why
+    task_ok, task_why = tasks.success(robot, task)
+    if judge_places:
+        return ok and task_ok, f"{why}; {task}: {task_why}"
+    return task_ok, f"{task}: {task_why} (composed places, not judged: {why})"
+
+
+def scene_placements(task: str, rng: np.random.Generator) -> dict[str, tuple[float, float, float]]:
+    """Random (x, y, yaw) of every object of ``task`` on the table, for a composite's trial: the
+    task's own sampler (``TaskSpec.sampler``) when it has one, else inside the workspace, every two
+    at least ``MIN_SEPARATION`` apart, yaws within ±``MAX_YAW`` (the single-skill trial rules,
+    applied to all objects of a multi-object scene)."""
+    spec = tasks.get_task(task)
+    if spec.sampler is not None:  # the task's own rules (kitting: pieces clear of the tray)
+        return tasks.sample_placements(task, rng)
+    names = spec.object_names
+    lo, hi = (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]), (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1])
+    for _ in range(10_000):
+        xy = rng.uniform(lo, hi, (len(names), 2))
+        gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(names))
+        if gaps.min() >= tasks.MIN_SEPARATION:
+            yaw = rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW, len(names))
+            return {n: (float(x), float(y), float(a))
+                    for n, (x, y), a in zip(names, xy, yaw, strict=True)}
+    raise SimulationError(f"could not place the {len(names)} objects of task {task!r} "
+                          f"{tasks.MIN_SEPARATION} m apart in the workspace")
+
+
+def run_trial(skills: Skill | Sequence[Skill], task: str, seed: int, reverse: bool = False,
+              perturb: Perturb | None = None, render: str | None = None,
+              composite: str | None = None, judge_task: bool = False,
+              judge_places: bool = True) -> TrialResult:
+    """One trial of a skill (``composite`` None) or of the composite ``composite`` of
+    goal-adapted ``skills`` in task ``task``'s scene, seeded by ``seed``.
+
+    ``perturb(robot, root, ticks)`` is called after every tick (reactive trials:
+    :class:`cobt.sim.reactive.ReactiveHarness`); ``render`` a .mp4/.png file to draw the trial
+    in. A composite is judged by :func:`trial_verdict` (``judge_task``, ``judge_places``); a
+    single skill by the task's success check.
+    """
+    parts = [skills] if isinstance(skills, Skill) else list(skills)
+    rng = np.random.default_rng(seed)
+    if composite is None:
+        placements = tasks.sample_placements(task, rng, reverse=reverse)
+    else:
+        spec = tasks.get_task(task)
+        present = (*spec.object_names, *spec.tracked)
+        needed = sorted({o for s in parts for o in (s.target, s.goal)} - set(present))
+        if needed:
+            raise ExecutionError(
+                f"composite {composite!r} needs object(s) {', '.join(needed)}, which task {task!r} "
+                f"lacks; its objects are {', '.join(present)}"
+            )
+        placements = scene_placements(task, rng)
+        reverse = False
+    robot = SimRobot(task=task, placements=placements, seed=seed)
+    recorder = None
+    if render is not None:
+        from .render import TrialRecorder  # sets MUJOCO_GL before mujoco renders: only when asked
+
+        recorder = TrialRecorder(robot, render)
+    wall = time.perf_counter()
+    slip = SlipWatch(parts[0]) if composite is None else None
+
+    def hook(ticks: int, root: py_trees.behaviour.Behaviour) -> None:
+        if slip is not None:
+            slip(robot)
+        if perturb is not None:
+            perturb(robot, root, ticks)
+        if recorder is not None:
+            recorder(ticks, root)
+
+    try:
+        status, ticks, tip = execute(robot, parts, composite, on_tick=hook)
+    except SimulationError as exc:
+        if composite is not None:
+            raise
+        kind = JOINT_LIMIT if "joint limits" in str(exc) else SIMULATION
+        return TrialResult(seed, reverse, False, f"{kind}: {exc}", round(robot.time, 3),
+                           round(time.perf_counter() - wall, 3), 0, kind,
+                           tuple(getattr(perturb, "log", ())))
+    robot.command(None, None)
+    for _ in range(int(SETTLE_S / DMP_DT)):
+        robot.step(int(round(DMP_DT / robot.dt)))
+        if recorder is not None:
+            recorder()
+    if recorder is not None:
+        recorder.save()
+    moves = tuple(getattr(perturb, "log", ()))
+    if composite is None:
+        ok, why = tasks.success(robot, task)
+    else:
+        ok, why = trial_verdict(robot, parts, task, judge_task, judge_places)
+    failure = ""
+    if status != Status.SUCCESS:
+        ok, failure = False, TIMEOUT
+        why = f"timeout: the tree was still running '{tip}' after {robot.time:.1f} s ({why})"
+    elif not ok:
+        failure = WRONG_FINAL_STATE
+        why = f"wrong final state: {why}" if composite is None else why
+    if slip is not None and not ok and slip.slipped_at is not None:
+        failure = SLIPPED
+        why = (f"object slipped: {parts[0].target} left the closed gripper at "
+               f"t={slip.slipped_at:.1f} s ({why})")
+    if composite is not None and moves:
+        why += " [" + "; ".join(moves) + "]"
+    return TrialResult(seed, reverse, bool(ok), why, round(robot.time, 3),
+                       round(time.perf_counter() - wall, 3), ticks, failure, moves)
