@@ -109,11 +109,11 @@ def cmd_learn(args) -> int:
     skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
                        repair=getattr(args, "repair", False))
     if args.json:
-        print(json.dumps(learn_summary(skill), indent=2))
+        print(json.dumps(dict(learn_summary(skill), stored=str(kb.path(skill.name))), indent=2))
         return 0
     print(f"learned {skill.name!r}: target {skill.target}, goal {skill.goal}, "
           f"{len(skill.actions)} actions from {skill.n_samples} samples "
-          f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.root / skill.name}")
+          f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.path(skill.name)}")
     print(_table(skill))
     if getattr(args, "repair", False) and (skill.repairs or skill.conflicts):
         from .explain import repair_report
@@ -237,11 +237,17 @@ def cmd_query(args) -> int:
 def cmd_skills(args) -> int:
     kb = _kb(args)
     if args.delete:
-        kb.delete(args.delete)
-        print(f"deleted {args.delete!r} from {kb.root}")
+        return _delete(kb, args.delete)
+    if args.history:
+        return _history(kb, args.history)
+    if args.rollback:
+        name, version = args.rollback
+        was = _current_version(kb, name)
+        path = kb.rollback(name, version)
+        print(f"{kb.kind(name)} {name!r}: current version is now {version} (was {was}) -> {path}")
         return 0
-    names = kb.names()
-    if not names:
+    names, composites = kb.names(), kb.composite_names()
+    if not names and not composites:
         print(f"no skills in {kb.root}")
         return 0
     for n in names:
@@ -251,6 +257,43 @@ def cmd_skills(args) -> int:
             print(f"{n:<24} {s.target} -> {s.goal}  {len(s.actions)} actions  {s.source}{flag}")
         except CobtError as exc:
             print(f"{n:<24} UNREADABLE: {exc}")
+    for n in composites:
+        print(f"{n:<24} composite")
+    return 0
+
+
+def _current_version(kb, name: str) -> str:
+    return next((v.version for v in kb.history(name) if v.current), "none")
+
+
+def _delete(kb, name: str) -> int:
+    from .knowledge_base import check_name
+
+    check_name(name)
+    kind = kb.kind(name)
+    if kind is None:
+        kb.delete(name)  # raises: names the stored skills
+    n, folder = len(kb.history(name)), kb.folder(name)
+    if kind == "composite":
+        kb.delete_composite(name)
+    else:
+        kb.delete(name)
+    print(f"deleted {kind} {name!r} and its {n} stored version(s): removed {folder}")
+    return 0
+
+
+def _history(kb, name: str) -> int:
+    versions = kb.history(name)
+    print(f"{kb.kind(name)} {name!r} in {kb.root}: {len(versions)} version(s), oldest first "
+          "(* = current)")
+    rows = [("", "version", "created", "actions", "source", "sha256")]
+    for v in versions:
+        rows.append(("*" if v.current else "", v.version, v.created, str(v.n_actions),
+                     f"UNREADABLE: {v.problem}" if v.problem else v.source, v.sha256[:12]))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+    print(f"make an older version current: cobt skills --rollback {name} VERSION")
     return 0
 
 
@@ -418,9 +461,15 @@ def build_parser() -> argparse.ArgumentParser:
     kb_arg(sp)
     sp.add_argument("--json", action="store_true", help="print the answers as JSON")
 
-    sp = add("skills", cmd_skills, "list (or delete) the skills in the knowledge base")
+    sp = add("skills", cmd_skills, "list the skills in the knowledge base; delete one, show its "
+             "stored versions or make an older version current")
     kb_arg(sp)
-    sp.add_argument("--delete", metavar="NAME", help="delete this skill")
+    what = sp.add_mutually_exclusive_group()
+    what.add_argument("--delete", metavar="NAME",
+                      help="delete this skill (or composite) with all its stored versions")
+    what.add_argument("--history", metavar="NAME", help="list the stored versions of this skill (or composite)")
+    what.add_argument("--rollback", nargs=2, metavar=("NAME", "VERSION"),
+                      help="make stored VERSION (see --history) the current version of NAME")
 
     from services.cli import register as register_services
 

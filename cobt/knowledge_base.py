@@ -180,6 +180,14 @@ class KnowledgeBase:
                 return kind
         return None
 
+    def folder(self, name: str) -> Path:
+        """The folder of skill or composite ``name`` holding all its versions (``skills/<name>``
+        or ``composites/<name>``)."""
+        kind = self.kind(check_name(name))
+        if kind is None:
+            raise self._not_found(SKILL, name)
+        return self._kind_path(kind) / name
+
     def path(self, name: str) -> Path:
         """The folder of the skill's current version."""
         return self._version_dir(SKILL, check_name(name), None)

@@ -55,3 +55,25 @@ def test_unknown_skill_and_bad_flags(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["run", "ghost", "--trials", "0"])
     assert "must be at least 1" in capsys.readouterr().err
+
+
+def test_skills_history_rollback_and_delete_say_what_they_changed_and_where(synthetic_skill, tmp_path, capsys):
+    import dataclasses
+
+    from cobt.knowledge_base import KnowledgeBase
+
+    kb = KnowledgeBase(tmp_path)
+    first = kb.save(dataclasses.replace(synthetic_skill, source="first demo"))
+    second = kb.save(dataclasses.replace(synthetic_skill, source="second demo"))
+    assert main(["skills", "--history", "cube_to_tray", "--kb", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "2 version(s)" in out and f"*  {second.name}" in out and "first demo" in out
+    assert main(["skills", "--rollback", "cube_to_tray", first.name, "--kb", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"now {first.name} (was {second.name}) -> {first}" in out
+    assert kb.load("cube_to_tray").source == "first demo"
+    assert main(["skills", "--rollback", "cube_to_tray", "v0009", "--kb", str(tmp_path)]) == 2
+    assert f"no version 'v0009'; stored versions: {first.name}, {second.name}" in capsys.readouterr().err
+    assert main(["skills", "--delete", "cube_to_tray", "--kb", str(tmp_path)]) == 0
+    assert f"2 stored version(s): removed {tmp_path / 'skills' / 'cube_to_tray'}" in capsys.readouterr().out
+    assert kb.names() == []
