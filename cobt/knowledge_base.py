@@ -122,8 +122,9 @@ class VersionRecord:
     """One stored version of a skill or composite (:meth:`KnowledgeBase.history`).
 
     ``version`` its id (``v0003-20261216T174501-1a2b3c4d``: number, UTC save time, random tag);
-    ``number`` the 1-based save count; ``created`` when the skill was learned (ISO 8601, from the
-    record; the save time if it has none); ``source`` the demonstration (a composite: its goal
+    ``number`` the 1-based save count; ``created`` when the version was saved (ISO 8601, UTC, from
+    its id); ``learned`` when the skill (or composite) was made, from its record ("" if unknown);
+    ``source`` the demonstration (a composite: its goal
     scene) and ``sha256`` its digest ("" if unknown); ``n_actions`` the number of actions (a
     composite: over all components); ``current`` whether it is the version loaded by name;
     ``path`` its folder; ``problem`` why it cannot be read ("" if it can).
@@ -137,11 +138,12 @@ class VersionRecord:
     n_actions: int
     current: bool
     path: Path
+    learned: str = ""
     problem: str = ""
 
     def as_dict(self) -> dict[str, Any]:
         return {"version": self.version, "number": self.number, "created": self.created,
-                "source": self.source, "sha256": self.sha256, "n_actions": self.n_actions,
+                "learned": self.learned, "source": self.source, "sha256": self.sha256, "n_actions": self.n_actions,
                 "current": self.current, "path": str(self.path), "problem": self.problem}
 
 
@@ -264,12 +266,16 @@ class KnowledgeBase:
             raise KnowledgeBaseError(f"skill {name!r} in {d} is corrupt: {exc}") from None
 
     def history(self, name: str) -> list[VersionRecord]:
-        """Every stored version of skill or composite ``name``, oldest first."""
+        """Every stored version of skill or composite ``name``, oldest first (version folders
+        that are links are not versions and are left out)."""
         check_name(name)
         kind = self.kind(name)
         if kind is None:
             raise self._not_found(SKILL, name)
-        current = self._pointer(kind, name)
+        try:
+            current = self._pointer(kind, name)
+        except KnowledgeBaseError:
+            current = None  # a damaged pointer: the history is what a rollback needs
         out = []
         for vid, number in self._versions(kind, name):
             d = self._kind_path(kind) / name / vid
@@ -278,16 +284,16 @@ class KnowledgeBase:
             try:
                 if kind == SKILL:
                     r = self._skill_record(name, d)
-                    out.append(VersionRecord(vid, number, str(r.get("created") or saved),
-                                             str(r.get("source", "")), str(r.get("source_sha256", "")),
-                                             len(r.get("actions", ())), vid == current, d))
+                    source, sha256, n = r.get("source", ""), r.get("source_sha256", ""), len(r.get("actions", ()))
                 else:
                     r = self._composite_record(name, d)
+                    source, sha256 = r.get("scene_source", ""), ""
                     n = sum(len(k.get("actions", ())) for k in r.get("components", ()))
-                    out.append(VersionRecord(vid, number, str(r.get("created") or saved),
-                                             str(r.get("scene_source", "")), "", n, vid == current, d))
-            except KnowledgeBaseError as exc:
-                out.append(VersionRecord(vid, number, saved, "", "", 0, vid == current, d, str(exc)))
+            except (KnowledgeBaseError, TypeError, AttributeError) as exc:
+                out.append(VersionRecord(vid, number, saved, "", "", 0, vid == current, d, problem=str(exc)))
+                continue
+            out.append(VersionRecord(vid, number, saved, str(source), str(sha256), n, vid == current, d,
+                                     learned=str(r.get("created", ""))))
         return out
 
     # -- composite skills ------------------------------------------------------------------------
@@ -636,6 +642,7 @@ class KnowledgeBase:
                     f"the first-layout {kind} {name!r} in {links} has a name reserved by the new "
                     f"layout; rename the link {links / name} (and nothing else), then open again"
                 )
+        for name in sorted(linked):
             # History: every store entry of that name (older, interrupted writes) plus the linked one.
             versions = []
             for e in store_entries:

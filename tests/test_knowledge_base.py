@@ -436,3 +436,14 @@ def test_opening_a_missing_knowledge_base_creates_nothing(tmp_path):
     kb = KnowledgeBase(tmp_path / "kb")
     assert kb.names() == [] and kb.composite_names() == []
     assert not (tmp_path / "kb").exists()
+
+
+def test_a_damaged_pointer_can_be_repaired_by_a_rollback(synthetic_skill, tmp_path):
+    kb = KnowledgeBase(tmp_path)
+    first = kb.save(synthetic_skill)
+    (first.parent / "current").write_text("garbage\n")
+    with pytest.raises(KnowledgeBaseError, match="not a version id"):
+        kb.load("cube_to_tray")
+    assert [(v.version, v.current) for v in kb.history("cube_to_tray")] == [(first.name, False)]
+    kb.rollback("cube_to_tray", first.name)
+    assert kb.load("cube_to_tray").states == synthetic_skill.states
