@@ -160,7 +160,6 @@ class KnowledgeBase:
             raise KnowledgeBaseError(f"knowledge base {self.root} is a file, not a directory")
         self._mutex = threading.RLock()
         self._depth = 0
-        self._lock_fd: int | None = None
         self._ready = False
         if self.root.is_dir():
             self._prepare(required=False)
@@ -567,6 +566,8 @@ class KnowledgeBase:
         _fsync_dir(ndir)
 
     def _delete(self, kind: str, name: str) -> None:
+        if not self.root.is_dir():
+            raise self._not_found(kind, name)  # and nothing is created
         with self._locked():
             self._prepare()
             kdir = self._kind_path(kind)
@@ -663,11 +664,18 @@ class KnowledgeBase:
                 os.unlink(links / e)  # the first layout's interrupted link swaps
         if store_entries and self._real_dir(store):
             for e in os.listdir(store):
-                if e.startswith(TMP):  # the first layout's interrupted writes
-                    _remove(store / e)
+                m = LEGACY_VERSION_RE.fullmatch(e)
+                if e.startswith(TMP) or (m and self._imported(kind, m.group(1), m.group(2, 3))):
+                    _remove(store / e)  # an interrupted write, or a copy already in the new layout
             if not os.listdir(store):
                 os.rmdir(store)
                 _fsync_dir(links)
+
+    def _imported(self, kind: str, name: str, stamp_tag: tuple[str, str]) -> bool:
+        """Whether ``name`` has a version of that first-layout stamp and tag."""
+        if not _valid(name) or not self._real_dir(self._kind_path(kind)):
+            return False
+        return any(VERSION_RE.fullmatch(v).group(2, 3) == stamp_tag for v, _ in self._versions(kind, name))
 
     def _import_versions(self, kind: str, name: str, store: Path, entries: list[str], current: str) -> None:
         """Copy first-layout version folders ``entries`` (oldest first) of ``name`` in as versions;

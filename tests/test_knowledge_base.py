@@ -383,23 +383,28 @@ def test_a_first_layout_knowledge_base_is_migrated_on_open_losing_nothing(synthe
     assert KnowledgeBase(root).history("cube_to_tray") == history
 
 
-def test_an_interrupted_migration_is_finished_on_the_next_open(synthetic_skill, tmp_path, monkeypatch):
+@pytest.mark.parametrize("where", ["unlink:other", "rmtree:other.", "unlink:tidy", "rmtree:tidy."])
+def test_an_interrupted_migration_is_finished_on_the_next_open(synthetic_skill, tmp_path, monkeypatch, where):
     root, _ = _legacy_kb(synthetic_skill, tmp_path)
-    real_unlink = os.unlink
+    call, _, marker = where.partition(":")
+    module = os if call == "unlink" else shutil
+    real = getattr(module, call)
 
     def crash(path, *args, **kwargs):
-        if str(path).endswith("other"):
+        if Path(path).name.startswith(marker):
             raise KeyboardInterrupt("power cut")
-        return real_unlink(path, *args, **kwargs)
+        return real(path, *args, **kwargs)
 
-    monkeypatch.setattr(os, "unlink", crash)
+    monkeypatch.setattr(module, call, crash)
     with pytest.raises(KeyboardInterrupt):
         KnowledgeBase(root)
     monkeypatch.undo()
     kb = KnowledgeBase(root)
     assert links(root) == [] and leftovers(root) == []
+    assert sorted(p.name for p in root.iterdir()) == [".lock", "composites", "demo.csv", "skills"]
     assert kb.names() == ["cube_to_tray", "other"] and kb.composite_names() == ["tidy"]
     assert [v.number for v in kb.history("other")] == [1]
+    assert len(kb.history("cube_to_tray")) == 2 and len(kb.history("tidy")) == 1
     assert kb.load_composite("tidy")[0]["components"][0]["skill_version"] == kb.version("cube_to_tray")
 
 
