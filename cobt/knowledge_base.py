@@ -578,9 +578,10 @@ class KnowledgeBase:
                     f"{ndir} is a symbolic link, not a {kind} of this knowledge base; CoBT never "
                     f"deletes through links: remove the link itself (rm {ndir})"
                 )
-            if not self._exists(kind, name):
+            if st is None or not stat.S_ISDIR(st.st_mode):
                 raise self._not_found(kind, name)
-            # Renamed aside first, so the name disappears at once even if the removal is cut short.
+            # A real name folder goes even when its pointer is damaged (or a link): removing it
+            # never follows a link. Renamed aside first, so the name disappears at once even if the removal is cut short.
             gone = kdir / f"{TMP}deleted-{uuid.uuid4().hex}"
             os.rename(ndir, gone)
             _fsync_dir(kdir)

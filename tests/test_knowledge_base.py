@@ -212,7 +212,17 @@ def test_a_link_planted_as_a_version_folder_is_never_loaded_nor_deleted_through(
         kb.load("cube_to_tray", real.name)
     again = kb.save(synthetic_skill)
     assert kb.load("cube_to_tray").states == synthetic_skill.states and again.name.startswith("v0002-")
+    # A pointer planted as a link is not read: the name is not a skill, yet its folder can be deleted.
+    (real.parent / "current").unlink()
+    (real.parent / "current").symlink_to(outside / "canary.txt")
+    assert "cube_to_tray" not in kb and kb.names() == []
+    with pytest.raises(SkillNotFoundError, match="not a skill folder"):
+        kb.load("cube_to_tray")
+    (real.parent / "current").unlink()
+    (real.parent / "current").write_text(again.name + "\n")
     KnowledgeBase(tmp_path / "kb")
+    (real.parent / "current").unlink()
+    (real.parent / "current").symlink_to(outside / "canary.txt")
     kb.delete("cube_to_tray")
     assert not (tmp_path / "kb" / "skills" / "cube_to_tray").exists()
     assert (outside / "canary.txt").read_text() == "alive"
