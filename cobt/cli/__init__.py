@@ -173,9 +173,16 @@ def build_parser() -> argparse.ArgumentParser:
     kb_arg(sp)
     sp.add_argument("--json", action="store_true", help="print the answers as JSON")
 
-    sp = add("skills", "skills:cmd_skills", "list (or delete) the skills in the knowledge base")
+    sp = add("skills", "skills:cmd_skills", "list the skills in the knowledge base; delete one, show "
+             "its stored versions or make an older version current")
     kb_arg(sp)
-    sp.add_argument("--delete", metavar="NAME", help="delete this skill")
+    what = sp.add_mutually_exclusive_group()
+    what.add_argument("--delete", metavar="NAME",
+                      help="delete this skill (or composite) with all its stored versions")
+    what.add_argument("--history", metavar="NAME",
+                      help="list the stored versions of this skill (or composite)")
+    what.add_argument("--rollback", nargs=2, metavar=("NAME", "VERSION"),
+                      help="make stored VERSION (see --history) the current version of NAME")
 
     serve.register(sub, add, kb_arg)
     _register_compose(add, kb_arg)

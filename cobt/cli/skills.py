@@ -11,7 +11,7 @@ from .. import explain as explanations
 from ..conditions import conditions_to_json, derive_conditions, format_table, load_states_json
 from ..errors import CobtError
 from ..explain import repair_report
-from ..knowledge_base import KnowledgeBase
+from ..knowledge_base import KnowledgeBase, check_name
 from ..pipeline import learn_file
 from ..query import query
 from ..skill import skill_summary
@@ -24,11 +24,11 @@ def cmd_learn(args: argparse.Namespace) -> int:
     skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
                        repair=getattr(args, "repair", False))
     if args.json:
-        print(json.dumps(skill_summary(skill), indent=2))
+        print(json.dumps(dict(skill_summary(skill), stored=str(kb.path(skill.name))), indent=2))
         return 0
     print(f"learned {skill.name!r}: target {skill.target}, goal {skill.goal}, "
           f"{len(skill.actions)} actions from {skill.n_samples} samples "
-          f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.root / skill.name}")
+          f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.path(skill.name)}")
     print(common.table(skill))
     if getattr(args, "repair", False) and (skill.repairs or skill.conflicts):
         print("\n" + repair_report(skill))
@@ -93,13 +93,20 @@ def cmd_query(args: argparse.Namespace) -> int:
 
 
 def cmd_skills(args: argparse.Namespace) -> int:
+    """``cobt skills [--delete NAME | --history NAME | --rollback NAME VERSION]``."""
     kb = common.kb(args)
     if args.delete:
-        kb.delete(args.delete)
-        print(f"deleted {args.delete!r} from {kb.root}")
+        return _delete(kb, args.delete)
+    if args.history:
+        return _history(kb, args.history)
+    if args.rollback:
+        name, version = args.rollback
+        was = _current_version(kb, name)
+        path = kb.rollback(name, version)
+        print(f"{kb.kind(name)} {name!r}: current version is now {version} (was {was}) -> {path}")
         return 0
-    names = kb.names()
-    if not names:
+    names, composites = kb.names(), kb.composite_names()
+    if not names and not composites:
         print(f"no skills in {kb.root}")
         return 0
     for n in names:
@@ -109,4 +116,39 @@ def cmd_skills(args: argparse.Namespace) -> int:
             print(f"{n:<24} {s.target} -> {s.goal}  {len(s.actions)} actions  {s.source}{flag}")
         except CobtError as exc:
             print(f"{n:<24} UNREADABLE: {exc}")
+    for n in composites:
+        print(f"{n:<24} composite")
+    return 0
+
+
+def _current_version(kb: KnowledgeBase, name: str) -> str:
+    return next((v.version for v in kb.history(name) if v.current), "none")
+
+
+def _delete(kb: KnowledgeBase, name: str) -> int:
+    check_name(name)
+    kind = kb.kind(name)
+    if kind is None:
+        kb.delete(name)  # raises: names the stored skills
+    n, folder = len(kb.history(name)), kb.folder(name)
+    if kind == "composite":
+        kb.delete_composite(name)
+    else:
+        kb.delete(name)
+    print(f"deleted {kind} {name!r} and its {n} stored version(s): removed {folder}")
+    return 0
+
+
+def _history(kb: KnowledgeBase, name: str) -> int:
+    versions = kb.history(name)
+    print(f"{kb.kind(name)} {name!r} in {kb.root}: {len(versions)} version(s), oldest first "
+          "(* = current)")
+    rows = [("", "version", "created", "actions", "source", "sha256")]
+    for v in versions:
+        rows.append(("*" if v.current else "", v.version, v.created, str(v.n_actions),
+                     f"UNREADABLE: {v.problem}" if v.problem else v.source, v.sha256[:12]))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    for r in rows:
+        print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
+    print(f"make an older version current: cobt skills --rollback {name} VERSION")
     return 0
