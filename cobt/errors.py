@@ -38,3 +38,7 @@ class SimulationError(CobtError):
 
 class ExecutionError(CobtError):
     """A skill cannot be executed (conflicted, wrong task, missing object)."""
+
+
+class FigureError(CobtError):
+    """A figure cannot be drawn or written as asked (file type, missing or changed source)."""
