@@ -5,6 +5,7 @@ Typical session::
     cobt record pick_place -o demo.csv --seed 3     # a hand-guided demonstration, in simulation
     cobt learn demo.csv --name cube_to_tray          # segment, ground, derive conditions, store
     cobt show cube_to_tray                           # the pre/effect table and the tree
+    cobt show cube_to_tray --tree tree.svg --plot segmentation.png   # ... as pictures
     cobt run cube_to_tray --task pick_place --trials 20 --reverse
 """
 
@@ -106,8 +107,12 @@ def cmd_learn(args) -> int:
     from .pipeline import learn_file
 
     kb = _kb(args)
+    if getattr(args, "plot", None):
+        _figures().figure_path(args.plot)  # a wrong suffix is refused before anything is stored
     skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
                        repair=getattr(args, "repair", False))
+    if getattr(args, "plot", None):
+        _plot(skill, args.plot, quiet=args.json)
     if args.json:
         print(json.dumps(learn_summary(skill), indent=2))
         return 0
@@ -141,6 +146,27 @@ def _table(skill) -> str:
     return "\n".join(lines)
 
 
+def _figures():
+    from . import figures
+
+    return figures
+
+
+def _plot(skill, path: str, quiet: bool = False) -> None:
+    """``--plot FILE``: the skill's demonstration, segmented and grounded, re-read from its CSV."""
+    figures = _figures()
+    drawn = figures.segmentation_figure(figures.source_demonstration(skill), skill, path)
+    if not quiet:
+        print(f"segmentation -> {drawn.path} ({drawn.actions} actions, {drawn.boundaries} "
+              f"boundaries, {drawn.change_points} change points)")
+
+
+def _draw_tree(root, path: str, title: str) -> None:
+    """``--tree FILE``: the tree as a picture (for skills and composites)."""
+    drawn = _figures().tree_figure(root, path, title=title)
+    print(f"tree -> {drawn.path} ({drawn.summary})")
+
+
 def _composite(args):
     """The knowledge base when ``args.name`` names a composite skill (and no skill), else None."""
     kb = _kb(args)
@@ -154,6 +180,9 @@ def cmd_show(args) -> int:
         from .composition import command_show
 
         return command_show(args, kb)
+    for option in ("plot", "tree"):
+        if getattr(args, option, None):
+            _figures().figure_path(getattr(args, option))
     skill = _kb(args).load(args.name)
     print(f"skill {skill.name}: target {skill.target}, goal {skill.goal}, from {skill.source}")
     print("states at the boundaries: " + " ".join(str(s) for s in skill.states))
@@ -165,6 +194,10 @@ def cmd_show(args) -> int:
     if args.xml:
         Path(args.xml).write_text(to_btcpp_xml(root, skill.name))
         print(f"BehaviorTree.CPP v4 XML -> {args.xml}")
+    if getattr(args, "tree", None):
+        _draw_tree(root, args.tree, f"skill {skill.name}: {skill.target} → {skill.goal}")
+    if getattr(args, "plot", None):
+        _plot(skill, args.plot)
     return 0
 
 
@@ -371,11 +404,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print the skill summary as one JSON object")
     sp.add_argument("--repair", action="store_true",
                     help="apply the smallest repair the logic proposes when the skill has conflicts")
+    sp.add_argument("--plot", metavar="FILE", help="also draw the segmented demonstration (speed, "
+                    "change points, boundaries, gripper, grounded states) as a .png or .svg")
 
     sp = add("show", cmd_show, "print a skill's pre/effect table and its behaviour tree")
     sp.add_argument("name")
     kb_arg(sp)
     sp.add_argument("--xml", metavar="FILE", help="also export BehaviorTree.CPP v4 XML (Groot2)")
+    sp.add_argument("--tree", metavar="FILE", help="also draw the tree as a .svg or .png "
+                    "(SVG for big composites)")
+    sp.add_argument("--plot", metavar="FILE", help="also draw the skill's segmented demonstration, "
+                    "re-read from its CSV, as a .png or .svg")
 
     sp = add("run", cmd_run, "execute a skill in fresh simulated scenes and judge each trial",
              "Place the objects at random in the 80 × 40 cm workspace, execute the learned tree (its "

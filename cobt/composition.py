@@ -855,6 +855,13 @@ def command_show(args, kb: KnowledgeBase) -> int:
     """``cobt show NAME`` for a composite: its components and its tree."""
     from .tree import render_text, to_btcpp_xml
 
+    if getattr(args, "plot", None):
+        raise CompositionError(f"--plot draws one demonstration; {args.name!r} is a composite of "
+                               f"{', '.join(_component_names(kb, args.name))}: plot each of those")
+    if getattr(args, "tree", None):
+        from .figures import figure_path
+
+        figure_path(args.tree)
     composite = load_composite(kb, args.name)
     print(f"composite {composite.name}: {len(composite.components)} skill(s), composed from "
           f"{composite.scene.source or 'a goal scene'} ({composite.created})")
@@ -865,6 +872,12 @@ def command_show(args, kb: KnowledgeBase) -> int:
     if getattr(args, "xml", None):
         Path(args.xml).write_text(to_btcpp_xml(root, composite.name))
         print(f"BehaviorTree.CPP v4 XML -> {args.xml}")
+    if getattr(args, "tree", None):
+        from .figures import tree_figure
+
+        drawn = tree_figure(root, args.tree, title=f"composite {composite.name}: "
+                            f"{', '.join(s.name for s in composite.skills)}")
+        print(f"tree -> {drawn.path} ({drawn.summary})")
     return 0
 
 

@@ -33,8 +33,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import networkx as nx  # noqa: E402
 import numpy as np  # noqa: E402
 import py_trees  # noqa: E402
+from matplotlib.font_manager import FontProperties  # noqa: E402
 from matplotlib.patches import Ellipse, FancyBboxPatch, Rectangle  # noqa: E402
-from matplotlib.textpath import TextPath  # noqa: E402
+from matplotlib.textpath import text_to_path  # noqa: E402
 
 from . import composite, grounding, segmentation, tree  # noqa: E402
 from .demonstration import Demonstration, read_csv  # noqa: E402
@@ -92,6 +93,12 @@ class TreeFigure:
         return (self.sequences + self.selectors + self.parallels + self.decorators
                 + self.conditions + self.actions)
 
+    @property
+    def summary(self) -> str:
+        """What was drawn, in words: nodes, layers and size."""
+        return (f"{self.nodes} nodes in {self.depth + 1} layers, "
+                f"{self.width_in:.1f} × {self.height_in:.1f} in")
+
     def count(self, kind: str) -> int:
         """Nodes drawn of ``kind``, one of :data:`NODE_KINDS`."""
         if kind not in NODE_KINDS:
@@ -99,7 +106,8 @@ class TreeFigure:
         return getattr(self, kind + "s")
 
 
-def _checked_path(path: str | Path) -> Path:
+def figure_path(path: str | Path) -> Path:
+    """``path`` as a figure file; :class:`FigureError` unless it ends in .png or .svg."""
     p = Path(path)
     if p.suffix.lower() not in SUFFIXES:
         raise FigureError(f"{p}: cannot write a figure as {p.suffix or 'a file without suffix'!r}; "
@@ -150,7 +158,7 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     a table of the grounded state g, o, e at each boundary (``_`` unknown, gid ``state-k-v``; values
     that changed since the previous boundary in bold), joined to its boundary by a thin line.
     """
-    out = _checked_path(path)
+    out = figure_path(path)
     events = grounding.gripper_events(demo.gripper, skill.grounder.gripper_threshold)
     seg = segmentation.segment(demo, events.indices)
     t0 = float(demo.t[0])
@@ -276,10 +284,10 @@ def _label(node, kind: str) -> str:
 
 
 def _text_width_in(text: str, bold: bool = False) -> float:
-    from matplotlib.font_manager import FontProperties
-
+    """Width of ``text`` set at :data:`FONT_PT` in the default font, inches (glyph advances)."""
     prop = FontProperties(size=FONT_PT, weight="bold" if bold else "normal")
-    return TextPath((0, 0), text, prop=prop).get_extents().width / 72.0
+    width, _, _ = text_to_path.get_text_width_height_descent(text, prop, ismath=False)
+    return width / 72.0
 
 
 def tree_graph(root: py_trees.behaviour.Behaviour) -> nx.DiGraph:
@@ -355,7 +363,7 @@ def tree_figure(root: py_trees.behaviour.Behaviour, path: str | Path,
     node's pre-order position). The figure is sized from the layout (inches, at the text's point
     size), so big trees get big figures: prefer SVG for composites.
     """
-    out = _checked_path(path)
+    out = figure_path(path)
     g = tree_graph(root)
     pos = tidy_layout(g)
     depth = max(d for _, d in g.nodes(data="depth"))
