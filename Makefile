@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test lint bench clean
+.PHONY: install demo test lint bench figures clean
 
 install: $(STAMP)
 
@@ -25,6 +25,15 @@ lint: install
 
 bench: install
 	$(BIN)/cobt bench
+
+# The README's images: a recorded pick-and-place (seed 0), learned, drawn by the CLI.
+FIGURES_TMP := build/figures
+figures: install
+	rm -rf $(FIGURES_TMP) && mkdir -p $(FIGURES_TMP) docs
+	$(BIN)/cobt record pick_place -o $(FIGURES_TMP)/pick_place.csv --seed 0
+	$(BIN)/cobt learn $(FIGURES_TMP)/pick_place.csv --name cube_to_tray --kb $(FIGURES_TMP)/kb \
+	    --plot docs/segmentation.png
+	$(BIN)/cobt show cube_to_tray --kb $(FIGURES_TMP)/kb --tree docs/tree.png
 
 clean:
 	rm -rf $(VENV) demo_out build *.egg-info

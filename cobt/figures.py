@@ -56,6 +56,9 @@ _STATE_COLOURS = {
     "not_near": "#eeeeee", None: "#ffffff",
 }
 _ACTION_COLOURS = ("#dbe8f6", "#f6eadb")
+SEGMENTATION_SIZE_IN = (11.0, 7.0)
+TIME_AXIS_IN = 9.9  # width of the time axes in that figure, inches (the rest is tick labels)
+ACTION_PT = 9.5
 
 
 @dataclass(frozen=True)
@@ -166,8 +169,8 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     t_end = float(demo.t[-1] - t0)
     bounds = [float(demo.t[b] - t0) for b in skill.boundaries]
 
-    fig = plt.figure(figsize=(11.0, 6.6), layout="constrained")
-    grid = fig.add_gridspec(3, 1, height_ratios=(3.2, 1.0, 1.4))
+    fig = plt.figure(figsize=SEGMENTATION_SIZE_IN, layout="constrained")
+    grid = fig.add_gridspec(3, 1, height_ratios=(3.2, 1.0, 1.75))
     ax_v = fig.add_subplot(grid[0])
     ax_g = fig.add_subplot(grid[1], sharex=ax_v)
     ax_s = fig.add_subplot(grid[2])
@@ -180,10 +183,14 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
         for ax in (ax_v, ax_g):
             ax.axvspan(s, e, color=_ACTION_COLOURS[a % 2], lw=0, zorder=0,
                        gid=f"action-{action.index}" if ax is ax_v else None)
-        # Alternate two heights so the labels of short actions (a grasp's pause) do not collide.
+        # Alternate two heights so the labels of short actions (a grasp's pause) do not collide;
+        # an action too short for its name shows its number (the table below names every action).
         y = top * (0.955 if a % 2 == 0 else 0.885)
-        ax_v.text((s + e) / 2, y, f"{action.index} {action.label}", ha="center", va="top",
-                  fontsize=9.5, gid=f"action-label-{action.index}", zorder=4,
+        label = f"{action.index} {action.label}"
+        if _text_width_in(label, ACTION_PT) > (e - s) / t_end * TIME_AXIS_IN:
+            label = str(action.index)
+        ax_v.text((s + e) / 2, y, label, ha="center", va="top", fontsize=ACTION_PT,
+                  gid=f"action-label-{action.index}", zorder=4,
                   bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
     ax_v.plot(prof_t, seg.profile.speed, color="#1f4e79", lw=1.3, label="speed", gid="speed",
               zorder=3)
@@ -228,7 +235,7 @@ def _state_table(ax, skill: Skill, bounds: Sequence[float], t_end: float) -> Non
     to its boundary's time on the axis above."""
     n = len(bounds)
     ax.set_xlim(0.0, 1.0)
-    ax.set_ylim(0.0, 4.6)
+    ax.set_ylim(-1.0, 4.6)
     ax.axis("off")
     cols = [(k + 0.5) / n for k in range(n)]
     width = min(0.9 / n, 0.14)
@@ -250,6 +257,15 @@ def _state_table(ax, skill: Skill, bounds: Sequence[float], t_end: float) -> Non
     for v, y in rows.items():
         ax.text(cols[0] - width / 2 - 0.008, y, v, ha="right", va="center", fontsize=10,
                 fontweight="bold")
+    # The actions between the boundaries: action a goes from state a−1 to state a.
+    for action in skill.actions:
+        left, right = cols[action.index - 1], cols[action.index]
+        ax.annotate("", xy=(right, -0.5), xytext=(left, -0.5),
+                    arrowprops={"arrowstyle": "-|>", "color": "#990000", "lw": 0.8,
+                                "shrinkA": 4, "shrinkB": 4})
+        ax.text((left + right) / 2, -0.5, f"{action.index} {action.label}",
+                ha="center", va="center", fontsize=ACTION_PT, gid=f"action-name-{action.index}",
+                bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none"})
 
 
 # --- the behaviour tree -------------------------------------------------------------------------
@@ -283,9 +299,9 @@ def _label(node, kind: str) -> str:
     return f"{glyph} {node.name}" if glyph else node.name
 
 
-def _text_width_in(text: str, bold: bool = False) -> float:
-    """Width of ``text`` set at :data:`FONT_PT` in the default font, inches (glyph advances)."""
-    prop = FontProperties(size=FONT_PT, weight="bold" if bold else "normal")
+def _text_width_in(text: str, size_pt: float = FONT_PT, bold: bool = False) -> float:
+    """Width of ``text`` set at ``size_pt`` points in the default font, inches (glyph advances)."""
+    prop = FontProperties(size=size_pt, weight="bold" if bold else "normal")
     width, _, _ = text_to_path.get_text_width_height_descent(text, prop, ismath=False)
     return width / 72.0
 

@@ -89,8 +89,13 @@ def test_segmentation_svg_has_a_line_per_change_point_and_boundary_and_a_label_p
     assert len(_ids(svg, r"action-\d+")) == drawn.actions == len(skill.actions)
     labels = [f"{a.index} {a.label}" for a in skill.actions]
     assert list(drawn.labels) == labels
-    text = _texts(svg)
-    assert all(label in text for label in labels)
+    # Each action is named under the table; over the speed, by name where it fits, else number.
+    names = re.findall(r'id="action-name-\d+">.*?<!-- (.*?) -->', svg, flags=re.S)
+    assert names == labels
+    over = re.findall(r'id="action-label-\d+">.*?<!-- (.*?) -->', svg, flags=re.S)
+    assert [o in (label, label.split()[0]) for o, label in zip(over, labels, strict=True)] == [
+        True] * len(labels)
+    assert over[0] == labels[0]  # a reach is long enough for its name
     assert len(_ids(svg, "gripper")) == 1 and drawn.gripper_events == 2
 
 
@@ -177,8 +182,8 @@ def test_layout_keeps_children_in_order_under_their_parent_and_never_overlaps_a_
 
 
 def test_a_composite_figure_is_sized_to_its_layout_at_a_readable_text_size(five, kit, tmp_path):
-    single = figures.tree_figure(build_tree(five[1]), tmp_path / "one.png")
-    composite = figures.tree_figure(kit, tmp_path / "kit.png")
+    single = figures.tree_figure(build_tree(five[1]), tmp_path / "one.svg")
+    composite = figures.tree_figure(kit, tmp_path / "kit.svg")
     assert composite.width_in > 2.5 * single.width_in
     assert composite.depth == single.depth + 3  # sequence, selector and run-sequence above it
     # Text is set at FONT_PT in a figure measured in inches: the layout, not the page, decides.
