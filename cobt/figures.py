@@ -424,10 +424,8 @@ def _draw_node(ax, n: int, attrs: dict, centre: tuple[float, float]) -> None:
                           zorder=2, gid=gid)
         weight, colour = "bold", "white"
     else:
-        fill = {"sequence": "#f3f3f3", "selector": "#f3f3f3", "parallel": "#f3f3f3"}.get(kind,
-                                                                                        "#ffffff")
         patch = FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0,rounding_size=0.04",
-                               fc=fill, ec="#333333", lw=1.1, zorder=2, gid=gid)
+                               fc="#f3f3f3", ec="#333333", lw=1.1, zorder=2, gid=gid)
         weight, colour = "normal", "black"
     ax.add_patch(patch)
     ax.text(x, y, attrs["label"], ha="center", va="center", fontsize=FONT_PT, fontweight=weight,

@@ -191,9 +191,24 @@ def test_a_composite_figure_is_sized_to_its_layout_at_a_readable_text_size(five,
         single.depth * figures.LAYER_IN + figures.NODE_H_IN + 2 * figures.MARGIN_IN)
 
 
-def test_a_tree_figure_with_another_suffix_is_refused(five, tmp_path):
+def test_a_tree_png_has_the_size_of_its_layout_and_another_suffix_is_refused(five, tmp_path):
+    drawn = figures.tree_figure(build_tree(five[1]), tmp_path / "tree.png")
+    data = drawn.path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    width_px, height_px = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    assert width_px == pytest.approx(drawn.width_in * figures.PNG_DPI, abs=2)
+    assert height_px == pytest.approx(drawn.height_in * figures.PNG_DPI, abs=2)
     with pytest.raises(FigureError, match=r"tree\.dot.*\.png or \.svg"):
         figures.tree_figure(build_tree(five[1]), tmp_path / "tree.dot")
+
+
+def test_a_composite_without_a_drawing_convention_is_refused_by_name():
+    class RoundRobin(py_trees.composites.Composite):
+        def tick(self):
+            yield self
+
+    with pytest.raises(FigureError, match=r"'turns'.*RoundRobin.*Sequence, Selector, Parallel"):
+        figures.tree_graph(RoundRobin(name="turns"))
 
 
 # --- the command line ---------------------------------------------------------------------------
