@@ -124,6 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--threshold", type=common_args.threshold, default=0.05, metavar="M",
                     help="near/on-goal distance threshold in metres (default 0.05)")
     sp.add_argument("--json", action="store_true", help="print the skill summary as one JSON object")
+    sp.add_argument("--plot", metavar="FILE", help="also draw the segmented demonstration (speed, "
+                    "change points, boundaries, gripper, grounded states) as a .png or .svg")
     sp.add_argument("--repair", action="store_true",
                     help="apply the smallest repair the logic proposes when the skill has conflicts")
 
@@ -131,6 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("name")
     kb_arg(sp)
     sp.add_argument("--xml", metavar="FILE", help="also export BehaviorTree.CPP v4 XML (Groot2)")
+    sp.add_argument("--tree", metavar="FILE", help="also draw the tree as a .svg or .png "
+                    "(SVG for big composites)")
+    sp.add_argument("--plot", metavar="FILE", help="also draw the skill's segmented demonstration, "
+                    "re-read from its CSV, as a .png or .svg")
 
     sp = add("run", "sim:cmd_run", "execute a skill in fresh simulated scenes and judge each trial",
              "Place the objects at random in the 80 × 40 cm workspace, execute the learned tree (its "

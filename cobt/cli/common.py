@@ -4,6 +4,9 @@ commands print."""
 from __future__ import annotations
 
 import argparse
+from importlib import import_module
+
+import py_trees
 
 from ..knowledge_base import KnowledgeBase
 from ..skill import Skill
@@ -73,3 +76,22 @@ def table(skill: Skill) -> str:
     for c in skill.conflicts:
         lines.append(f"conflict [{c.kind}] {c.message}")
     return "\n".join(lines)
+
+
+def figures():
+    """:mod:`cobt.figures`, imported when a picture is asked for (matplotlib is slow to load)."""
+    return import_module("cobt.figures")
+
+
+def plot(skill: Skill, path: str, quiet: bool = False) -> None:
+    """``--plot FILE``: the skill's demonstration, segmented and grounded, re-read from its CSV."""
+    drawn = figures().segmentation_figure(figures().source_demonstration(skill), skill, path)
+    if not quiet:
+        print(f"segmentation -> {drawn.path} ({drawn.actions} actions, {drawn.boundaries} "
+              f"boundaries, {drawn.change_points} change points)")
+
+
+def draw_tree(root: py_trees.behaviour.Behaviour, path: str, title: str) -> None:
+    """``--tree FILE``: the tree as a picture (for skills and composites)."""
+    drawn = figures().tree_figure(root, path, title=title)
+    print(f"tree -> {drawn.path} ({drawn.summary})")

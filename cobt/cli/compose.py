@@ -10,6 +10,7 @@ from pathlib import Path
 
 from .. import composition
 from ..composition import (
+    CompositionError,
     components_table,
     compose_from_kb,
     composite_to_record,
@@ -20,6 +21,7 @@ from ..composition import (
 )
 from ..knowledge_base import KnowledgeBase
 from ..tree import render_text, to_btcpp_xml
+from . import common
 
 
 def cmd_compose(args: argparse.Namespace) -> int:
@@ -46,6 +48,11 @@ def cmd_compose(args: argparse.Namespace) -> int:
 
 def show(args: argparse.Namespace, kb: KnowledgeBase) -> int:
     """``cobt show NAME`` for a composite: its components and its tree."""
+    if getattr(args, "plot", None):
+        raise CompositionError(f"--plot draws one demonstration; {args.name!r} is a composite of "
+                               f"{', '.join(_component_names(kb, args.name))}: plot each of those")
+    if getattr(args, "tree", None):
+        common.figures().figure_path(args.tree)
     composite = load_composite(kb, args.name)
     print(f"composite {composite.name}: {len(composite.components)} skill(s), composed from "
           f"{composite.scene.source or 'a goal scene'} ({composite.created})")
@@ -56,6 +63,9 @@ def show(args: argparse.Namespace, kb: KnowledgeBase) -> int:
     if getattr(args, "xml", None):
         Path(args.xml).write_text(to_btcpp_xml(root, composite.name))
         print(f"BehaviorTree.CPP v4 XML -> {args.xml}")
+    if getattr(args, "tree", None):
+        common.draw_tree(root, args.tree, f"composite {composite.name}: "
+                             f"{', '.join(s.name for s in composite.skills)}")
     return 0
 
 

@@ -21,8 +21,12 @@ from . import common, compose
 
 def cmd_learn(args: argparse.Namespace) -> int:
     kb = common.kb(args)
+    if args.plot:
+        common.figures().figure_path(args.plot)  # a wrong suffix is refused before anything is stored
     skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
                        repair=getattr(args, "repair", False))
+    if args.plot:
+        common.plot(skill, args.plot, quiet=args.json)
     if args.json:
         print(json.dumps(dict(skill_summary(skill), stored=str(kb.path(skill.name))), indent=2))
         return 0
@@ -46,6 +50,9 @@ def _composite(args: argparse.Namespace) -> KnowledgeBase | None:
 def cmd_show(args: argparse.Namespace) -> int:
     if (kb := _composite(args)) is not None:
         return compose.show(args, kb)
+    for option in ("plot", "tree"):
+        if getattr(args, option, None):
+            common.figures().figure_path(getattr(args, option))
     skill = common.kb(args).load(args.name)
     print(f"skill {skill.name}: target {skill.target}, goal {skill.goal}, from {skill.source}")
     print("states at the boundaries: " + " ".join(str(s) for s in skill.states))
@@ -57,6 +64,10 @@ def cmd_show(args: argparse.Namespace) -> int:
     if args.xml:
         Path(args.xml).write_text(to_btcpp_xml(root, skill.name))
         print(f"BehaviorTree.CPP v4 XML -> {args.xml}")
+    if args.tree:
+        common.draw_tree(root, args.tree, f"skill {skill.name}: {skill.target} → {skill.goal}")
+    if args.plot:
+        common.plot(skill, args.plot)
     return 0
 
 
