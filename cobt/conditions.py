@@ -4,6 +4,8 @@ reasons each condition is there, and the smallest repairs of a conflicted demons
 The rule lives in ``logic/*.lp``; this module validates the grounded states, hands them to the ASP
 programs through :mod:`cobt.asp` and turns the atoms that come back into the data classes below.
 Actions are numbered 1..N: action a runs from boundary a−1 to boundary a.
+
+Long because it validates the states, calls the logic and reads back four kinds of conflicts, reasons and repairs into data classes, each with its words.
 """
 
 from __future__ import annotations

@@ -26,6 +26,8 @@ the knowledge base is next opened. No operation follows a symbolic link found in
 A knowledge base of the first layout (``KB/<name>`` symlinks into ``KB/.store``, composites under
 ``KB/composites/<name>`` symlinks) is migrated on open. The default KB is ``$COBT_KB`` if set, else
 ``./kb``.
+
+Long because durability is all in one place: the layout, atomic writes, the locks, cleaning, migration of the first layout and the records must be read together to be trusted.
 """
 
 from __future__ import annotations

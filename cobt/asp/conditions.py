@@ -4,6 +4,8 @@ here from grounded states, and their output predicates, read back as typed atoms
 
 Unknown values (``None`` in a :class:`~cobt.grounding.GroundedState`) are written as the absence
 of a ``holds/3`` (or ``inside/4``) fact; the programs read them back as the constant ``unknown``.
+
+Long because it declares every input and output predicate of the six condition programs, one small class each.
 """
 
 from __future__ import annotations

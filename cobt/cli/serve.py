@@ -9,6 +9,8 @@
 
 ``cobt call`` exits 0 on success, 1 when an execution ends without success, 2 on an error reply
 or bad input, 3 when the service is not reachable or goes away, 4 on a timeout.
+
+Long because it holds the parsers and printers of every ``cobt serve`` and ``cobt call`` method, one short function each.
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ multicast scouting off, a temporary knowledge base) and measures:
 
 The tests (``tests/test_services.py``) run lighter versions of the same checks with assertions;
 :func:`hostile_requests` and :func:`concurrent_clients` are shared with them.
+
+Long because each acceptance figure (round trip, concurrency, hostile requests, kills) needs its own harness.
 """
 
 from __future__ import annotations

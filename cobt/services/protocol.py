@@ -12,6 +12,8 @@ JSON *error* otherwise::
 This module holds what both sides need: key expressions, the method table with each method's
 arguments, request validation (messages name the argument, the offending value and what would be
 valid), the size limits, the error codes and exceptions, and the encoding of a skill record.
+
+Long because it is the whole wire contract (keys, envelopes, every method's argument checks, error codes) and must match services/README.md line by line.
 """
 
 from __future__ import annotations
