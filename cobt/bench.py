@@ -38,7 +38,7 @@ from .sim.robot import SimRobot
 from .sim.tasks import sample_placements
 from .sim.trial import run_trial
 from .skill import Skill
-from .tree import TreeMemory, build_tree
+from .tree import TreeMemory, build_tree, connect
 
 BENCH_DEMO_S = 25.0  # s: the figure is for a 25 s, 500 Hz demonstration
 
@@ -83,7 +83,7 @@ def bench(repeats: int = 5, seed: int = 0, out: Callable[[str], None] = lambda l
     rng = np.random.default_rng(seed)
     robot = SimRobot("pick_place", sample_placements("pick_place", rng), seed=seed)
     world = RobotWorld(robot, [skill])
-    root = build_tree(skill, world, TreeMemory())
+    root = connect(build_tree(skill, TreeMemory()), world)
     steps = int(round(DMP_DT / robot.dt))
     tick_t, step_t = [], []
     wall0, sim0 = time.perf_counter(), robot.time

@@ -94,6 +94,44 @@ class Demonstration:
         Path(path).write_text(self.to_csv_text())
 
 
+# --- the gripper signal, split into two levels (design §2) ---------------------------------------
+
+
+@dataclass(frozen=True)
+class GripperEvents:
+    """The gripper signal split into two levels: ``threshold_`` (closedness), and the events as
+    ``indices`` (sample where the level changes) with the new ``values`` ("open"/"close")."""
+
+    threshold_: float
+    indices: np.ndarray
+    values: tuple[str, ...]
+
+    def state_at(self, index: int) -> str | None:
+        """The last event strictly before sample ``index``; None before the first event."""
+        k = int(np.searchsorted(self.indices, index, side="left")) - 1
+        return self.values[k] if k >= 0 else None
+
+
+def gripper_events(gripper: np.ndarray, threshold: float | None = None) -> GripperEvents:
+    """Split a raw gripper signal into open/close events with hysteresis around ``threshold``
+    (default: midway between the signal's low and high levels)."""
+    lo, hi = float(np.percentile(gripper, 1)), float(np.percentile(gripper, 99))
+    if threshold is None:
+        if hi - lo < 0.05:
+            return GripperEvents(0.5 if hi < 0.5 else lo - 0.1, np.zeros(0, int), ())
+        threshold = (lo + hi) / 2.0
+    band = 0.1 * max(hi - lo, 0.05)
+    closed = gripper[0] > threshold
+    idx, vals = [], []
+    for i in np.flatnonzero(np.abs(gripper - threshold) >= band / 2):
+        now = gripper[i] > threshold
+        if now != closed:
+            closed = now
+            idx.append(int(i))
+            vals.append("close" if now else "open")
+    return GripperEvents(float(threshold), np.asarray(idx, int), tuple(vals))
+
+
 def read_csv(path: str | Path) -> Demonstration:
     """Read and validate a demonstration CSV file (design §2)."""
     path = Path(path)

@@ -20,7 +20,7 @@ from .grounding import GroundedState
 from .primitives import DMP_DT
 from .robot import Robot
 from .skill import Skill
-from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree
+from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree, connect
 
 OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
 
@@ -96,18 +96,18 @@ def execute(robot: Robot, skills: Sequence[Skill], composite: str | None = None,
         raise ExecutionError(f"one skill runs alone, {len(skills)} only as a composite")
     world = RobotWorld(robot, skills)
     if composite is None:
-        root = build_tree(skills[0], world, TreeMemory())
+        root = build_tree(skills[0], TreeMemory())
     else:
-        root = build_composite_tree(composite, skills, world, CompositeMemory())
+        root = build_composite_tree(composite, skills, CompositeMemory())
+    connect(root, world)
     limit = max_time_s if max_time_s is not None else time_limit(skills)
     return run_tree(robot, root, limit, on_tick)
 
 
 def run_tree(robot: Robot, root: py_trees.behaviour.Behaviour, limit_s: float,
              on_tick: OnTick | None = None) -> tuple[Status, int, str]:
-    """Tick a tree built against ``robot`` every DMP_DT until it succeeds or ``limit_s`` of
+    """Tick a tree connected to ``robot``'s view every DMP_DT until it succeeds or ``limit_s`` of
     simulated time pass; the robot's servo steps between ticks. Returns what :func:`execute` does."""
-    root.setup_with_descendants()
     steps = max(1, int(round(DMP_DT / robot.dt)))
     t0 = robot.time
     ticks = 0

@@ -16,15 +16,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from . import asp
 from .conditions import Conflict, Reason, derive_from_facts
-from .demonstration import Demonstration
 from .errors import LogicError
-from .geometry import Pose
-from .grounding import VALUES, VARIABLES, GripperEvents, Grounder
-from .skill import AppliedRepair, Measurements, Skill
+from .grounding import VALUES, VARIABLES
+from .skill import AppliedRepair, Skill
 
 
 class ExplanationError(LogicError):
@@ -151,40 +147,6 @@ class WhyNotAnswer:
         for r in self.reasons:
             lines += [f"  - {r.text}", f"    {r.atom}"]
         return "\n".join(lines)
-
-
-# --- measurements (taken at learn time) ------------------------------------------------------
-
-
-def measure(
-    demo: Demonstration, grounder: Grounder, events: GripperEvents, boundaries: Sequence[int]
-) -> Measurements:
-    """The distances and gripper levels behind the grounded states at ``boundaries`` (sample
-    indices of ``demo``), as :meth:`Grounder.ground` measures them."""
-    target, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
-
-    def target_goal(i: int) -> float:
-        goal_position = grounder.goal_position(Pose(goal.positions[i], goal.quaternions[i]))
-        return float(np.linalg.norm(target.positions[i] - goal_position))
-
-    idx = np.asarray(boundaries, int)
-    ee_target = np.linalg.norm(demo.ee_positions[idx] - target.positions[idx], axis=1)
-    t0 = float(demo.t[0])
-    return Measurements(
-        ee_target=tuple(_rounded(d) for d in ee_target),
-        target_goal=tuple(_rounded(target_goal(int(i))) for i in idx),
-        target_goal_start=_rounded(target_goal(0)),
-        gripper=tuple(_rounded(float(demo.gripper[i])) for i in idx),
-        gripper_events=tuple(
-            (_rounded(float(demo.t[i]) - t0), v)
-            for i, v in zip(events.indices, events.values, strict=True)
-        ),
-    )
-
-
-def _rounded(x: float) -> float:
-    """0.1 mm (or 1e-4 s, 1e-4 closedness): finer than any sensor, readable in skill.json."""
-    return round(float(x), 4)
 
 
 # --- why a condition is there ----------------------------------------------------------------

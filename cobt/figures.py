@@ -37,7 +37,7 @@ from matplotlib.font_manager import FontProperties  # noqa: E402
 from matplotlib.patches import Ellipse, FancyBboxPatch, Rectangle  # noqa: E402
 from matplotlib.textpath import text_to_path  # noqa: E402
 
-from . import grounding, segmentation, tree  # noqa: E402
+from . import segmentation, tree  # noqa: E402
 from .demonstration import Demonstration, read_csv  # noqa: E402
 from .errors import FigureError  # noqa: E402
 from .skill import Skill  # noqa: E402
@@ -162,8 +162,8 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     that changed since the previous boundary in bold), joined to its boundary by a thin line.
     """
     out = figure_path(path)
-    events = grounding.gripper_events(demo.gripper, skill.grounder.gripper_threshold)
-    seg = segmentation.segment(demo, events.indices)
+    seg = segmentation.segment(demo, skill.grounder.gripper_threshold)
+    events = seg.gripper_events
     t0 = float(demo.t[0])
     prof_t = seg.profile.t - t0
     t_end = float(demo.t[-1] - t0)

@@ -6,13 +6,17 @@ e end effector ∈ {"near", "not_near"}. None is unknown (written ``_`` in table
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .demonstration import Demonstration
-from .errors import GroundingError
+from .demonstration import Demonstration, GripperEvents
+from .errors import GroundingError, SegmentationError
 from .geometry import Pose
+from .segmentation import Segmentation, select_boundaries
 
 VARIABLES = ("g", "o", "e")
 VALUES = {"g": ("open", "close"), "o": ("near", "on_goal"), "e": ("near", "not_near")}
@@ -48,21 +52,6 @@ class Roles:
 
 
 @dataclass(frozen=True)
-class GripperEvents:
-    """The gripper signal split into two levels: ``threshold_`` (closedness), and the events as
-    ``indices`` (sample where the level changes) with the new ``values`` ("open"/"close")."""
-
-    threshold_: float
-    indices: np.ndarray
-    values: tuple[str, ...]
-
-    def state_at(self, index: int) -> str | None:
-        """The last event strictly before sample ``index``; None before the first event."""
-        k = int(np.searchsorted(self.indices, index, side="left")) - 1
-        return self.values[k] if k >= 0 else None
-
-
-@dataclass(frozen=True)
 class Grounder:
     """Everything needed to ground g, o, e in a demonstration, or live on a robot.
 
@@ -76,7 +65,26 @@ class Grounder:
     gripper_threshold: float
 
     def goal_position(self, goal_pose: Pose) -> np.ndarray:
-        return goal_pose.compose(self.goal_offset).position
+        """The target's goal position (3,) m for the goal object at ``goal_pose``."""
+        return self.goal_positions(goal_pose.position[None], goal_pose.quaternion[None])[0]
+
+    def goal_positions(self, goal_positions: np.ndarray, goal_quaternions: np.ndarray) -> np.ndarray:
+        """The target's goal positions (N, 3) m for the goal object at (N, 3) positions and
+        (N, 4) wxyz quaternions: goal pose ∘ goal offset, for all at once."""
+        w, x, y, z = (goal_quaternions[:, i] for i in range(4))
+        rot = np.stack([
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ], 1)
+        return goal_positions + rot @ self.goal_offset.position
+
+    def target_goal_distance(self, target_positions: np.ndarray, goal_positions: np.ndarray,
+                             goal_quaternions: np.ndarray) -> np.ndarray:
+        """(N,) metres from the target at (N, 3) positions to its goal position: the one
+        target–goal distance of grounding, explanations, the executor and the success checks."""
+        return np.linalg.norm(target_positions - self.goal_positions(goal_positions, goal_quaternions),
+                              axis=-1)
 
     def ground(
         self,
@@ -88,7 +96,8 @@ class Grounder:
     ) -> GroundedState:
         """One grounded state. ``start_distance``: the target's distance to its goal position at the
         start (design §4: ``near`` means at least the threshold closer than that)."""
-        d = float(np.linalg.norm(target_position - self.goal_position(goal_pose)))
+        d = float(self.target_goal_distance(target_position[None], goal_pose.position[None],
+                                            goal_pose.quaternion[None])[0])
         if d <= self.threshold:
             o = "on_goal"
         elif d <= start_distance - self.threshold:
@@ -102,24 +111,44 @@ class Grounder:
         return "close" if closedness > self.gripper_threshold else "open"
 
 
-def gripper_events(gripper: np.ndarray, threshold: float | None = None) -> GripperEvents:
-    """Split a raw gripper signal into open/close events with hysteresis around ``threshold``
-    (default: midway between the signal's low and high levels)."""
-    lo, hi = float(np.percentile(gripper, 1)), float(np.percentile(gripper, 99))
-    if threshold is None:
-        if hi - lo < 0.05:
-            return GripperEvents(0.5 if hi < 0.5 else lo - 0.1, np.zeros(0, int), ())
-        threshold = (lo + hi) / 2.0
-    band = 0.1 * max(hi - lo, 0.05)
-    closed = gripper[0] > threshold
-    idx, vals = [], []
-    for i in np.flatnonzero(np.abs(gripper - threshold) >= band / 2):
-        now = gripper[i] > threshold
-        if now != closed:
-            closed = now
-            idx.append(int(i))
-            vals.append("close" if now else "open")
-    return GripperEvents(float(threshold), np.asarray(idx, int), tuple(vals))
+@dataclass(frozen=True)
+class Measurements:
+    """The measured quantities behind the grounded states, at each boundary k = 0..K (what
+    ``cobt explain`` quotes).
+
+    ``ee_target`` (K+1,) metres, end effector to target object; ``target_goal`` (K+1,) metres,
+    target to its goal position (its final pose relative to the goal object, placed on the goal
+    object's pose at k); ``target_goal_start`` metres, the same at the first sample (``o=near``
+    means at least the threshold closer than that); ``gripper`` (K+1,) closedness 0..1;
+    ``gripper_events`` every gripper event as (seconds, "open" or "close"), seconds counted like
+    ``Skill.times``.
+    """
+
+    ee_target: tuple[float, ...]
+    target_goal: tuple[float, ...]
+    target_goal_start: float
+    gripper: tuple[float, ...]
+    gripper_events: tuple[tuple[float, str], ...]
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "ee_target_m": list(self.ee_target),
+            "target_goal_m": list(self.target_goal),
+            "target_goal_start_m": self.target_goal_start,
+            "gripper": list(self.gripper),
+            "gripper_events": [[t, v] for t, v in self.gripper_events],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Measurements:
+        return cls(
+            tuple(float(x) for x in d["ee_target_m"]),
+            tuple(float(x) for x in d["target_goal_m"]),
+            float(d["target_goal_start_m"]),
+            tuple(float(x) for x in d["gripper"]),
+            tuple((float(t), str(v)) for t, v in d["gripper_events"]),
+        )
+
 
 
 def assign_roles(demo: Demonstration, events: GripperEvents, target: str | None = None,
@@ -134,10 +163,7 @@ def assign_roles(demo: Demonstration, events: GripperEvents, target: str | None 
                 f"its objects are {', '.join(names)}"
             )
     if target is None:
-        closed = np.zeros(demo.n_samples, bool)
-        for k, (i, v) in enumerate(zip(events.indices, events.values, strict=True)):
-            end = events.indices[k + 1] if k + 1 < len(events.indices) else demo.n_samples
-            closed[i:end] = v == "close"
+        closed = closed_mask(demo, events)
         best, best_d = None, -1.0
         for o in demo.objects:
             near = np.linalg.norm(demo.ee_positions - o.positions, axis=1) <= NEAR_THRESHOLD_M
@@ -176,19 +202,8 @@ def ground_samples(demo: Demonstration, grounder: Grounder, events: GripperEvent
     if idx.size == 0:
         return []
     tgt, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
-    off = grounder.goal_offset
-    # goal position at each sample: goal pose ∘ offset, for all samples at once
-    q = goal.quaternions[idx]
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    rot = np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], 1)
-    goal_pos = goal.positions[idx] + rot @ off.position
-    start_goal = Pose(goal.positions[0], goal.quaternions[0])
-    start_d = float(np.linalg.norm(tgt.positions[0] - grounder.goal_position(start_goal)))
-    d = np.linalg.norm(tgt.positions[idx] - goal_pos, axis=1)
+    start_d = _start_distance(demo, grounder)
+    d = grounder.target_goal_distance(tgt.positions[idx], goal.positions[idx], goal.quaternions[idx])
     ee_d = np.linalg.norm(demo.ee_positions[idx] - tgt.positions[idx], axis=1)
     th = grounder.threshold
     out = []
@@ -197,3 +212,116 @@ def ground_samples(demo: Demonstration, grounder: Grounder, events: GripperEvent
         e = "near" if ee_d[k] <= th else "not_near"
         out.append(GroundedState(events.state_at(int(i)), o, e))
     return out
+
+
+def _start_distance(demo: Demonstration, grounder: Grounder) -> float:
+    """The target's distance to its goal position at the first sample (m)."""
+    tgt, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
+    return float(grounder.target_goal_distance(tgt.positions[:1], goal.positions[:1],
+                                               goal.quaternions[:1])[0])
+
+
+def measure(demo: Demonstration, grounder: Grounder, events: GripperEvents,
+            boundaries) -> Measurements:
+    """The distances and gripper levels behind the grounded states at ``boundaries`` (sample
+    indices of ``demo``), as :meth:`Grounder.ground` measures them."""
+    target, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
+    idx = np.asarray(boundaries, int)
+    ee_target = np.linalg.norm(demo.ee_positions[idx] - target.positions[idx], axis=1)
+    target_goal = grounder.target_goal_distance(target.positions[idx], goal.positions[idx],
+                                                goal.quaternions[idx])
+    t0 = float(demo.t[0])
+    return Measurements(
+        ee_target=tuple(_rounded(d) for d in ee_target),
+        target_goal=tuple(_rounded(d) for d in target_goal),
+        target_goal_start=_rounded(_start_distance(demo, grounder)),
+        gripper=tuple(_rounded(float(demo.gripper[i])) for i in idx),
+        gripper_events=tuple(
+            (_rounded(float(demo.t[i]) - t0), v)
+            for i, v in zip(events.indices, events.values, strict=True)
+        ),
+    )
+
+
+def _rounded(x: float) -> float:
+    """0.1 mm (or 1e-4 s, 1e-4 closedness): finer than any sensor, readable in skill.json."""
+    return round(float(x), 4)
+
+
+STATE_STRIDE_S = 0.02  # interior states are grounded every 20 ms (flip detection, candidates)
+
+
+@dataclass(frozen=True)
+class Grounding:
+    """What grounding found in a segmented demonstration (design §3–§4), everything later stages
+    need, computed once.
+
+    ``roles`` target and goal; ``grounder`` the thresholds and goal offset; ``events`` the
+    gripper's events; ``boundaries`` (K+1,) the kept sample indices, ``times`` their seconds
+    from the demonstration's start, ``states`` the grounded state at each; ``inside`` the states
+    grounded every STATE_STRIDE_S inside each of the K segments (flip detection);
+    ``measurements`` the distances behind the states; ``closed`` (N,) bool, the gripper closed at
+    each sample.
+    """
+
+    roles: Roles
+    grounder: Grounder
+    events: GripperEvents
+    boundaries: tuple[int, ...]
+    times: tuple[float, ...]
+    states: tuple[GroundedState, ...]
+    inside: tuple[tuple[GroundedState, ...], ...]
+    measurements: Measurements
+    closed: np.ndarray
+
+    def kept(self, demo: Demonstration, positions: Sequence[int]) -> Grounding:
+        """This grounding with only the boundaries at ``positions`` (a repair's merges): the
+        measurements taken again at them; ``inside`` is left as it was (the repair merged it)."""
+        boundaries = tuple(self.boundaries[k] for k in positions)
+        return dataclasses.replace(
+            self, boundaries=boundaries, times=tuple(self.times[k] for k in positions),
+            states=tuple(self.states[k] for k in positions),
+            measurements=measure(demo, self.grounder, self.events, boundaries),
+        )
+
+
+def ground(demo: Demonstration, segmentation: Segmentation, target: str | None = None,
+           goal: str | None = None, threshold: float = NEAR_THRESHOLD_M) -> Grounding:
+    """Ground the segmented demonstration: the roles, the state at every candidate boundary, the
+    boundaries kept (those across which a state changes, design §3), the states inside each
+    segment, the measurements behind the kept states and the closed-gripper mask.
+
+    Raises:
+        GroundingError: the roles cannot be determined.
+        SegmentationError: no state changes across a motion.
+    """
+    events = segmentation.gripper_events
+    roles = assign_roles(demo, events, target, goal)
+    grounder = make_grounder(demo, roles, events, threshold)
+    candidates = segmentation.candidates
+    cand_states = ground_samples(demo, grounder, events, [c.index for c in candidates])
+    kept = select_boundaries(candidates, cand_states)
+    boundaries = tuple(candidates[k].index for k in kept)
+    states = tuple(cand_states[k] for k in kept)
+    if len(boundaries) < 2:
+        raise SegmentationError(
+            f"{demo.source}: no action found: the state never changes across a motion"
+        )
+    dt = max(float(np.median(np.diff(demo.t))), 1e-4)
+    stride = max(1, int(round(STATE_STRIDE_S / dt)))
+    inside = tuple(
+        tuple(ground_samples(demo, grounder, events, np.arange(a, b, stride)[1:]))
+        for a, b in zip(boundaries[:-1], boundaries[1:], strict=True)
+    )
+    times = tuple(float(demo.t[b] - demo.t[0]) for b in boundaries)
+    return Grounding(roles, grounder, events, boundaries, times, states, inside,
+                     measure(demo, grounder, events, boundaries), closed_mask(demo, events))
+
+
+def closed_mask(demo: Demonstration, events: GripperEvents) -> np.ndarray:
+    """(N,) bool: the gripper closed (its last event "close") at each sample."""
+    closed = np.zeros(demo.n_samples, bool)
+    for k, (i, v) in enumerate(zip(events.indices, events.values, strict=True)):
+        end = events.indices[k + 1] if k + 1 < len(events.indices) else demo.n_samples
+        closed[i:end] = v == "close"
+    return closed

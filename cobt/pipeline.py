@@ -1,6 +1,11 @@
 """Learning from one demonstration: the stages of design §1, called in order, nothing else.
 
 demonstration → segmentation → grounding → conditions (ASP) → primitives → tree → knowledge base
+
+Each stage returns one typed result the next one reads: a :class:`~cobt.segmentation.Segmentation`
+(candidate boundaries, the gripper's events), a :class:`~cobt.grounding.Grounding` (roles, kept
+boundaries, states, interiors, measurements, the closed-gripper mask), a
+:class:`~cobt.conditions.ConditionSet`, a :class:`~cobt.primitives.Primitive` per action.
 """
 
 from __future__ import annotations
@@ -12,13 +17,9 @@ from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
-
-from . import conditions, demonstration, explain, grounding, primitives, segmentation, tree
+from . import conditions, demonstration, grounding, primitives, segmentation, tree
 from .knowledge_base import KnowledgeBase, check_name
 from .skill import AppliedRepair, LearnedAction, Skill
-
-STATE_STRIDE_S = 0.02  # interior states are grounded every 20 ms (flip detection, candidates)
 
 
 class _Timer:
@@ -47,67 +48,43 @@ def learn(
     ``Skill.repairs``); without, its conflicts are only reported."""
     check_name(name)
     timer = timer or _Timer()
-    with timer.stage("grounding"):
-        events = grounding.gripper_events(demo.gripper, gripper_threshold)
-        roles = grounding.assign_roles(demo, events, target, goal)
-        grounder = grounding.make_grounder(demo, roles, events, threshold)
-        dt = max(float(np.median(np.diff(demo.t))), 1e-4)
-        stride = max(1, int(round(STATE_STRIDE_S / dt)))
     with timer.stage("segmentation"):
-        # A gripper event during continuous motion (no pause around it) splits the motion there.
-        seg = segmentation.segment(demo, events.indices)
+        seg = segmentation.segment(demo, gripper_threshold)
     with timer.stage("grounding"):
-        cand_states = grounding.ground_samples(demo, grounder, events, [c.index for c in seg.candidates])
-        kept = segmentation.select_boundaries(seg.candidates, cand_states)
-        boundaries = [seg.candidates[k].index for k in kept]
-        states = [cand_states[k] for k in kept]
-        if len(boundaries) < 2:
-            raise segmentation.SegmentationError(
-                f"{demo.source}: no action found: the state never changes across a motion"
-            )
-        inside = [
-            grounding.ground_samples(demo, grounder, events, np.arange(a, b, stride)[1:])
-            for a, b in zip(boundaries[:-1], boundaries[1:], strict=True)
-        ]
-        times = [float(demo.t[b] - demo.t[0]) for b in boundaries]
+        grounded = grounding.ground(demo, seg, target, goal, threshold)
     with timer.stage("conditions"):
-        cset = conditions.derive_conditions(states, times, inside)
+        times = list(grounded.times)
+        cset = conditions.derive_conditions(grounded.states, times, grounded.inside)
         repairs: tuple[AppliedRepair, ...] = ()
-        fixes = conditions.propose_repairs(states, times, inside) if repair and cset.conflicts else ()
+        fixes = conditions.propose_repairs(grounded.states, times, grounded.inside) \
+            if repair and cset.conflicts else ()
         if fixes:
-            repairs = (AppliedRepair.of(fixes[0], boundaries, times, cset.conflicts),)
-            boundaries, states, times = ([seq[k] for k in fixes[0].boundaries]
-                                         for seq in (boundaries, states, times))
+            repairs = (AppliedRepair.of(fixes[0], grounded.boundaries, times, cset.conflicts),)
+            grounded = grounded.kept(demo, fixes[0].boundaries)
             cset = fixes[0].conditions
-    with timer.stage("grounding"):
-        measurements = explain.measure(demo, grounder, events, boundaries)
     with timer.stage("primitives"):
-        closed = np.zeros(demo.n_samples, bool)
-        for k, (i, v) in enumerate(zip(events.indices, events.values, strict=True)):
-            end = events.indices[k + 1] if k + 1 < len(events.indices) else demo.n_samples
-            closed[i:end] = v == "close"
         actions = []
         for ac in cset.actions:
-            s, e = boundaries[ac.index - 1], boundaries[ac.index]
-            prim = primitives.learn_primitive(demo, ac.index, s, e, closed)
-            actions.append(LearnedAction(ac.index, s, e, times[ac.index - 1], times[ac.index],
-                                         dict(ac.pre), dict(ac.eff), prim))
+            s, e = grounded.boundaries[ac.index - 1], grounded.boundaries[ac.index]
+            prim = primitives.learn_primitive(demo, ac.index, s, e, grounded.closed)
+            actions.append(LearnedAction(ac.index, s, e, grounded.times[ac.index - 1],
+                                         grounded.times[ac.index], dict(ac.pre), dict(ac.eff), prim))
     skill = Skill(
         name=name,
-        target=roles.target,
-        goal=roles.goal,
+        target=grounded.roles.target,
+        goal=grounded.roles.goal,
         source=demo.source,
         n_samples=demo.n_samples,
-        boundaries=tuple(boundaries),
-        times=tuple(times),
-        states=tuple(states),
+        boundaries=grounded.boundaries,
+        times=grounded.times,
+        states=grounded.states,
         actions=tuple(actions),
         conflicts=tuple(cset.conflicts),
-        grounder=grounder,
+        grounder=grounded.grounder,
         facts=cset.facts,
         objects=demo.object_names,
         created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        measurements=measurements,
+        measurements=grounded.measurements,
         repairs=repairs,
         entails=cset.entails,
         task_goal=cset.task_goal,

@@ -15,6 +15,7 @@ import numpy as np
 
 from .demonstration import Demonstration
 from .geometry import Pose, quat_normalize
+from .grounding import NEAR_THRESHOLD_M
 
 DMP_DT = 0.01  # s; the tree ticks and the DMP advances at 100 Hz, the servo runs at 500 Hz
 FIT_DT = 0.04  # s; the forcing term lives on the phase, so a coarse fitting grid loses nothing
@@ -52,8 +53,6 @@ class Primitive:
 def held_object(demo: Demonstration, index: int, gripper_closed: np.ndarray) -> str | None:
     """The object in the hand at sample ``index``: with the gripper closed there, the object
     nearest the end effector if it lies within grounding.NEAR_THRESHOLD_M of it; else None."""
-    from .grounding import NEAR_THRESHOLD_M
-
     if not gripper_closed[index] or not demo.objects:
         return None
     gaps = {o.name: float(np.linalg.norm(demo.ee_positions[index] - o.positions[index]))

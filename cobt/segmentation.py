@@ -17,7 +17,7 @@ import numpy as np
 import ruptures as rpt
 from scipy.ndimage import gaussian_filter1d
 
-from .demonstration import Demonstration
+from .demonstration import Demonstration, GripperEvents, gripper_events
 from .errors import SegmentationError
 
 GRID_HZ = 50.0  # speed grid; 20 ms resolves 0.5 s gripper pauses and keeps ruptures fast
@@ -49,11 +49,13 @@ class Segmentation:
 
     ``rest_level_``/``motion_level_`` (m/s) are the fitted speed levels, ``threshold_`` the rest/motion
     split, ``penalty_`` the ruptures penalty used and ``change_points_`` ruptures' raw breakpoints
-    (grid indices).
+    (grid indices); ``gripper_events`` the gripper signal's two-level events, whose changes during
+    continuous motion became 'state' candidates.
     """
 
     candidates: tuple[Candidate, ...]
     profile: SpeedProfile
+    gripper_events: GripperEvents
     rest_level_: float
     motion_level_: float
     threshold_: float
@@ -78,13 +80,16 @@ def speed_profile(demo: Demonstration, grid_hz: float = GRID_HZ) -> SpeedProfile
     return SpeedProfile(grid, np.linalg.norm(vel, axis=1))
 
 
-def segment(demo: Demonstration, state_changes: np.ndarray | None = None) -> Segmentation:
+def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segmentation:
     """Candidate boundaries of ``demo``.
 
-    ``state_changes``: sample indices of discrete state events (the gripper's); those that fall inside
-    a continuous motion with no onset or offset nearby become 'state' candidates. The continuous
-    variables (o, e) are grounded only where the speed changes.
+    The gripper's events (its signal split into two levels at ``gripper_threshold``, default
+    midway between its levels) that fall inside a continuous motion with no onset or offset nearby
+    become 'state' candidates. The continuous variables (o, e) are grounded only where the speed
+    changes.
     """
+    events = gripper_events(demo.gripper, gripper_threshold)
+    state_changes = events.indices
     prof = speed_profile(demo)
     v = prof.speed
     n = v.shape[0]
@@ -142,6 +147,7 @@ def segment(demo: Demonstration, state_changes: np.ndarray | None = None) -> Seg
     return Segmentation(
         candidates=tuple(dedup),
         profile=prof,
+        gripper_events=events,
         rest_level_=rest,
         motion_level_=peak,
         threshold_=threshold,

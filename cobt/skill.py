@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .conditions import Conflict, Repair
-from .grounding import GroundedState, Grounder
+from .grounding import GroundedState, Grounder, Measurements
 from .primitives import Primitive
 
 
@@ -27,45 +27,6 @@ class LearnedAction:
     @property
     def label(self) -> str:
         return action_label(self.pre, self.eff)
-
-
-@dataclass(frozen=True)
-class Measurements:
-    """The measured quantities behind the grounded states, at each boundary k = 0..K (what
-    ``cobt explain`` quotes).
-
-    ``ee_target`` (K+1,) metres, end effector to target object; ``target_goal`` (K+1,) metres,
-    target to its goal position (its final pose relative to the goal object, placed on the goal
-    object's pose at k); ``target_goal_start`` metres, the same at the first sample (``o=near``
-    means at least the threshold closer than that); ``gripper`` (K+1,) closedness 0..1;
-    ``gripper_events`` every gripper event as (seconds, "open" or "close"), seconds counted like
-    ``Skill.times``.
-    """
-
-    ee_target: tuple[float, ...]
-    target_goal: tuple[float, ...]
-    target_goal_start: float
-    gripper: tuple[float, ...]
-    gripper_events: tuple[tuple[float, str], ...]
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "ee_target_m": list(self.ee_target),
-            "target_goal_m": list(self.target_goal),
-            "target_goal_start_m": self.target_goal_start,
-            "gripper": list(self.gripper),
-            "gripper_events": [[t, v] for t, v in self.gripper_events],
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Measurements:
-        return cls(
-            tuple(float(x) for x in d["ee_target_m"]),
-            tuple(float(x) for x in d["target_goal_m"]),
-            float(d["target_goal_start_m"]),
-            tuple(float(x) for x in d["gripper"]),
-            tuple((float(t), str(v)) for t, v in d["gripper_events"]),
-        )
 
 
 @dataclass(frozen=True)

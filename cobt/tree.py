@@ -54,11 +54,16 @@ class Condition(py_trees.behaviour.Behaviour):
     ``accepted`` the values under which it holds (the logic's ``entails/3``:
     :meth:`cobt.skill.Skill.accepted_values`)."""
 
-    def __init__(self, skill: str, variable: str, value: str, world: World | None,
+    def __init__(self, skill: str, variable: str, value: str,
                  accepted: frozenset[str] | None = None):
         super().__init__(name=f"{variable}={value}?")
-        self.skill, self.variable, self.value, self.world = skill, variable, value, world
+        self.skill, self.variable, self.value = skill, variable, value
         self.accepted = frozenset({value}) if accepted is None else accepted
+        self.world: World | None = None
+
+    def setup(self, **kwargs) -> None:
+        """Connect to the robot's view: ``world=`` (see :func:`connect`)."""
+        self.world = kwargs.get("world")
 
     def update(self) -> Status:
         if self.world is None:
@@ -83,12 +88,17 @@ class Action(py_trees.behaviour.Behaviour):
     following the object while it moves; succeeds when the motion has ended, the end effector is at
     its goal and the fingers have settled."""
 
-    def __init__(self, skill: str, action: LearnedAction, world: World | None, memory: TreeMemory):
+    def __init__(self, skill: str, action: LearnedAction, memory: TreeMemory):
         super().__init__(name=f"Action {action.index} {action.label}")
-        self.skill, self.action, self.world, self.memory = skill, action, world, memory
+        self.skill, self.action, self.memory = skill, action, memory
+        self.world: World | None = None
         self.runner: PrimitiveRunner | None = None
         self._last_gripper = 0.0
         self._overtime = 0.0
+
+    def setup(self, **kwargs) -> None:
+        """Connect to the robot's view: ``world=`` (see :func:`connect`)."""
+        self.world = kwargs.get("world")
 
     def _goal(self) -> Pose:
         p = self.action.primitive
@@ -132,17 +142,17 @@ class Action(py_trees.behaviour.Behaviour):
 
 
 def atomic_tree(skill: Skill, action: LearnedAction, previous: py_trees.behaviour.Behaviour | None,
-                world: World | None, memory: TreeMemory) -> py_trees.behaviour.Behaviour:
+                memory: TreeMemory) -> py_trees.behaviour.Behaviour:
     """The atomic tree of one action, wrapping the tree of the actions before it."""
     checks: list[py_trees.behaviour.Behaviour] = [
-        Condition(skill.name, v, x, world, skill.accepted_values(v, x))
+        Condition(skill.name, v, x, skill.accepted_values(v, x))
         for v, x in sorted(action.eff.items())
     ]
     checks.append(Completed(skill.name, action.index, memory))
     done = py_trees.composites.Parallel(
         name=f"effects of {action.index} hold", policy=ParallelPolicy.SuccessOnAll(), children=checks
     )
-    act = Action(skill.name, action, world, memory)
+    act = Action(skill.name, action, memory)
     run = py_trees.composites.Sequence(
         name=f"achieve {action.index}", memory=False,
         children=[previous, act] if previous is not None else [act],
@@ -152,13 +162,22 @@ def atomic_tree(skill: Skill, action: LearnedAction, previous: py_trees.behaviou
     )
 
 
-def build_tree(skill: Skill, world: World | None = None,
-               memory: TreeMemory | None = None) -> py_trees.behaviour.Behaviour:
-    """The chained tree of a skill; ``world=None`` builds the structure only (for show/export)."""
+def build_tree(skill: Skill, memory: TreeMemory | None = None) -> py_trees.behaviour.Behaviour:
+    """The chained tree of a skill: the structure that is shown, exported, drawn and — connected
+    to a robot's view with :func:`connect` — run."""
     memory = memory if memory is not None else TreeMemory()
     root = None
     for action in skill.actions:
-        root = atomic_tree(skill, action, root, world, memory)
+        root = atomic_tree(skill, action, root, memory)
+    if root is None:
+        raise ExecutionError(f"skill {skill.name!r} has no actions")
+    return root
+
+
+def connect(root: py_trees.behaviour.Behaviour, world: World) -> py_trees.behaviour.Behaviour:
+    """The py_trees lifecycle's ``setup``: every leaf of ``root`` connected to ``world``, the
+    robot's view it checks and commands; returns ``root``."""
+    py_trees.trees.setup(root, world=world)
     return root
 
 
@@ -220,19 +239,18 @@ class FinishSkill(py_trees.behaviour.Behaviour):
         return Status.SUCCESS
 
 
-def skill_subtree(position: int, skill: Skill, world: World | None,
-                  memory: CompositeMemory) -> py_trees.behaviour.Behaviour:
+def skill_subtree(position: int, skill: Skill, memory: CompositeMemory) -> py_trees.behaviour.Behaviour:
     """One skill of a composite: skipped while its target is on its goal and it has completed,
     else its chained tree runs."""
     variable, value = skill.task_goal
-    goal = Condition(skill.name, variable, value, world, skill.accepted_values(variable, value))
+    goal = Condition(skill.name, variable, value, skill.accepted_values(variable, value))
     done = py_trees.composites.Parallel(
         name=f"{skill.name} done", policy=ParallelPolicy.SuccessOnAll(),
         children=[goal, SkillCompleted(skill.name, memory)],
     )
     run = py_trees.composites.Sequence(
         name=f"run {skill.name}", memory=False,
-        children=[StartSkill(skill.name, memory), build_tree(skill, world, memory),
+        children=[StartSkill(skill.name, memory), build_tree(skill, memory),
                   FinishSkill(skill.name, memory)],
     )
     return py_trees.composites.Selector(
@@ -241,16 +259,16 @@ def skill_subtree(position: int, skill: Skill, world: World | None,
     )
 
 
-def build_composite_tree(name: str, skills: Sequence[Skill], world: World | None = None,
+def build_composite_tree(name: str, skills: Sequence[Skill],
                          memory: CompositeMemory | None = None) -> py_trees.behaviour.Behaviour:
-    """The composite tree of goal-adapted ``skills`` in execution order; ``world=None`` builds
-    the structure only (for show/export)."""
+    """The composite tree of goal-adapted ``skills`` in execution order (connect it to a robot's
+    view with :func:`connect` to run it)."""
     if not skills:
         raise ExecutionError(f"composite {name!r} has no skills")
     memory = memory if memory is not None else CompositeMemory()
     return py_trees.composites.Sequence(
         name=f"composite {name}", memory=False,
-        children=[skill_subtree(i, s, world, memory) for i, s in enumerate(skills, start=1)],
+        children=[skill_subtree(i, s, memory) for i, s in enumerate(skills, start=1)],
     )
 
 

@@ -10,7 +10,7 @@ import py_trees
 import pytest
 from synthetic import pick_place
 
-from cobt import figures, grounding, pipeline, segmentation
+from cobt import figures, pipeline, segmentation
 from cobt.cli import main
 from cobt.composition import renamed
 from cobt.errors import CobtError, FigureError
@@ -80,8 +80,7 @@ def test_segmentation_svg_has_a_line_per_change_point_and_boundary_and_a_label_p
     drawn = figures.segmentation_figure(demo, skill, tmp_path / "seg.svg")
     svg = drawn.path.read_text()
     # The detector's change points, found as the pipeline finds them.
-    events = grounding.gripper_events(demo.gripper)
-    found = segmentation.segment(demo, events.indices).change_points_
+    found = segmentation.segment(demo).change_points_
     assert len(found) > len(skill.boundaries)  # the detector proposes more than are kept
     assert len(_ids(svg, r"change-point-\d+")) == drawn.change_points == len(found)
     assert len(_ids(svg, r"boundary-\d+")) == drawn.boundaries == len(skill.boundaries)

@@ -2,15 +2,10 @@ import numpy as np
 import pytest
 from synthetic import pick_place
 
+from cobt.demonstration import gripper_events
 from cobt.errors import GroundingError
 from cobt.geometry import Pose
-from cobt.grounding import (
-    GroundedState,
-    assign_roles,
-    gripper_events,
-    ground_samples,
-    make_grounder,
-)
+from cobt.grounding import GroundedState, assign_roles, ground_samples, make_grounder
 
 
 @pytest.fixture(scope="module")

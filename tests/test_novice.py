@@ -8,8 +8,7 @@ import pytest
 
 from cobt import pipeline
 from cobt.conditions import derive_conditions, parse_states, propose_repairs
-from cobt.demonstration import Demonstration, from_arrays
-from cobt.grounding import gripper_events
+from cobt.demonstration import Demonstration, from_arrays, gripper_events
 from cobt.sim.recorder import record
 
 PICK_PLACE = (

@@ -3,7 +3,7 @@ from py_trees.common import Status
 
 from cobt.geometry import Pose
 from cobt.grounding import GroundedState
-from cobt.tree import Action, Completed, Condition, build_tree, render_text, to_btcpp_xml
+from cobt.tree import Action, Completed, Condition, build_tree, connect, render_text, to_btcpp_xml
 
 
 def test_chain_nests_one_atomic_tree_per_action_with_the_last_at_the_root(synthetic_skill):
@@ -66,7 +66,7 @@ class FakeWorld:
 
 def test_reactive_tree_reruns_the_first_action_whose_effect_breaks(synthetic_skill):
     world = FakeWorld(GroundedState(None, None, "not_near"))
-    root = build_tree(synthetic_skill, world)
+    root = connect(build_tree(synthetic_skill), world)
     root.tick_once()
     assert root.tip().name.startswith("Action 1")
     # Suppose reach, grasp and transport are done: the cube is on the goal, held.

@@ -15,6 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import py_trees
+
 from ..geometry import Pose
 from ..grounding import Roles
 from ..skill import Skill
@@ -101,8 +103,9 @@ class Composite:
     skills: tuple[Skill, ...] = field(default=(), compare=False)
     timing_s: dict[str, float] = field(default_factory=dict, compare=False)
 
-    def tree(self, world=None, memory=None):
-        return build_composite_tree(self.name, self.skills, world, memory)
+    def tree(self) -> py_trees.behaviour.Behaviour:
+        """The composite tree of the adapted skills (its structure; see :func:`cobt.tree.connect`)."""
+        return build_composite_tree(self.name, self.skills)
 
 
 
