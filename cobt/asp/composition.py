@@ -14,6 +14,7 @@ from clorm import (
     IntegerField,
     Predicate,
     combine_fields,
+    field,
 )
 
 from .knowledge import KbSkill
@@ -26,8 +27,8 @@ COMPOSITION_PROGRAMS = ("composition.lp",)
 class SceneObject(Predicate):
     """scene_object(O,I): O is in the goal scene, the I-th object listed (1-based)."""
 
-    o = NameField
-    i = IntegerField
+    o: str = field(NameField)
+    i: int = field(IntegerField)
 
     class Meta:
         name = "scene_object"
@@ -36,8 +37,8 @@ class SceneObject(Predicate):
 class SceneRole(Predicate):
     """role(O,R): the goal scene marks O with R = place or reference."""
 
-    o = NameField
-    role = ConstantField
+    o: str = field(NameField)
+    role: str = field(ConstantField)
 
     class Meta:
         name = "role"
@@ -46,9 +47,9 @@ class SceneRole(Predicate):
 class SceneDistance(Predicate):
     """scene_distance(O1,O2,Mm): the scene positions of O1 and O2 are Mm millimetres apart."""
 
-    o1 = NameField
-    o2 = NameField
-    mm = IntegerField
+    o1: str = field(NameField)
+    o2: str = field(NameField)
+    mm: int = field(IntegerField)
 
     class Meta:
         name = "scene_distance"
@@ -57,7 +58,7 @@ class SceneDistance(Predicate):
 class CollisionDistance(Predicate):
     """collision_distance(Mm): two placed objects closer than Mm millimetres collide."""
 
-    mm = IntegerField
+    mm: int = field(IntegerField)
 
     class Meta:
         name = "collision_distance"
@@ -66,8 +67,8 @@ class CollisionDistance(Predicate):
 class Match(Predicate):
     """match(S,O): skill S places scene object O, its target."""
 
-    s = NameField
-    o = NameField
+    s: str = field(NameField)
+    o: str = field(NameField)
 
     class Meta:
         name = "match"
@@ -76,8 +77,8 @@ class Match(Predicate):
 class Alternative(Predicate):
     """alternative(S,O): S carries O too, but another skill was preferred."""
 
-    s = NameField
-    o = NameField
+    s: str = field(NameField)
+    o: str = field(NameField)
 
     class Meta:
         name = "alternative"
@@ -94,7 +95,7 @@ class WhyNearest(Predicate):
     """nearest(Mm): the reference is the nearest scene object the skill's demonstration did not
     involve, Mm mm from the target."""
 
-    mm = IntegerField
+    mm: int = field(IntegerField)
 
     class Meta:
         name = "nearest"
@@ -103,9 +104,9 @@ class WhyNearest(Predicate):
 class Reference(Predicate):
     """reference(S,R,Why): skill S's new goal is expressed in the frame of R because Why."""
 
-    s = NameField
-    r = NameField
-    why = combine_fields([WhyMemorisedGoal.Field, WhyNearest.Field])
+    s: str = field(NameField)
+    r: str = field(NameField)
+    why: WhyMemorisedGoal | WhyNearest = field(combine_fields([WhyMemorisedGoal.Field, WhyNearest.Field]))
 
     class Meta:
         name = "reference"
@@ -115,7 +116,7 @@ class WhyGoalIsReference(Predicate):
     """goal_is_reference(R): the earlier skill's memorised goal R is the later one's borrowed
     reference (the paper's rule)."""
 
-    r = NameField
+    r: str = field(NameField)
 
     class Meta:
         name = "goal_is_reference"
@@ -124,7 +125,7 @@ class WhyGoalIsReference(Predicate):
 class WhyReferenceIsTarget(Predicate):
     """reference_is_target(R): the later skill's reference R is the earlier skill's target."""
 
-    r = NameField
+    r: str = field(NameField)
 
     class Meta:
         name = "reference_is_target"
@@ -133,9 +134,11 @@ class WhyReferenceIsTarget(Predicate):
 class Before(Predicate):
     """before(A,B,Why): skill A must run before skill B because Why."""
 
-    a = NameField
-    b = NameField
-    why = combine_fields([WhyGoalIsReference.Field, WhyReferenceIsTarget.Field])
+    a: str = field(NameField)
+    b: str = field(NameField)
+    why: WhyGoalIsReference | WhyReferenceIsTarget = field(
+        combine_fields([WhyGoalIsReference.Field, WhyReferenceIsTarget.Field])
+    )
 
     class Meta:
         name = "before"
@@ -144,8 +147,8 @@ class Before(Predicate):
 class Depth(Predicate):
     """depth(S,D): the longest chain of skills that must run before S has D skills."""
 
-    s = NameField
-    d = IntegerField
+    s: str = field(NameField)
+    d: int = field(IntegerField)
 
     class Meta:
         name = "depth"
@@ -154,8 +157,8 @@ class Depth(Predicate):
 class Position(Predicate):
     """position(S,P): skill S runs P-th (1-based)."""
 
-    s = NameField
-    p = IntegerField
+    s: str = field(NameField)
+    p: int = field(IntegerField)
 
     class Meta:
         name = "position"
@@ -164,7 +167,7 @@ class Position(Predicate):
 class UnknownObject(Predicate):
     """unknown_object(O): O is in no skill's demonstration and not marked reference."""
 
-    o = NameField
+    o: str = field(NameField)
 
     class Meta:
         name = "unknown_object"
@@ -173,7 +176,7 @@ class UnknownObject(Predicate):
 class NoSkill(Predicate):
     """no_skill(O): O is marked role=place but no skill carries it."""
 
-    o = NameField
+    o: str = field(NameField)
 
     class Meta:
         name = "no_skill"
@@ -182,9 +185,9 @@ class NoSkill(Predicate):
 class Collision(Predicate):
     """collision(O1,O2,Mm): placed objects O1 and O2 are only Mm millimetres apart."""
 
-    o1 = NameField
-    o2 = NameField
-    mm = IntegerField
+    o1: str = field(NameField)
+    o2: str = field(NameField)
+    mm: int = field(IntegerField)
 
     class Meta:
         name = "collision"
@@ -193,8 +196,8 @@ class Collision(Predicate):
 class Circular(Predicate):
     """circular(A,B): skills A and B must each run before the other."""
 
-    a = NameField
-    b = NameField
+    a: str = field(NameField)
+    b: str = field(NameField)
 
     class Meta:
         name = "circular"
@@ -203,7 +206,7 @@ class Circular(Predicate):
 class NoReference(Predicate):
     """no_reference(S): no other scene object to express skill S's new goal in."""
 
-    s = NameField
+    s: str = field(NameField)
 
     class Meta:
         name = "no_reference"
@@ -212,9 +215,9 @@ class NoReference(Predicate):
 class MissingObject(Predicate):
     """missing_object(S,A,O): action A of skill S moves relative to O, which the scene lacks."""
 
-    s = NameField
-    a = IntegerField
-    o = NameField
+    s: str = field(NameField)
+    a: int = field(IntegerField)
+    o: str = field(NameField)
 
     class Meta:
         name = "missing_object"

@@ -19,6 +19,7 @@ from clorm import (
     Predicate,
     StringField,
     combine_fields,
+    field,
     unify,
 )
 
@@ -42,7 +43,7 @@ REPAIR_PROGRAMS = ("conditions.lp", "conflicts.lp", "repairs.lp", "output.lp")
 class Boundary(Predicate):
     """boundary(K): K = 0..N are the boundaries of the demonstration."""
 
-    k = IntegerField
+    k: int = field(IntegerField)
 
     class Meta:
         name = "boundary"
@@ -51,7 +52,7 @@ class Boundary(Predicate):
 class Variable(Predicate):
     """variable(V): a state variable (g, o, e)."""
 
-    v = ConstantField
+    v: str = field(ConstantField)
 
     class Meta:
         name = "variable"
@@ -60,9 +61,9 @@ class Variable(Predicate):
 class Holds(Predicate):
     """holds(K,V,X): V has the known value X at boundary K."""
 
-    k = IntegerField
-    v = ConstantField
-    x = ConstantField
+    k: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "holds"
@@ -71,8 +72,8 @@ class Holds(Predicate):
 class Time(Predicate):
     """time(K,Ms): boundary K is at Ms milliseconds of the demonstration."""
 
-    k = IntegerField
-    ms = IntegerField
+    k: int = field(IntegerField)
+    ms: int = field(IntegerField)
 
     class Meta:
         name = "time"
@@ -81,8 +82,8 @@ class Time(Predicate):
 class Sample(Predicate):
     """sample(A,S): S = 1..M are the interior samples of segment A (boundary A-1 to A)."""
 
-    a = IntegerField
-    s = IntegerField
+    a: int = field(IntegerField)
+    s: int = field(IntegerField)
 
     class Meta:
         name = "sample"
@@ -91,10 +92,10 @@ class Sample(Predicate):
 class Inside(Predicate):
     """inside(A,S,V,X): V has the known value X at interior sample S of segment A."""
 
-    a = IntegerField
-    s = IntegerField
-    v = ConstantField
-    x = ConstantField
+    a: int = field(IntegerField)
+    s: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "inside"
@@ -103,8 +104,8 @@ class Inside(Predicate):
 class Drop(Predicate):
     """drop(A,V): the effect condition of action A on V is not checked (input or repair)."""
 
-    a = IntegerField
-    v = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
 
     class Meta:
         name = "drop"
@@ -113,7 +114,7 @@ class Drop(Predicate):
 class Merge(Predicate):
     """merge(K): boundary K is dropped, the actions meeting at K become one (a repair)."""
 
-    k = IntegerField
+    k: int = field(IntegerField)
 
     class Meta:
         name = "merge"
@@ -122,8 +123,8 @@ class Merge(Predicate):
 class Accept(Predicate):
     """accept(A,V): the flip of V inside action A is a retry of A's own change (a repair)."""
 
-    a = IntegerField
-    v = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
 
     class Meta:
         name = "accept"
@@ -132,7 +133,7 @@ class Accept(Predicate):
 class Target(Predicate):
     """target(Name): the object carried in the demonstration."""
 
-    name = StringField
+    name: str = field(StringField)
 
     class Meta:
         name = "target"
@@ -141,7 +142,7 @@ class Target(Predicate):
 class Goal(Predicate):
     """goal(Name): the object the target ends up nearest to."""
 
-    name = StringField
+    name: str = field(StringField)
 
     class Meta:
         name = "goal"
@@ -153,7 +154,7 @@ class Goal(Predicate):
 class Action(Predicate):
     """action(A): A is an action (named by the boundary it ends at)."""
 
-    a = IntegerField
+    a: int = field(IntegerField)
 
     class Meta:
         name = "action"
@@ -162,8 +163,8 @@ class Action(Predicate):
 class Start(Predicate):
     """start(A,K): action A starts at boundary K."""
 
-    a = IntegerField
-    k = IntegerField
+    a: int = field(IntegerField)
+    k: int = field(IntegerField)
 
     class Meta:
         name = "start"
@@ -172,9 +173,9 @@ class Start(Predicate):
 class Pre(Predicate):
     """pre(A,V,X): precondition V = X of action A."""
 
-    a = IntegerField
-    v = ConstantField
-    x = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "pre"
@@ -183,9 +184,9 @@ class Pre(Predicate):
 class Eff(Predicate):
     """eff(A,V,X): effect condition V = X of action A."""
 
-    a = IntegerField
-    v = ConstantField
-    x = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "eff"
@@ -195,9 +196,9 @@ class Entails(Predicate):
     """entails(V,Y,X): a condition V = X is satisfied while V has the value Y (the domain
     knowledge of conditions.lp: o = on_goal entails o = near)."""
 
-    v = ConstantField
-    y = ConstantField
-    x = ConstantField
+    v: str = field(ConstantField)
+    y: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "entails"
@@ -206,8 +207,8 @@ class Entails(Predicate):
 class TaskGoal(Predicate):
     """task_goal(V,G): the task aims at V = G (the target object on its goal)."""
 
-    v = ConstantField
-    g = ConstantField
+    v: str = field(ConstantField)
+    g: str = field(ConstantField)
 
     class Meta:
         name = "task_goal"
@@ -216,10 +217,10 @@ class TaskGoal(Predicate):
 class Livelock(Predicate):
     """livelock(A,V,X,Y): the next action changes A's effect V = X to Y, not entailing X."""
 
-    a = IntegerField
-    v = ConstantField
-    x = ConstantField
-    y = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
+    y: str = field(ConstantField)
 
     class Meta:
         name = "livelock"
@@ -228,7 +229,7 @@ class Livelock(Predicate):
 class NoChange(Predicate):
     """no_change(A): action A changes no variable."""
 
-    a = IntegerField
+    a: int = field(IntegerField)
 
     class Meta:
         name = "no_change"
@@ -237,9 +238,9 @@ class NoChange(Predicate):
 class GoalNotReached(Predicate):
     """goal_not_reached(A,V,X): the last action A ends with V = X, short of the task goal."""
 
-    a = IntegerField
-    v = ConstantField
-    x = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "goal_not_reached"
@@ -248,10 +249,10 @@ class GoalNotReached(Predicate):
 class FlipInside(Predicate):
     """flip_inside(A,V,X,Y): inside action A, V goes from X to Y and back to X."""
 
-    a = IntegerField
-    v = ConstantField
-    x = ConstantField
-    y = ConstantField
+    a: int = field(IntegerField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
+    y: str = field(ConstantField)
 
     class Meta:
         name = "flip_inside"
@@ -260,7 +261,7 @@ class FlipInside(Predicate):
 class WhyHoldsBefore(Predicate):
     """holds_before(K): the value holds at boundary K, where the action starts."""
 
-    k = IntegerField
+    k: int = field(IntegerField)
 
     class Meta:
         name = "holds_before"
@@ -269,9 +270,9 @@ class WhyHoldsBefore(Predicate):
 class WhyChanged(Predicate):
     """changed(F,K0,K1): the variable changed from F to the value between boundaries K0 and K1."""
 
-    previous = ConstantField
-    k0 = IntegerField
-    k1 = IntegerField
+    previous: str = field(ConstantField)
+    k0: int = field(IntegerField)
+    k1: int = field(IntegerField)
 
     class Meta:
         name = "changed"
@@ -280,7 +281,7 @@ class WhyChanged(Predicate):
 class WhyNeededBy(Predicate):
     """needed_by(B): the next action B needs the value and does not change it."""
 
-    b = IntegerField
+    b: int = field(IntegerField)
 
     class Meta:
         name = "needed_by"
@@ -296,12 +297,12 @@ class WhyTaskGoal(Predicate):
 class Reason(Predicate):
     """reason(A,Role,V,X,Why): condition V = X (Role pre or eff) of action A is there because Why."""
 
-    a = IntegerField
-    role = ConstantField
-    v = ConstantField
-    x = ConstantField
-    why = combine_fields(
-        [WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field]
+    a: int = field(IntegerField)
+    role: str = field(ConstantField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
+    why: WhyHoldsBefore | WhyChanged | WhyNeededBy | WhyTaskGoal = field(
+        combine_fields([WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field])
     )
 
     class Meta:
@@ -311,10 +312,10 @@ class Reason(Predicate):
 class Ask(Predicate):
     """ask(A,Role,V,X): the condition V = X (Role pre or eff) of action A, asked why not."""
 
-    a = IntegerField
-    role = ConstantField
-    v = ConstantField
-    x = ConstantField
+    a: int = field(IntegerField)
+    role: str = field(ConstantField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
 
     class Meta:
         name = "ask"
@@ -330,7 +331,7 @@ class WhyNotPresent(Predicate):
 class WhyNotNoAction(Predicate):
     """no_action(N): the asked action is not one of the actions 1..N."""
 
-    n = IntegerField
+    n: int = field(IntegerField)
 
     class Meta:
         name = "no_action"
@@ -339,7 +340,7 @@ class WhyNotNoAction(Predicate):
 class WhyNotEntailedBy(Predicate):
     """entailed_by(Y): the action has the condition V = Y instead, which entails V = X."""
 
-    y = ConstantField
+    y: str = field(ConstantField)
 
     class Meta:
         name = "entailed_by"
@@ -348,8 +349,8 @@ class WhyNotEntailedBy(Predicate):
 class WhyNotStartsOther(Predicate):
     """starts_other(K,Y): V = Y (maybe unknown) at boundary K, where the action starts."""
 
-    k = IntegerField
-    y = ConstantField
+    k: int = field(IntegerField)
+    y: str = field(ConstantField)
 
     class Meta:
         name = "starts_other"
@@ -358,8 +359,8 @@ class WhyNotStartsOther(Predicate):
 class WhyNotEndsOther(Predicate):
     """ends_other(K,Y): V = Y (maybe unknown) at boundary K, where the action ends."""
 
-    k = IntegerField
-    y = ConstantField
+    k: int = field(IntegerField)
+    y: str = field(ConstantField)
 
     class Meta:
         name = "ends_other"
@@ -375,7 +376,7 @@ class WhyNotDropped(Predicate):
 class WhyNotUnchanged(Predicate):
     """unchanged(K): V = X already holds at boundary K, where the action starts."""
 
-    k = IntegerField
+    k: int = field(IntegerField)
 
     class Meta:
         name = "unchanged"
@@ -391,8 +392,8 @@ class WhyNotLast(Predicate):
 class WhyNotNextChanges(Predicate):
     """next_changes(B,Y): the next action B changes V, to Y."""
 
-    b = IntegerField
-    y = ConstantField
+    b: int = field(IntegerField)
+    y: str = field(ConstantField)
 
     class Meta:
         name = "next_changes"
@@ -401,7 +402,7 @@ class WhyNotNextChanges(Predicate):
 class WhyNotNotLast(Predicate):
     """not_last(B): V is the task goal's variable but action B follows."""
 
-    b = IntegerField
+    b: int = field(IntegerField)
 
     class Meta:
         name = "not_last"
@@ -410,7 +411,7 @@ class WhyNotNotLast(Predicate):
 class WhyNotGoalOn(Predicate):
     """goal_on(W): the task goal is on variable W, not on V."""
 
-    w = ConstantField
+    w: str = field(ConstantField)
 
     class Meta:
         name = "goal_on"
@@ -435,11 +436,11 @@ WHY_NOT_KINDS = (
 class WhyNot(Predicate):
     """why_not(A,Role,V,X,Why): the asked condition V = X of action A is absent because Why."""
 
-    a = IntegerField
-    role = ConstantField
-    v = ConstantField
-    x = ConstantField
-    why = combine_fields([kind.Field for kind in WHY_NOT_KINDS])
+    a: int = field(IntegerField)
+    role: str = field(ConstantField)
+    v: str = field(ConstantField)
+    x: str = field(ConstantField)
+    why: Predicate = field(combine_fields([kind.Field for kind in WHY_NOT_KINDS]))  # one of WHY_NOT_KINDS
 
     class Meta:
         name = "why_not"
