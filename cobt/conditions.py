@@ -567,6 +567,7 @@ def _conflicts(atoms: asp.ConditionAtoms, clock: _Clock) -> tuple[Conflict, ...]
     start = {s.a: s.k for s in atoms.starts}
     following = {k: a for a, k in start.items()}
     conflicts = []
+    c: asp.Livelock | asp.NoChange | asp.GoalNotReached | asp.FlipInside  # one loop per kind
     for c in atoms.livelock:
         b = following[c.a]
         conflicts.append(
@@ -631,6 +632,7 @@ def _reasons(atoms: asp.ConditionAtoms, clock: _Clock) -> tuple[Reason, ...]:
     for r in atoms.reasons:
         condition = f"{r.v}={r.x}"
         why = r.why
+        detail: dict[str, Any]
         if isinstance(why, asp.WhyHoldsBefore):
             kind = "holds_before"
             detail = {"boundary": why.k, "time": clock.at(why.k)}

@@ -281,13 +281,13 @@ def why_not(skill: Skill, condition: str) -> WhyNotAnswer:
     atom = _condition_atom(a, role, v, x)
     answers = asp.solve_why_not(asp.Ask(a=a, role=role, v=v, x=x), [skill.facts])
     if any(isinstance(w.why, asp.WhyNotPresent) for w in answers):
-        reasons = explain(skill, a).actions[0].conditions
-        found = [c for c in reasons if c.role == role and c.variable == v]
+        conditions = explain(skill, a).actions[0].conditions
+        found = [c for c in conditions if c.role == role and c.variable == v]
         return WhyNotAnswer(skill.name, atom, True, found[0].reasons if found else ())
     order = {kind: i for i, kind in enumerate(asp.WHY_NOT_KINDS)}
-    answers = sorted(answers, key=lambda w: order[type(w.why)])
+    ordered = sorted(answers, key=lambda w: order[type(w.why)])
     words = _Words(skill)
-    reasons = tuple(Because(type(w.why).meta.name, str(w.raw), words.why_not(w)) for w in answers)
+    reasons = tuple(Because(type(w.why).meta.name, str(w.raw), words.why_not(w)) for w in ordered)
     return WhyNotAnswer(skill.name, atom, False, reasons)
 
 

@@ -205,7 +205,7 @@ class KnowledgeBase:
         check_name(skill.name)
         meta, arrays = skill_to_record(skill)
         buf = io.BytesIO()
-        np.savez(buf, **arrays)
+        np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy's stub checks **kwds against allow_pickle: bool
         files = {
             SKILL_FILE: (json.dumps(meta, indent=2) + "\n").encode(),
             FACTS_FILE: skill.facts.encode(),
@@ -280,7 +280,7 @@ class KnowledgeBase:
         out = []
         for vid, number in self._versions(kind, name):
             d = self._kind_path(kind) / name / vid
-            stamp = VERSION_RE.fullmatch(vid).group(2)
+            stamp = _version_match(vid).group(2)
             saved = f"{stamp[:4]}-{stamp[4:6]}-{stamp[6:8]}T{stamp[9:11]}:{stamp[11:13]}:{stamp[13:15]}+00:00"
             try:
                 if kind == SKILL:
@@ -592,8 +592,8 @@ class KnowledgeBase:
     # -- the first layout ------------------------------------------------------------------------
     def _legacy_links(self, links: Path) -> dict[str, str]:
         """Name -> entry of ``links/.store`` of every first-layout link in ``links``."""
-        out = {}
-        if _lstat(links) is None or not stat.S_ISDIR(_lstat(links).st_mode):
+        out: dict[str, str] = {}
+        if not _is_dir(_lstat(links)):
             return out
         for e in os.listdir(links):
             p = links / e
@@ -639,7 +639,7 @@ class KnowledgeBase:
         else:
             store_entries = os.listdir(store)
         linked = {n: e for n, e in self._legacy_links(links).items()
-                  if _lstat(store / e) is not None and stat.S_ISDIR(_lstat(store / e).st_mode)}
+                  if _is_dir(_lstat(store / e))}
         for name in sorted(linked):
             if name in RESERVED:
                 raise KnowledgeBaseError(
@@ -674,11 +674,11 @@ class KnowledgeBase:
                 os.rmdir(store)
                 _fsync_dir(links)
 
-    def _imported(self, kind: str, name: str, stamp_tag: tuple[str, str]) -> bool:
+    def _imported(self, kind: str, name: str, stamp_tag: tuple[str, ...]) -> bool:
         """Whether ``name`` has a version of that first-layout stamp and tag."""
         if not _valid(name) or not self._real_dir(self._kind_path(kind)):
             return False
-        return any(VERSION_RE.fullmatch(v).group(2, 3) == stamp_tag for v, _ in self._versions(kind, name))
+        return any(_version_match(v).group(2, 3) == stamp_tag for v, _ in self._versions(kind, name))
 
     def _import_versions(self, kind: str, name: str, store: Path, entries: list[str], current: str) -> None:
         """Copy first-layout version folders ``entries`` (oldest first) of ``name`` in as versions;
@@ -688,7 +688,7 @@ class KnowledgeBase:
             os.mkdir(kdir)
             _fsync_dir(self.root)
         ndir = kdir / name
-        existing = {VERSION_RE.fullmatch(v).group(2, 3): v for v, _ in self._versions(kind, name)}
+        existing = {_version_match(v).group(2, 3): v for v, _ in self._versions(kind, name)}
         numbers = [n for _, n in self._versions(kind, name)]
         build = ndir if self._real_dir(ndir) else kdir / f"{TMP}{uuid.uuid4().hex}"
         if build != ndir:
@@ -713,6 +713,7 @@ class KnowledgeBase:
             if e == current:
                 current_vid = vid
         _fsync_dir(build)
+        assert current_vid is not None  # ``current`` is one of ``entries``
         if build == ndir:
             self._write_pointer(ndir, current_vid)
         else:
@@ -734,7 +735,7 @@ class KnowledgeBase:
             m = LEGACY_VERSION_RE.fullmatch(str(k.get("skill_version", ""))) if isinstance(k, dict) else None
             if m and _valid(m.group(1)) and self._real_dir(self._kind_path(SKILL) / m.group(1)):
                 for vid, _ in self._versions(SKILL, m.group(1)):
-                    if VERSION_RE.fullmatch(vid).group(2, 3) == m.group(2, 3):
+                    if _version_match(vid).group(2, 3) == m.group(2, 3):
                         k["skill_version"] = vid
                         changed = True
         return (json.dumps(record, indent=2) + "\n").encode() if changed else data
@@ -762,6 +763,19 @@ def _lstat(path: Path) -> os.stat_result | None:
         return None
     except NotADirectoryError:
         return None
+
+
+def _is_dir(st: os.stat_result | None) -> bool:
+    """Whether an :func:`_lstat` result is a directory (None: nothing there)."""
+    return st is not None and stat.S_ISDIR(st.st_mode)
+
+
+def _version_match(vid: str) -> re.Match[str]:
+    """The :data:`VERSION_RE` match of a version id :meth:`KnowledgeBase._versions` listed
+    (it lists only ids that match)."""
+    m = VERSION_RE.fullmatch(vid)
+    assert m is not None, vid
+    return m
 
 
 def _link_error(path: Path) -> KnowledgeBaseError:

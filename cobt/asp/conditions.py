@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 from clorm import (
     ConstantField,
@@ -578,5 +579,6 @@ def solve_why_not(asked: Ask, texts: Sequence[str]) -> tuple[WhyNot, ...]:
     """Why the ``asked`` condition is absent, over condition facts given as ASP text (a skill's
     stored ``facts.lp``); sorted, at least one."""
     symbols = solve(WHY_NOT_PROGRAMS, [asked], texts=texts)
-    return tuple(sorted(unify([WhyNot], symbols)))
+    # unify() is typed as returning Predicate facts; with [WhyNot] every fact is a WhyNot.
+    return tuple(sorted(cast("Iterable[WhyNot]", unify([WhyNot], symbols))))
 

@@ -96,7 +96,7 @@ def run_query(query: str, texts: Sequence[str]) -> QueryAnswers:
         raise QueryError(
             f"the query {query!r} cannot be grounded: {_query_location(detail)}"
         ) from error
-    models: list[list[clingo.Symbol]] = []
+    models: list[Sequence[clingo.Symbol]] = []
     control.solve(on_model=lambda m: models.append(m.symbols(shown=True)))
     if not models:
         raise QueryError(
@@ -155,10 +155,10 @@ def _program_query(
                 and atom.symbol.ast_type == ast.ASTType.Function
             ):
                 f = atom.symbol
-                names = tuple(
+                arg_names = tuple(
                     a.name if a.ast_type == ast.ASTType.Variable else "" for a in f.arguments
                 )
-                heads.setdefault((f.name, len(f.arguments)), []).append(names)
+                heads.setdefault((f.name, len(f.arguments)), []).append(arg_names)
     names = {
         signature: tuple(_column(variants, i) for i in range(signature[1]))
         for signature, variants in heads.items()

@@ -140,7 +140,7 @@ def solve(
         LogicError: a program is missing or malformed, or there is no model.
     """
     control = _grounded(programs, facts, texts)
-    last: list[clingo.Symbol] | None = None
+    last: Sequence[clingo.Symbol] | None = None
 
     def on_model(model: clingo.Model) -> None:
         nonlocal last

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 from ..geometry import Pose
 from ..grounding import Roles
@@ -111,7 +111,8 @@ def components_table(c: Composite) -> str:
     for k in c.components:
         s = k.step
         why = ("memorised goal" if s.reference_why == "memorised_goal"
-               else f"nearest ({s.reference_distance_m * 1000:.0f} mm)")
+               # a nearest reference has its distance (Step.reference_distance_m is not None)
+               else f"nearest ({cast(float, s.reference_distance_m) * 1000:.0f} mm)")
         rows.append((str(s.position), s.skill, s.target, s.reference, why,
                      ", ".join(sorted({d.skill for d in s.after})) or "—"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]

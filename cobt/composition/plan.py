@@ -187,7 +187,7 @@ def plan_from_atoms(scene: GoalScene, atoms: asp.CompositionAtoms, skills: Itera
         steps.append(Step(
             position=p.p, skill=p.s, target=targets[p.s], memorised_goal=by_name[p.s].goal,
             reference=ref.r, reference_why="nearest" if nearest else "memorised_goal",
-            reference_distance_m=ref.why.mm / 1000.0 if nearest else None,
+            reference_distance_m=ref.why.mm / 1000.0 if isinstance(ref.why, asp.WhyNearest) else None,
             depth=depths[p.s], after=tuple(after.get(p.s, ())),
         ))
     conflicts = _conflicts(scene, atoms, by_name, targets, collision_distance_m)
@@ -288,6 +288,7 @@ def _reference_text(step: Step) -> str:
     if step.reference_why == "memorised_goal":
         return (f"{step.reference} is the memorised goal object of {step.skill} (where {step.target} "
                 "ended in its demonstration) and it is in the goal scene")
+    assert step.reference_distance_m is not None  # a nearest reference has its distance
     return (f"the memorised goal object {step.memorised_goal} is not in the goal scene; "
             f"{step.reference} is the nearest scene object its demonstration did not involve, "
             f"{step.reference_distance_m * 1000:.0f} mm from {step.target}'s place")

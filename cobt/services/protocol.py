@@ -503,7 +503,8 @@ def decode_reply(data: bytes, method: str, is_error: bool) -> Any:
             BAD_REPLY, f"{method}: the reply is not protocol version {VERSION}", method
         )
     if is_error or not body.get("ok"):
-        err = body.get("error") if isinstance(body.get("error"), dict) else {}
+        error = body.get("error")
+        err = error if isinstance(error, dict) else {}
         raise RemoteError(
             str(err.get("code", INTERNAL)), str(err.get("message", "unknown error")), method
         )
@@ -627,7 +628,7 @@ def encode_skill(meta: dict, arrays: Mapping[str, np.ndarray], facts: str) -> di
     """A skill record (:func:`cobt.knowledge_base.skill_to_record`) as JSON: the metadata, the
     ASP facts and the weights as base64 of .npz bytes with their sha256 (never pickle)."""
     buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})  # type: ignore[arg-type]  # numpy's stub checks **kwds against allow_pickle: bool
     data = buf.getvalue()
     return {
         "record": meta,
