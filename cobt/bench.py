@@ -299,6 +299,7 @@ def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int =
                 cpu.append(time.process_time() - c)
             ms, cpu_ms = 1e3 * statistics.median(runs), 1e3 * statistics.median(cpu)
             figures["query_ms"][q] = {"wall": round(ms, 1), "cpu": round(cpu_ms, 1)}
+            assert answers is not None  # repeats >= 1: the query ran
             rows = sum(len(t.rows) for t in answers.tables)
             out(f"query over {answers.skills} skills, median of {repeats}: {ms:6.1f} ms wall, "
                 f"{cpu_ms:6.1f} ms CPU, {rows:>4} answers  {q}")

@@ -34,7 +34,7 @@ import networkx as nx  # noqa: E402
 import numpy as np  # noqa: E402
 import py_trees  # noqa: E402
 from matplotlib.font_manager import FontProperties  # noqa: E402
-from matplotlib.patches import Ellipse, FancyBboxPatch, Rectangle  # noqa: E402
+from matplotlib.patches import Ellipse, FancyBboxPatch, Patch, Rectangle  # noqa: E402
 from matplotlib.textpath import text_to_path  # noqa: E402
 
 from . import grounding, segmentation, tree  # noqa: E402
@@ -416,6 +416,7 @@ def _draw_node(ax, n: int, attrs: dict, centre: tuple[float, float]) -> None:
     x, y = centre
     w, h, kind = attrs["width"], NODE_H_IN, attrs["kind"]
     gid = f"node-{kind}-{n}"
+    patch: Patch
     if kind == "condition":
         patch = Ellipse((x, y), w, h, fc="#fff2cc", ec="#bf9000", lw=0.9, zorder=2, gid=gid)
         weight, colour = "normal", "black"

@@ -123,8 +123,8 @@ class Answers:
             if not table.rows:
                 lines.append(f"no answers (over {self.skills} skills)")
                 continue
-            rows = [table.columns, *((str(v) for v in r) for r in table.rows)]
-            rows = [tuple(r) for r in rows]
+            cells = [table.columns, *((str(v) for v in r) for r in table.rows)]
+            rows = [tuple(r) for r in cells]
             widths = [max(len(r[i]) for r in rows) for i in range(len(table.columns))]
             out = [
                 "  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows

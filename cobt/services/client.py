@@ -135,8 +135,7 @@ def call(
             )
     payload = p.encode_request(args, rid)
     get = {"payload": payload, "timeout": timeout, "encoding": zenoh.Encoding.APPLICATION_JSON}
-    watched = liveliness is not None and alive_key is not None
-    if timeout <= SHORT_CALL_S or not watched:
+    if timeout <= SHORT_CALL_S or liveliness is None or alive_key is None:  # not watched
         # Wait on zenoh's own channel, the fastest round trip. The query ends by itself: answered,
         # timed out, or cut when the service's transport closes (its process died, or its link
         # lease expired).
@@ -172,6 +171,7 @@ def call(
 def _result(reply: zenoh.Reply, key: str) -> Any:
     if reply.ok is not None:
         return p.decode_reply(reply.ok.payload.to_bytes(), key, is_error=False)
+    assert reply.err is not None  # a reply is either ok or an error
     return p.decode_reply(reply.err.payload.to_bytes(), key, is_error=True)
 
 

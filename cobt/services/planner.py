@@ -15,7 +15,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
 import zenoh
 
@@ -155,8 +155,8 @@ class Planner:
             "compose": lambda a: _compose(self, a),
         }
         assert set(self._handlers) == set(p.PLANNER_METHODS)
-        self._queryable = None
-        self._token = None
+        self._queryable: zenoh.Queryable[None] | None = None
+        self._token: zenoh.LivelinessToken | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -221,7 +221,8 @@ class Planner:
                     json.dumps(args["arrays"], separators=(",", ":")).encode()
                 ).hexdigest()
         kw = {k: args[k] for k in ("target", "goal", "threshold") if k in args}
-        skill = pipeline.learn(demo, name, timer=timer, **kw)
+        # learn() types its timer as pipeline's own _Timer; _StageTimer has the same stage/timing.
+        skill = pipeline.learn(demo, name, timer=cast("pipeline._Timer", timer), **kw)
         skill = dataclasses.replace(skill, source_sha256=digest)
         if args["store"]:
             with self.kb_lock.write():

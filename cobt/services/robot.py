@@ -88,8 +88,8 @@ class RobotService:
         }
         assert set(self._handlers) == set(p.ROBOT_METHODS)
         self._entities: list = []
-        self._status_pub = None
-        self._tree_pub = None
+        self._status_pub: zenoh.Publisher | None = None
+        self._tree_pub: zenoh.Publisher | None = None
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:

@@ -59,7 +59,7 @@ class ReactiveHarness:
         """The position of the skill whose action ``tip`` is."""
         if not self.composite:
             return 1
-        node = tip
+        node: py_trees.behaviour.Behaviour | None = tip
         while node is not None:
             if node.name in self.subtrees:
                 return self.subtrees[node.name]

@@ -56,7 +56,7 @@ class TrialRecorder:
             raise SimulationError("no frames were rendered")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.suffix.lower() == ".mp4":
-            iio.mimwrite(self.path, self.frames, fps=FPS, macro_block_size=8)
+            iio.mimwrite(self.path, self.frames, fps=FPS, macro_block_size=8)  # type: ignore[arg-type]  # imageio's stub wants an invariant List[ArrayLike]; a list of arrays is one
         else:
             idx = np.linspace(0, len(self.frames) - 1, SHEET_FRAMES).round().astype(int)
             top = np.concatenate([self.frames[i] for i in idx[: SHEET_FRAMES // 2]], axis=1)
