@@ -638,8 +638,7 @@ class KnowledgeBase:
             store_entries: list[str] = []
         else:
             store_entries = os.listdir(store)
-        linked = {n: e for n, e in self._legacy_links(links).items()
-                  if _is_dir(_lstat(store / e))}
+        linked = {n: e for n, e in self._legacy_links(links).items() if _is_dir(_lstat(store / e))}
         for name in sorted(linked):
             if name in RESERVED:
                 raise KnowledgeBaseError(

@@ -106,7 +106,9 @@ class Reference(Predicate):
 
     s: str = field(NameField)
     r: str = field(NameField)
-    why: WhyMemorisedGoal | WhyNearest = field(combine_fields([WhyMemorisedGoal.Field, WhyNearest.Field]))
+    why: WhyMemorisedGoal | WhyNearest = field(
+        combine_fields([WhyMemorisedGoal.Field, WhyNearest.Field])
+    )
 
     class Meta:
         name = "reference"

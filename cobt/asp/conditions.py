@@ -303,7 +303,9 @@ class Reason(Predicate):
     v: str = field(ConstantField)
     x: str = field(ConstantField)
     why: WhyHoldsBefore | WhyChanged | WhyNeededBy | WhyTaskGoal = field(
-        combine_fields([WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field])
+        combine_fields(
+            [WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field]
+        )
     )
 
     class Meta:
@@ -441,7 +443,8 @@ class WhyNot(Predicate):
     role: str = field(ConstantField)
     v: str = field(ConstantField)
     x: str = field(ConstantField)
-    why: Predicate = field(combine_fields([kind.Field for kind in WHY_NOT_KINDS]))  # one of WHY_NOT_KINDS
+    # one of WHY_NOT_KINDS
+    why: Predicate = field(combine_fields([kind.Field for kind in WHY_NOT_KINDS]))
 
     class Meta:
         name = "why_not"

@@ -33,6 +33,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -141,11 +142,14 @@ def hostile_requests(
     out: list[tuple[str, bytes | None]] = []
     # envelopes and encodings
     out += [(f"{P}/ping", b) for b in (b"\xff\xfe", b"\xc3\x28", b'{"args": "\xe9"}', b"\x00" * 10)]
+    texts: tuple[str, ...]
     texts = ("{", "[1,", "nul", "{'a': 1}", '{"args": {}', "{} {}", '"abc', "NaN", "Infinity")
     texts += ('{"version": NaN}', '{"args": {"x": Infinity}}', "[" * 100_000, "1" * 5000)
     texts += ('{"args": ' * 5000,)
     out += [(f"{P}/skills/list", t.encode()) for t in texts]
-    out += [(f"{P}/ping", json.dumps(v).encode()) for v in ([], "x", 3, None, True, [{"args": {}}])]
+    bodies: tuple[object, ...] = ([], "x", 3, None, True, [{"args": {}}])
+    out += [(f"{P}/ping", json.dumps(v).encode()) for v in bodies]
+    envelopes: tuple[object, ...]
     envelopes = ({"version": 2}, {"version": "1"}, {"version": True}, {"version": 1.5})
     envelopes += ({"args": []}, {"args": "x"}, {"arg": {}}, {"id": 5}, {"id": "x" * 200})
     out += [(f"{P}/ping", json.dumps(v).encode()) for v in (*envelopes, {"version": 0})]
@@ -173,15 +177,15 @@ def hostile_requests(
         "object": ["x", 1, [], True],
     }
     valid = {"name": skill, "skill": skill, "csv": "t\n", "states": [], "query": "x", "scene": {}}
-    for base, methods in ((P, p.PLANNER_METHODS), (R, p.ROBOT_METHODS)):
-        for m in methods.values():
-            out.append((f"{base}/{m.name}", enc({"bogus": 1})))
-            required = {k: valid[k] for k, spec in m.args.items() if spec.required}
-            for arg, spec in m.args.items():
+    for base, table in ((P, p.PLANNER_METHODS), (R, p.ROBOT_METHODS)):
+        for method_spec in table.values():
+            out.append((f"{base}/{method_spec.name}", enc({"bogus": 1})))
+            required = {k: valid[k] for k, spec in method_spec.args.items() if spec.required}
+            for arg, spec in method_spec.args.items():
                 for v in wrong_of[spec.kind]:
-                    out.append((f"{base}/{m.name}", enc({**required, arg: v})))
+                    out.append((f"{base}/{method_spec.name}", enc({**required, arg: v})))
             if required:
-                out.append((f"{base}/{m.name}", enc({})))
+                out.append((f"{base}/{method_spec.name}", enc({})))
     # invalid names and unknown skills
     for name in bad_names:
         for m in ("skills/show", "skills/get", "skills/delete", "explain"):
@@ -212,7 +216,7 @@ def hostile_requests(
     ]
     out += [(f"{P}/learn", enc({"name": "bad", "csv": c})) for c in bad_csvs]
     arr = p.demonstration_arrays(parse_csv(demo_csv, "hostile"))
-    small = {
+    small: dict[str, Any] = {
         k: (v[:400] if isinstance(v, list) else {o: r[:400] for o, r in v.items()})
         for k, v in arr.items()
     }
@@ -253,6 +257,7 @@ def hostile_requests(
     ]
     # bad conditions, queries, explanations, compositions, executions
     near = {"g": None, "o": None, "e": "near"}
+    states: tuple[object, ...]
     states = ([], [near], [{**near, "g": "up"}] * 2, [{"g": None, "o": None}] * 2)
     states += ([{**near, "x": 1}] * 2, [1, 2], "ab")
     out += [(f"{P}/conditions", enc({"states": s})) for s in states]
@@ -263,8 +268,10 @@ def hostile_requests(
     out += [(f"{P}/query", enc({"query": q})) for q in ("eff(", "a :- not a.", ":- .", "#show x/")]
     why = ({"action": 99}, {"action": 0}, {"why_not": "eff(x)"}, {"why_not": "eff(1,q,close)"})
     out += [(f"{P}/explain", enc({"name": skill, **a})) for a in (*why, {"why_not": "pre(1,g,w)"})]
+    scenes: tuple[dict[str, object], ...]
     scenes = ({}, {"format": "cobt-scene"}, {"format": "cobt-scene", "version": 1, "objects": []})
     out += [(f"{P}/compose", enc({"name": "kit", "scene": s})) for s in scenes]
+    executions: tuple[dict[str, object], ...]
     executions = ({"seed": -1}, {"seed": 2**40}, {"max_time_s": 0}, {"max_time_s": 1e9})
     executions += tuple(
         {"placements": pl}
@@ -514,8 +521,8 @@ def bench_services(
     """Run the services benchmark (module docstring) and return its figures."""
     figures: dict = {}
     procs: list[ServiceProcess] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
         rec = record("pick_place", seed=seed)
         write_csv(rec, tmp / "demo.csv")
         demo_csv = (tmp / "demo.csv").read_text()
@@ -540,7 +547,8 @@ def bench_services(
                 t0 = time.perf_counter()
                 s = c.learn("cube_to_tray", csv=demo_csv, source=f"recorder seed {seed}")
                 learn_s = time.perf_counter() - t0
-                statuses, trees = [], []
+                statuses: list[dict] = []
+                trees: list[dict] = []
                 t0 = time.perf_counter()
                 r = c.execute(
                     "cube_to_tray", "r1", seed=seed, on_status=statuses.append,
@@ -647,12 +655,12 @@ def bench_services(
                 latencies = []
                 for i in range(kills):
                     rid = f"k{i}"
-                    robot = start(
+                    robot_proc = start(
                         rid, "robot", "--id", rid, "--task", "pick_place", "--connect", ep,
                         "--mode", "peer", "--speed", "1",
                     )  # fmt: skip
-                    wait_ready(c, planner=False, robots=(rid,), procs=(robot,))
-                    latencies.append(kill_detection(c, robot, rid, "cube_to_tray"))
+                    wait_ready(c, planner=False, robots=(rid,), procs=(robot_proc,))
+                    latencies.append(kill_detection(c, robot_proc, rid, "cube_to_tray"))
                 if latencies:
                     figures["kill_detection_ms"] = {
                         "n": len(latencies),
@@ -666,8 +674,8 @@ def bench_services(
                         f"{1000 * max(latencies):.0f} ms ({len(latencies)} kills; bound 2000 ms)"
                     )
         finally:
-            for s in procs:
-                s.kill()
+            for proc in procs:
+                proc.kill()
     return figures
 
 

@@ -93,7 +93,11 @@ def zenoh_config(network: Network, role: str, wait: bool) -> zenoh.Config:
         raise ValueError(f"unknown zenoh mode {mode!r}; modes: {', '.join(MODES)}")
     listen, connect = network.endpoints(role)
     explicit = network.config_file is not None
-    cfg = zenoh.Config.from_file(network.config_file) if network.config_file is not None else zenoh.Config()
+    cfg = (
+        zenoh.Config.from_file(network.config_file)
+        if network.config_file is not None
+        else zenoh.Config()
+    )
 
     def put(key: str, value) -> None:
         cfg.insert_json5(key, json.dumps(value))

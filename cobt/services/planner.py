@@ -70,7 +70,7 @@ class _ReadWriteLock:
 class _StageTimer:
     """Seconds per pipeline stage (what ``cobt learn --json`` reports as ``timing_s``)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.timing: dict[str, float] = {}
 
     @contextmanager
