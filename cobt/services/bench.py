@@ -149,8 +149,12 @@ def hostile_requests(
     out += [(f"{P}/skills/list", t.encode()) for t in texts]
     bodies: tuple[object, ...] = ([], "x", 3, None, True, [{"args": {}}])
     out += [(f"{P}/ping", json.dumps(v).encode()) for v in bodies]
-    envelopes: tuple[object, ...]
-    envelopes = ({"version": 2}, {"version": "1"}, {"version": True}, {"version": 1.5})
+    envelopes: tuple[dict[str, Any], ...] = (
+        {"version": 2},
+        {"version": "1"},
+        {"version": True},
+        {"version": 1.5},
+    )
     envelopes += ({"args": []}, {"args": "x"}, {"arg": {}}, {"id": 5}, {"id": "x" * 200})
     out += [(f"{P}/ping", json.dumps(v).encode()) for v in (*envelopes, {"version": 0})]
     # unknown methods and bad selectors
