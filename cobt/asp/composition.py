@@ -23,6 +23,9 @@ from .solver import NameField, solve, typed
 COMPOSITION_PROGRAMS = ("composition.lp",)
 """The program that matches a goal scene to skills, picks references and orders them."""
 
+# Each field is annotated with the Python type of its value and defined by its clorm field
+# (``k: int = field(IntegerField)``): clorm reads the field, mypy the type of the atoms read back.
+
 
 class SceneObject(Predicate):
     """scene_object(O,I): O is in the goal scene, the I-th object listed (1-based)."""

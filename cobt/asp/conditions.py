@@ -39,6 +39,8 @@ REPAIR_PROGRAMS = ("conditions.lp", "conflicts.lp", "repairs.lp", "output.lp")
 
 
 # --- input predicates (written by this module) -----------------------------------------------
+# Each field is annotated with the Python type of its value and defined by its clorm field
+# (``k: int = field(IntegerField)``): clorm reads the field, mypy the type of the atoms read back.
 
 
 class Boundary(Predicate):
