@@ -175,6 +175,8 @@ def assign_roles(demo: Demonstration, events: GripperEvents, target: str | None 
             score = min(d, 3 * disp)
             if score > best_d:
                 best, best_d = o.name, score
+        if best is None:
+            raise GroundingError(f"{demo.source}: no object to carry; the objects are {', '.join(names)}")
         target = best
     if len(names) < 2 and goal is None:
         raise GroundingError(f"{demo.source}: only one object ({target}); no goal object to relate it to")

@@ -101,6 +101,8 @@ class Action(py_trees.behaviour.Behaviour):
         self.world = kwargs.get("world")
 
     def _goal(self) -> Pose:
+        if self.world is None:
+            raise ExecutionError(f"{self.name}: not connected to a robot (tree.connect)")
         p = self.action.primitive
         return self.world.object_pose(p.relative_object).compose(p.goal_offset)
 

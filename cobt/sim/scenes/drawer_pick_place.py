@@ -77,9 +77,9 @@ def _sample(rng: np.random.Generator, reverse: bool, reference) -> dict[str, tas
     for _ in range(20_000):
         cabinet = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)),
                    float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
-        cube = (*(float(v) for v in rng.uniform((tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
-                                               (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1]))),
-                float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
+        x, y = (float(v) for v in rng.uniform((tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
+                                              (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1])))
+        cube = (x, y, float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
         layout = {"cabinet": cabinet, "cube": cube}
         if layout_ok(layout):
             return layout

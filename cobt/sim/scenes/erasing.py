@@ -178,7 +178,7 @@ class WipeTracker:
 
 def _erasing_success(robot: SimRobot) -> tuple[bool, str]:
     tracker = robot.observers["wiping"]
-    fraction = tracker.fraction
+    fraction = tracker.fraction  # type: ignore[attr-defined]  # the wiping observer (WipeTracker)
     speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("duster"))
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose("duster").position))
     problems = []

@@ -116,7 +116,7 @@ def layout_ok(placements: Mapping[str, tuple[float, float, float]], moved: str |
     names = [n for n in placements if n != TRAY]
     xy = {n: np.array(placements[n][:2]) for n in names}
     if TRAY in placements:
-        checked = names if moved in (None, TRAY) else [moved]
+        checked = names if moved is None or moved == TRAY else [moved]
         if any(_outline_gap(xy[n], placements[TRAY]) < FINGER_CLEARANCE for n in checked):
             return False
     return all(np.linalg.norm(xy[a] - xy[b]) >= PIECE_SEPARATION
@@ -149,10 +149,12 @@ def _sampler(pieces: tuple[str, ...], directed: bool):
             tray = (*rng.uniform(lo, hi), rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW))
             if not _tray_in_workspace(tray):
                 continue
-            layout = {TRAY: tuple(float(v) for v in tray)}
+            layout: dict[str, tuple[float, float, float]] = {
+                TRAY: (float(tray[0]), float(tray[1]), float(tray[2]))
+            }
             for name in pieces:
-                layout[name] = (*(float(v) for v in rng.uniform(lo, hi)),
-                                float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
+                x, y = (float(v) for v in rng.uniform(lo, hi))
+                layout[name] = (x, y, float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
             if directed and sign * (tray[1] - layout[pieces[0]][1]) < tasks.MIN_DIRECTION_DY:
                 continue
             if layout_ok(layout):
