@@ -982,18 +982,196 @@ class QueryAnswers:
     warnings: tuple[str, ...]
 
 
-def run_query(query: str, texts: Sequence[str]) -> QueryAnswers:
+# --- what a query may say: directives checked before clingo reads the text -------------------
+#
+# clingo's parser resolves `#include` while it parses (it opens the file), so the text of a
+# query is scanned here first, the way clingo's lexer reads it: strings ("..." with the escapes
+# \" \\ \n, on one line) and comments (% to the end of the line, %* ... *% nested) are skipped,
+# and every other `#name` must be one of QUERY_DIRECTIVES. What the scanner cannot read exactly
+# as clingo does (a malformed string, an open block comment, a NUL character) is refused too.
+
+QUERY_DIRECTIVES = frozenset(
+    {
+        # statements: what to show, predicates defined elsewhere, constants, the base part
+        "show", "defined", "const", "program",
+        # aggregates and special terms inside rules
+        "count", "sum", "min", "max", "inf", "infimum", "sup", "supremum", "true", "false",
+    }
+)  # fmt: skip
+"""The ``#`` directives a query may use (``#program`` only as ``#program base.``); nothing
+else, so a query can neither read files (``#include``), run code (``#script``, ``#lua``,
+``#python``), nor change how the knowledge base is solved."""
+
+_NO_FILES = "a query may not read files"
+_NO_SCRIPTS = "a query may not run scripts"
+_NO_OPTIMISATION = "a query is answered from its first answer set, not optimised"
+_NO_SOLVER_DIRECTIVES = "a query may not direct the solver"
+_REFUSED_DIRECTIVES = {
+    "include": _NO_FILES,
+    "script": _NO_SCRIPTS,
+    "lua": _NO_SCRIPTS,
+    "python": _NO_SCRIPTS,
+    "end": _NO_SCRIPTS,
+    "minimize": _NO_OPTIMISATION,
+    "minimise": _NO_OPTIMISATION,
+    "maximize": _NO_OPTIMISATION,
+    "maximise": _NO_OPTIMISATION,
+    "external": _NO_SOLVER_DIRECTIVES,
+    "heuristic": _NO_SOLVER_DIRECTIVES,
+    "project": _NO_SOLVER_DIRECTIVES,
+    "edge": _NO_SOLVER_DIRECTIVES,
+    "theory": _NO_SOLVER_DIRECTIVES,
+}
+"""Why a directive is refused; any other name is not a directive a query may use."""
+
+_VALID_DIRECTIVES = (
+    "the directives a query may use: #show, #defined, #const, #program base, and the "
+    "aggregates and terms #count, #sum, #min, #max, #inf, #sup, #true, #false"
+)
+_DIRECTIVE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_']*")
+_STRING_ESCAPES = frozenset('"\\n')
+
+
+def refuse_directives(query: str) -> None:
+    """Refuse a query that uses a directive other than :data:`QUERY_DIRECTIVES` (outside its
+    strings and comments), or that clingo's lexer might read otherwise than this scanner.
+
+    Reads the text only; clingo never sees a refused query.
+
+    Raises:
+        QueryError: naming the directive (or the malformed string or comment) and its position
+            ``query:LINE:COLUMN`` (1-based, columns in characters).
+    """
+    n = len(query)
+    i = 0
+    while i < n:
+        c = query[i]
+        if c == "\0":
+            raise QueryError(
+                f"the query has a NUL character at {_position(query, i)}; a query is text"
+            )
+        if c == '"':
+            i = _string_end(query, i)
+        elif query.startswith("%*", i):
+            i = _block_comment_end(query, i)
+        elif c == "%":
+            end = query.find("\n", i)
+            i = n if end < 0 else end + 1
+        elif c == "#":
+            match = _DIRECTIVE_NAME.match(query, i + 1)
+            name = match.group() if match else ""
+            if name and name not in QUERY_DIRECTIVES:
+                why = _REFUSED_DIRECTIVES.get(name, "it is not a directive a query may use")
+                raise QueryError(
+                    f"the query uses #{name} at {_position(query, i)}: {why}; {_VALID_DIRECTIVES}"
+                )
+            i = match.end() if match else i + 1
+        else:
+            i += 1
+
+
+def _string_end(text: str, start: int) -> int:
+    """The index after the string that opens at ``start`` (clingo's strings: one line, the
+    escapes \\" \\\\ \\n)."""
+    i = start + 1
+    while i < len(text):
+        c = text[i]
+        if c == '"':
+            return i + 1
+        if c == "\n":
+            break
+        if c == "\\":
+            if i + 1 >= len(text) or text[i + 1] not in _STRING_ESCAPES:
+                escape = text[i : i + 2].replace("\n", "\\n")
+                raise QueryError(
+                    f"the query's string at {_position(text, start)} has the escape {escape!r} "
+                    f'at {_position(text, i)}; a string may only escape \\" \\\\ and \\n'
+                )
+            i += 2
+        else:
+            i += 1
+    raise QueryError(
+        f"the query's string at {_position(text, start)} is not closed on its line; close it "
+        'with " (write \\" for a quote, \\n for a line break)'
+    )
+
+
+def _block_comment_end(text: str, start: int) -> int:
+    """The index after the block comment that opens at ``start`` (``%* ... *%``, nested as
+    clingo nests them)."""
+    depth, i = 1, start + 2
+    while i < len(text):
+        if text.startswith("%*", i):
+            depth, i = depth + 1, i + 2
+        elif text.startswith("*%", i):
+            depth, i = depth - 1, i + 2
+            if depth == 0:
+                return i
+        else:
+            i += 1
+    raise QueryError(
+        f"the query's block comment at {_position(text, start)} is not closed; close it with *%"
+    )
+
+
+def _position(text: str, i: int) -> str:
+    """``query:LINE:COLUMN`` of index ``i`` of ``text``, both 1-based."""
+    line = text.count("\n", 0, i) + 1
+    column = i - (text.rfind("\n", 0, i) + 1) + 1
+    return f"query:{line}:{column}"
+
+
+_QUERY_STATEMENTS = frozenset(
+    {
+        ast.ASTType.Rule,
+        ast.ASTType.ShowSignature,
+        ast.ASTType.ShowTerm,
+        ast.ASTType.Defined,
+        ast.ASTType.Definition,
+        ast.ASTType.Comment,
+        ast.ASTType.Program,
+    }
+)
+
+
+def _refuse_statements(statements: Sequence[ast.AST]) -> None:
+    """The second line behind :func:`refuse_directives`: every parsed statement is a rule,
+    ``#show``, ``#defined``, ``#const``, a comment or ``#program base.``."""
+    for s in statements:
+        kind = s.ast_type
+        if kind == ast.ASTType.Program and (s.name != "base" or s.parameters):
+            why = "only #program base. (the part that is grounded)"
+        elif kind == ast.ASTType.Minimize:
+            why = _NO_OPTIMISATION
+        elif kind not in _QUERY_STATEMENTS:
+            why = "a query may only have rules, #show, #defined, #const and #program base."
+        else:
+            continue
+        begin = s.location.begin
+        raise QueryError(
+            f"the query has a {kind.name} statement at query:{begin.line}:{begin.column} "
+            f"({str(s)[:80]!r}): {why}"
+        )
+
+
+def run_query(query: str, texts: Sequence[str], *, max_rows: int | None = None) -> QueryAnswers:
     """Answer ``query`` over facts given as ASP text (every skill's derived facts).
 
     ``query`` is either an atom pattern or a conjunction of literals (``eff(S,A,g,close),
     relative_object(S,A,tray)``): one table of the bindings of its variables; or an ASP program
     (it contains ``:-`` or a ``#`` directive): a table per shown predicate, its head predicates
-    when it has no ``#show``.
+    when it has no ``#show``. Its directives are checked (:func:`refuse_directives`) before
+    clingo reads it. ``max_rows`` caps the answers (rows of all tables together).
+
+    Runs in the calling process without time or memory limits: a query from a user runs in
+    :mod:`cobt.sandbox`.
 
     Raises:
-        QueryError: the query does not parse, uses a predicate the knowledge base does not have
-            (pattern), is unsafe, or has no answer set.
+        QueryError: the query uses a directive a query may not use, does not parse, uses a
+            predicate the knowledge base does not have (pattern), is unsafe, has no answer set,
+            or has more than ``max_rows`` answers.
     """
+    refuse_directives(query)
     messages: list[str] = []
     warnings: list[str] = []
 
@@ -1016,7 +1194,10 @@ def run_query(query: str, texts: Sequence[str]) -> QueryAnswers:
         raise QueryError(
             f"the query {query!r} does not parse: {_query_location(detail, offset)}"
         ) from error
-    statements = [s for s in statements if s.ast_type != ast.ASTType.Program]
+    _refuse_statements(statements)
+    statements = [
+        s for s in statements if s.ast_type not in (ast.ASTType.Program, ast.ASTType.Comment)
+    ]
     if is_program:
         program, columns = _program_query(statements)
     else:
@@ -1039,10 +1220,20 @@ def run_query(query: str, texts: Sequence[str]) -> QueryAnswers:
             f"the query {query!r} cannot be grounded: {_query_location(detail)}"
         ) from error
     models: list[list[clingo.Symbol]] = []
-    control.solve(on_model=lambda m: models.append(m.symbols(shown=True)))
+
+    def on_model(model: clingo.Model) -> bool:
+        models.append(model.symbols(shown=True))
+        return max_rows is None or len(models[-1]) <= max_rows
+
+    control.solve(on_model=on_model)
     if not models:
         raise QueryError(
             f"the query {query!r} has no answer set: its constraints rule out every model"
+        )
+    if max_rows is not None and len(models[0]) > max_rows:
+        raise QueryError(
+            f"the query {query!r} has {len(models[0])} answers, more than the limit of "
+            f"{max_rows}; narrow it (bind more arguments, add literals, #show fewer predicates)"
         )
     if len(models) > 1:
         warnings.append("the query has several answer sets (a choice rule?); these are the first's")

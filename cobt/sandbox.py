@@ -1,0 +1,333 @@
+"""Queries from users, answered in worker processes with limits (design §11: a query is
+sandboxed and no request can freeze a service).
+
+A query is an ASP program: it can ground without end (``n(X+1) :- n(X).``), take minutes and
+gigabytes (``p(X,Y) :- X=1..2000, Y=1..2000.``) or answer with millions of rows. Its directives
+are checked first (:func:`cobt.asp.refuse_directives`: no ``#include``, no ``#script``), then it
+runs in a pre-started worker process of a :class:`QuerySandbox` under :class:`QueryLimits`: a
+wall-time limit (the worker is killed and replaced when it overruns), an address-space limit
+(``RLIMIT_AS``, Linux), and caps on the number of answers and on their size. A runaway query
+costs its own worker only; the other workers go on answering.
+
+Workers are forked from a ``forkserver`` that has imported clingo and :mod:`cobt.asp` once, so
+a query does not pay Python's start-up, and a killed worker is replaced in milliseconds.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import multiprocessing
+import os
+import resource
+import signal
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+
+from cobt import asp
+from cobt.asp import QueryAnswers, QueryError
+
+__all__ = [
+    "QueryLimits",
+    "QuerySandbox",
+    "default_sandbox",
+    "run_query_limited",
+]
+
+_MB = 1024 * 1024
+
+
+@dataclass(frozen=True)
+class QueryLimits:
+    """What one query may use.
+
+    time_s: wall time from the query reaching its worker to its answer, seconds.
+    memory_mb: address space the query may add to its worker, MiB (``RLIMIT_AS`` on top of the
+        worker's size when the query starts; not enforced on systems without it).
+    max_rows: answers (rows of all tables together).
+    max_bytes: size of the answers written as compact JSON, bytes (the reply grows with it).
+    """
+
+    time_s: float = 5.0
+    memory_mb: int = 512
+    max_rows: int = 20_000
+    max_bytes: int = 4_000_000
+
+    def __post_init__(self) -> None:
+        for name in ("time_s", "memory_mb", "max_rows", "max_bytes"):
+            value = getattr(self, name)
+            if not value > 0:
+                raise QueryError(f"query limit {name}={value!r} must be positive")
+
+
+# --- the worker process ----------------------------------------------------------------------
+
+_OK, _REFUSED, _OUT_OF_MEMORY = "ok", "refused", "out_of_memory"
+
+
+def _worker_main(conn: Connection) -> None:
+    """A worker's loop: receive (query, texts, limits), answer, until the pipe closes."""
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)  # nothing a query does may wait on the caller's terminal
+    os.close(devnull)
+    while True:
+        try:
+            query, texts, limits = conn.recv()
+        except EOFError:
+            return
+        conn.send(_answer(query, texts, limits))
+
+
+def _answer(query: str, texts: Sequence[str], limits: QueryLimits) -> tuple:
+    """``(kind, payload)``: the answers, or a refusal's message, under ``limits``."""
+    memory = resource.getrlimit(resource.RLIMIT_AS)
+    cpu = resource.getrlimit(resource.RLIMIT_CPU)
+    size = _address_space()
+    if size is not None:
+        soft = _capped(size + limits.memory_mb * _MB, memory)
+        resource.setrlimit(resource.RLIMIT_AS, (soft, memory[1]))
+    # A second guard should the caller fail to kill an overrunning worker: SIGXCPU ends it.
+    used = resource.getrusage(resource.RUSAGE_SELF)
+    cpu_limit = int(used.ru_utime + used.ru_stime + limits.time_s) + 2
+    resource.setrlimit(resource.RLIMIT_CPU, (_capped(cpu_limit, cpu), cpu[1]))
+    try:
+        answers = asp.run_query(query, texts, max_rows=limits.max_rows)
+        size_b = _json_size(answers)
+        if size_b > limits.max_bytes:
+            return _REFUSED, (
+                f"the answers to the query {query!r} take {size_b} bytes, more than the limit "
+                f"of {limits.max_bytes}; narrow it (bind more arguments, #show fewer predicates)"
+            )
+        return _OK, answers
+    except QueryError as error:
+        return _REFUSED, str(error)
+    except MemoryError:
+        return _OUT_OF_MEMORY, ""
+    except RuntimeError as error:  # clingo's std::bad_alloc
+        if "bad_alloc" not in str(error):
+            raise
+        return _OUT_OF_MEMORY, ""
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, memory)
+        resource.setrlimit(resource.RLIMIT_CPU, cpu)
+
+
+def _capped(value: int, limit: tuple[int, int]) -> int:
+    """``value``, or the hard limit when lower (a soft limit may not exceed it)."""
+    hard = limit[1]
+    return value if hard == resource.RLIM_INFINITY else min(value, hard)
+
+
+def _address_space() -> int | None:
+    """This process's address space, bytes (None where /proc is missing)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as statm:
+            pages = int(statm.read().split()[0])
+    except OSError:
+        return None
+    return pages * os.sysconf("SC_PAGE_SIZE")
+
+
+def _json_size(answers: QueryAnswers) -> int:
+    """Bytes of ``answers`` as compact JSON (what an RPC reply carries, about)."""
+    data = [[t.predicate, t.columns, t.rows] for t in answers.tables] + [answers.warnings]
+    return len(json.dumps(data, separators=(",", ":")).encode("utf-8"))
+
+
+# --- the caller's side -----------------------------------------------------------------------
+
+
+class _Worker:
+    """One worker process and the caller's end of its pipe."""
+
+    def __init__(self, context: multiprocessing.context.BaseContext):
+        self.conn, child = context.Pipe()
+        self.process = context.Process(
+            target=_worker_main, args=(child,), name="cobt-query", daemon=True
+        )
+        self.process.start()
+        child.close()
+
+    def kill(self) -> None:
+        self.process.kill()
+        self.process.join(timeout=5.0)
+        self.conn.close()
+
+    def close(self) -> None:
+        self.conn.close()  # the worker reads EOF and returns
+        self.process.join(timeout=1.0)
+        if self.process.is_alive():
+            self.kill()
+
+
+class QuerySandbox:
+    """Worker processes that answer queries under limits, at most ``workers`` at once.
+
+    Thread-safe: each caller takes an idle worker (or starts one, up to ``workers``), so
+    concurrent queries run in parallel and a runaway one delays none of the others. A query
+    that finds every worker busy waits for one, at most its own time limit.
+    """
+
+    def __init__(self, workers: int = 4, limits: QueryLimits = QueryLimits()):
+        if workers < 1:
+            raise QueryError(f"a query sandbox needs at least 1 worker, not {workers}")
+        self.workers = workers
+        self.limits = limits
+        self._context = multiprocessing.get_context("forkserver")
+        self._context.set_forkserver_preload(["cobt.sandbox"])
+        self._lock = threading.Lock()
+        self._idle: list[_Worker] = []
+        self._free = threading.Semaphore(workers)
+        self._closed = False
+
+    def start(self, workers: int = 1) -> None:
+        """Start ``workers`` workers now, so that the first queries do not wait for them."""
+        with self._lock:
+            while len(self._idle) < min(workers, self.workers):
+                self._idle.append(_Worker(self._context))
+
+    def close(self) -> None:
+        """Stop the idle workers; a query still running stops its worker when it ends."""
+        with self._lock:
+            self._closed = True
+            idle, self._idle = self._idle, []
+        for worker in idle:
+            worker.close()
+
+    def __enter__(self) -> QuerySandbox:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def run(
+        self, query: str, texts: Sequence[str], limits: QueryLimits | None = None
+    ) -> QueryAnswers:
+        """Answer ``query`` over ``texts`` (see :func:`cobt.asp.run_query`) in a worker.
+
+        Raises:
+            QueryError: the query is refused (a directive, a parse error, …, as
+                :func:`cobt.asp.run_query`), or exceeds a limit of ``limits`` (default: the
+                sandbox's), or no worker became free within the time limit.
+        """
+        limits = limits or self.limits
+        asp.refuse_directives(query)  # at once, without a round trip
+        if not self._free.acquire(timeout=limits.time_s):
+            raise QueryError(
+                f"all {self.workers} query workers stayed busy for {limits.time_s:g} s; "
+                "try the query again later"
+            )
+        try:
+            worker = self._take()
+            try:
+                kind, payload = self._call(worker, query, texts, limits)
+            except BaseException:
+                self._replace(worker)
+                raise
+            if kind == _OUT_OF_MEMORY:
+                self._replace(worker)  # its heap may be in any state after running out
+            else:
+                self._give_back(worker)
+        finally:
+            self._free.release()
+        if kind == _OK:
+            return payload
+        if kind == _OUT_OF_MEMORY:
+            raise QueryError(_memory_message(query, limits))
+        raise QueryError(payload)
+
+    def _take(self) -> _Worker:
+        with self._lock:
+            if self._closed:
+                raise QueryError("the query sandbox is closed")
+            if self._idle:
+                return self._idle.pop()
+        return _Worker(self._context)
+
+    def _replace(self, worker: _Worker) -> None:
+        """Kill ``worker`` and start another in its place, so the next query need not wait."""
+        worker.kill()
+        with self._lock:
+            if self._closed:
+                return
+        self._give_back(_Worker(self._context))
+
+    def _give_back(self, worker: _Worker) -> None:
+        with self._lock:
+            if not self._closed:
+                self._idle.append(worker)
+                return
+        worker.close()
+
+    def _call(
+        self, worker: _Worker, query: str, texts: Sequence[str], limits: QueryLimits
+    ) -> tuple[str, object]:
+        try:
+            worker.conn.send((query, list(texts), limits))
+        except OSError:  # the worker died while idle (killed from outside)
+            worker.process.join(timeout=1.0)
+            raise QueryError(_death_message(query, limits, worker.process.exitcode)) from None
+        if not worker.conn.poll(limits.time_s):
+            raise QueryError(
+                f"the query {query!r} exceeded its time limit of {limits.time_s:g} s and was "
+                "stopped; narrow it (bind more arguments, bound the ranges of its rules)"
+            )
+        try:
+            return worker.conn.recv()
+        except EOFError:
+            worker.process.join(timeout=1.0)
+            raise QueryError(_death_message(query, limits, worker.process.exitcode)) from None
+
+
+def _memory_message(query: str, limits: QueryLimits) -> str:
+    return (
+        f"the query {query!r} exceeded its memory limit of {limits.memory_mb} MB and was "
+        "stopped; narrow it (bind more arguments, bound the ranges of its rules)"
+    )
+
+
+def _death_message(query: str, limits: QueryLimits, exitcode: int | None) -> str:
+    if exitcode == -signal.SIGXCPU:
+        return (
+            f"the query {query!r} exceeded its time limit of {limits.time_s:g} s (CPU) and was "
+            "stopped"
+        )
+    how = f"signal {signal.Signals(-exitcode).name}" if exitcode and exitcode < 0 else exitcode
+    return (
+        f"the worker answering the query {query!r} died ({how}); the likeliest cause is the "
+        f"memory limit of {limits.memory_mb} MB"
+    )
+
+
+_default: QuerySandbox | None = None
+_default_lock = threading.Lock()
+
+
+def default_sandbox() -> QuerySandbox:
+    """The process's shared sandbox (4 workers, default limits), created on first use and
+    closed at exit."""
+    global _default
+    with _default_lock:
+        if _default is None:
+            _default = QuerySandbox()
+            atexit.register(_default.close)
+        return _default
+
+
+def run_query_limited(
+    query: str,
+    texts: Sequence[str],
+    limits: QueryLimits | None = None,
+    *,
+    sandbox: QuerySandbox | None = None,
+) -> QueryAnswers:
+    """:func:`cobt.asp.run_query` in a worker process of ``sandbox`` (default: the shared one)
+    under ``limits`` (default: the sandbox's, :class:`QueryLimits`).
+
+    Raises:
+        QueryError: the query is refused, malformed, or exceeds a limit; the message names the
+            limit (``exceeded its time limit of 5 s``).
+    """
+    return (sandbox or default_sandbox()).run(query, texts, limits)
