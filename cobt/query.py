@@ -6,6 +6,9 @@ Every skill is described by skill-scoped facts (:data:`cobt.asp.QUERY_SCHEMA`, d
 measured distances, the reasons of its conditions and its conflicts. They are derived once, when
 the skill is saved, into ``derived.lp`` next to its ``skill.json``; a query reads those files
 only (a skill stored without one, or with one of an older schema, is derived at query time).
+
+A query is a user's program: it runs in a worker process under time, memory, answer and size
+limits, and may not read files or run scripts (:mod:`cobt.sandbox`).
 """
 
 from __future__ import annotations
@@ -21,12 +24,21 @@ from . import asp
 from .asp import QueryError
 from .conditions import CONFLICT_KINDS
 from .grounding import VARIABLES
+from .sandbox import QueryLimits, QuerySandbox, run_query_limited
 from .skill import Skill
 
 if TYPE_CHECKING:
     from .knowledge_base import KnowledgeBase
 
-__all__ = ["DERIVED_FILE", "QueryError", "Answers", "skill_facts", "derived_facts", "query"]
+__all__ = [
+    "DERIVED_FILE",
+    "QueryError",
+    "QueryLimits",
+    "Answers",
+    "skill_facts",
+    "derived_facts",
+    "query",
+]
 
 DERIVED_FILE = "derived.lp"
 """The name of a skill's derived facts in its knowledge-base directory."""
@@ -140,15 +152,31 @@ class Answers:
         return "\n".join(lines)
 
 
-def query(kb: KnowledgeBase, text: str) -> Answers:
+def query(
+    kb: KnowledgeBase,
+    text: str,
+    *,
+    limits: QueryLimits | None = None,
+    sandbox: QuerySandbox | None = None,
+    isolated: bool = True,
+) -> Answers:
     """Answer ``text`` (an atom pattern or an ASP program) over every skill in ``kb``.
 
+    The query runs in a worker process of ``sandbox`` (default: the process's shared one,
+    :func:`cobt.sandbox.default_sandbox`) under ``limits`` (default: the sandbox's). With
+    ``isolated=False`` it runs in this process: its directives are checked and its answers
+    capped at ``limits.max_rows``, but nothing bounds its time or memory (tests, trusted text).
+
     Raises:
-        QueryError: the query is malformed (clingo's message), or has no answer set.
+        QueryError: the query uses a directive a query may not use, is malformed (clingo's
+            message), has no answer set, or exceeds a limit (named in the message).
         KnowledgeBaseError: a skill without cached facts cannot be loaded.
     """
     texts = list(_derived_texts(kb, kb.names()))
-    found = asp.run_query(text, texts)
+    if isolated:
+        found = run_query_limited(text, texts, limits, sandbox=sandbox)
+    else:
+        found = asp.run_query(text, texts, max_rows=(limits or QueryLimits()).max_rows)
     return Answers(text, len(texts), found.tables, found.warnings)
 
 

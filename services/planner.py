@@ -1,7 +1,8 @@
 """The planner service: learn, skills, conditions, query, explain and compose on one knowledge base,
 served as zenoh queries on ``<prefix>/planner/<method>`` (``cobt serve planner``).
 
-Requests are answered by a small pool of worker threads, so a slow learn never delays a ping. The
+Requests are answered by a small pool of worker threads, so a slow learn never delays a ping; a
+query runs in a worker process under limits (:mod:`cobt.sandbox`), so none can freeze the service. The
 knowledge base is guarded by a readers–writer lock: a skill being replaced or deleted is never read
 half-way by a concurrent request of this process.
 """
@@ -23,6 +24,7 @@ import zenoh
 from cobt import __version__ as cobt_version
 from cobt.errors import CobtError
 from cobt.knowledge_base import KnowledgeBase, skill_to_record
+from cobt.sandbox import QueryLimits, QuerySandbox
 
 from . import protocol as p
 
@@ -117,7 +119,7 @@ def _explain(planner: Planner, args: dict) -> dict:
 def _query(planner: Planner, args: dict) -> dict:
     query = _stage("cobt.query", "query")
     with planner.kb_lock.read():
-        answers = query(planner.kb, args["query"])
+        answers = query(planner.kb, args["query"], sandbox=planner.sandbox)
     return {**answers.as_dict(), "text": answers.text()}
 
 
@@ -161,6 +163,7 @@ class Planner:
         kb: KnowledgeBase,
         prefix: str = "cobt",
         workers: int = WORKERS,
+        query_limits: QueryLimits | None = None,
     ):
         self.session = session
         self.kb = kb
@@ -169,6 +172,8 @@ class Planner:
         self.kb_lock = _ReadWriteLock()
         self.started = time.time()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
+        # A process per worker thread: a query over its time limit stops only its own worker.
+        self.sandbox = QuerySandbox(workers, query_limits or QueryLimits())
         self._handlers = {
             "ping": self._ping,
             "learn": self._learn,
@@ -187,6 +192,7 @@ class Planner:
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
+        self.sandbox.start()
         self._queryable = self.session.declare_queryable(
             f"{self.base}/**", zenoh.handlers.Callback(self._on_query, indirect=False)
         )
@@ -197,6 +203,7 @@ class Planner:
             if entity is not None:
                 entity.undeclare()
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self.sandbox.close()
 
     def _on_query(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
