@@ -14,12 +14,11 @@ import pytest
 from clingo import ast
 
 from cobt import asp
+from cobt.asp import QueryError
 from cobt.cli import main
 from cobt.knowledge_base import KnowledgeBase
 from cobt.query import query
 from cobt.sandbox import QueryLimits, QuerySandbox, run_query_limited
-
-from cobt.asp import QueryError
 
 HOSTNAME = Path("/etc/hostname")
 
@@ -69,7 +68,9 @@ def rows(answers, table: int = 0) -> list[tuple]:
     ],
 )
 def test_an_include_is_refused_with_its_position(text, position) -> None:
-    with pytest.raises(QueryError, match=f"uses #include at {position}: a query may not read files"):
+    with pytest.raises(
+        QueryError, match=f"uses #include at {position}: a query may not read files"
+    ):
         asp.run_query(text, [])
 
 
@@ -129,7 +130,7 @@ def test_statements_the_scanner_lets_through_are_checked_after_parsing(text, mes
 def test_include_inside_a_string_or_a_comment_is_text() -> None:
     text = (
         'p("#include \\"/etc/hostname\\"."). % #include "/etc/hostname".\n'
-        '%* #script (python) #end. *% #show p/1.'
+        "%* #script (python) #end. *% #show p/1."
     )
     answers = asp.run_query(text, [])
     assert rows(answers) == [('#include "/etc/hostname".',)]
@@ -172,7 +173,9 @@ def test_the_scanner_refuses_every_text_in_which_clingo_reads_a_file(tmp_path) -
         messages: list[str] = []
         statements: list[ast.AST] = []
         try:
-            ast.parse_string(text, statements.append, logger=lambda _c, m: messages.append(m))
+            ast.parse_string(
+                text, statements.append, logger=lambda _c, m, out=messages: out.append(m)
+            )
         except RuntimeError:
             pass  # a syntax error, in the text or in the included file
         read = any(str(included) in m for m in messages) or any(
@@ -194,7 +197,9 @@ def test_the_scanner_refuses_every_text_in_which_clingo_reads_a_file(tmp_path) -
 @pytest.mark.parametrize("name", list(RUNAWAY))
 def test_a_runaway_query_is_stopped_at_its_limit(sandbox, name) -> None:
     t0 = time.perf_counter()
-    with pytest.raises(QueryError, match=r"exceeded its (time limit of 1 s|memory limit of 256 MB)"):
+    with pytest.raises(
+        QueryError, match=r"exceeded its (time limit of 1 s|memory limit of 256 MB)"
+    ):
         sandbox.run(RUNAWAY[name], [])
     assert time.perf_counter() - t0 < 3.0
     assert rows(sandbox.run("p(1). #show p/1.", [])) == [(1,)]  # its worker was replaced
