@@ -9,22 +9,29 @@ wall-time limit (the worker is killed and replaced when it overruns), an address
 (``RLIMIT_AS``, Linux), and caps on the number of answers and on their size. A runaway query
 costs its own worker only; the other workers go on answering.
 
-Workers are forked from a ``forkserver`` that has imported clingo and :mod:`cobt.asp` once, so
-a query does not pay Python's start-up, and a killed worker is replaced in milliseconds.
+Workers are forked from a forkserver process that has imported clingo and :mod:`cobt.asp` once,
+so a query does not pay Python's start-up, and a killed worker is replaced in milliseconds. (Not
+multiprocessing's own forkserver: it runs the caller's main module again in every new worker.)
 """
 
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
-import multiprocessing
+import logging
 import os
 import resource
 import signal
+import socket
+import subprocess
+import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
+from multiprocessing import reduction
 from multiprocessing.connection import Connection
+from typing import NoReturn
 
 from cobt import asp
 from cobt.asp import QueryAnswers, QueryError
@@ -65,19 +72,68 @@ class QueryLimits:
 # --- the worker process ----------------------------------------------------------------------
 
 _OK, _REFUSED, _OUT_OF_MEMORY = "ok", "refused", "out_of_memory"
+_READY = "ready"
+
+STARTUP_S = 60.0
+"""How long the forkserver may take to start, seconds (it imports clingo and cobt, about a
+second; a worker forked from it is ready in milliseconds)."""
+
+_log = logging.getLogger(__name__)
 
 
 def _worker_main(conn: Connection) -> None:
     """A worker's loop: receive (query, texts, limits), answer, until the pipe closes."""
-    devnull = os.open(os.devnull, os.O_RDONLY)
-    os.dup2(devnull, 0)  # nothing a query does may wait on the caller's terminal
-    os.close(devnull)
+    conn.send(_READY)
     while True:
         try:
             query, texts, limits = conn.recv()
         except EOFError:
             return
         conn.send(_answer(query, texts, limits))
+
+
+def _forkserver_main(fd: int) -> None:
+    """The forkserver's loop (a process of its own, started by :class:`_Forkserver`): it has
+    imported clingo and :mod:`cobt.asp` once and forks a worker per ``"fork"`` request, sending
+    back its pid and the caller's end of its socket; ``("reap", pid)`` waits for a worker that
+    was killed and sends back its exit code (negative: the signal)."""
+    conn = Connection(fd)
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)  # nothing a query does may wait on the caller's terminal
+    os.close(devnull)
+    conn.send(_READY)
+    while True:
+        try:
+            request = conn.recv()
+        except EOFError:  # the caller is gone; its workers read EOF too
+            return
+        if request == "fork":
+            ours, theirs = socket.socketpair()
+            pid = os.fork()
+            if pid == 0:
+                conn.close()
+                ours.close()
+                _run_worker(theirs)
+            theirs.close()
+            conn.send(pid)
+            reduction.send_handle(conn, ours.fileno(), 0)
+            ours.close()
+        else:
+            _, pid = request
+            _, status = os.waitpid(pid, 0)
+            conn.send(os.waitstatus_to_exitcode(status))
+
+
+def _run_worker(sock: socket.socket) -> NoReturn:
+    """The forked worker: its loop, then exit (never back into the forkserver's loop)."""
+    code = 1
+    try:
+        _worker_main(Connection(sock.detach()))
+        code = 0
+    except Exception:  # noqa: BLE001 (logged; the worker's exit code tells the caller)
+        _log.exception("the query worker failed")
+    finally:
+        os._exit(code)
 
 
 def _answer(query: str, texts: Sequence[str], limits: QueryLimits) -> tuple:
@@ -139,35 +195,118 @@ def _json_size(answers: QueryAnswers) -> int:
 # --- the caller's side -----------------------------------------------------------------------
 
 
-class _Worker:
-    """One worker process and the caller's end of its pipe."""
+class _Forkserver:
+    """The caller's handle on its forkserver process (started on first use, restarted when it
+    died): forks workers and reaps them."""
 
-    def __init__(self, context: multiprocessing.context.BaseContext):
-        self.conn, child = context.Pipe()
-        self.process = context.Process(
-            target=_worker_main, args=(child,), name="cobt-query", daemon=True
-        )
-        self.process.start()
-        child.close()
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._conn: Connection | None = None
+        self._process: subprocess.Popen | None = None
 
-    def kill(self) -> None:
-        self.process.kill()
-        self.process.join(timeout=5.0)
-        self.conn.close()
+    def fork(self) -> tuple[int, Connection]:
+        """A new worker: its pid and the caller's end of its socket.
+
+        Raises:
+            QueryError: the forkserver did not start within :data:`STARTUP_S`.
+        """
+        with self._lock:
+            try:
+                conn = self._running()
+                conn.send("fork")
+                pid = conn.recv()
+                fd = reduction.recv_handle(conn)
+            except (OSError, EOFError):  # it died: start another, once
+                self._stop()
+                conn = self._running()
+                conn.send("fork")
+                pid = conn.recv()
+                fd = reduction.recv_handle(conn)
+        return pid, Connection(fd)
+
+    def reap(self, pid: int) -> int | None:
+        """Wait for worker ``pid``, killed or exited; its exit code (negative: the signal), or
+        None when the forkserver that forked it is gone."""
+        with self._lock:
+            if self._conn is None:
+                return None
+            try:
+                self._conn.send(("reap", pid))
+                return self._conn.recv()
+            except (OSError, EOFError):
+                self._stop()
+                return None
 
     def close(self) -> None:
-        self.conn.close()  # the worker reads EOF and returns
-        self.process.join(timeout=1.0)
-        if self.process.is_alive():
+        with self._lock:
+            self._stop()
+
+    def _running(self) -> Connection:
+        if self._conn is not None:
+            return self._conn
+        ours, theirs = socket.socketpair()
+        command = f"from cobt.sandbox import _forkserver_main; _forkserver_main({theirs.fileno()})"
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        self._process = subprocess.Popen(
+            [sys.executable, "-c", command],
+            pass_fds=(theirs.fileno(),),
+            stdin=subprocess.DEVNULL,
+            env=env,
+        )
+        theirs.close()
+        conn = Connection(ours.detach())
+        if not conn.poll(STARTUP_S) or conn.recv() != _READY:
+            self._process.kill()
+            self._process.wait()
+            raise QueryError(f"the query forkserver did not start within {STARTUP_S:g} s")
+        self._conn = conn
+        return conn
+
+    def _stop(self) -> None:
+        if self._conn is not None:
+            self._conn.close()  # it reads EOF and exits
+            self._conn = None
+        if self._process is not None:
+            try:
+                self._process.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._process.kill()
+                self._process.wait()
+            self._process = None
+
+
+class _Worker:
+    """One worker process (a fork of the forkserver) and the caller's end of its socket."""
+
+    def __init__(self, forkserver: _Forkserver):
+        self._forkserver = forkserver
+        self.pid, self.conn = forkserver.fork()
+        self.exitcode: int | None = None
+        self._reaped = False
+        if not self.conn.poll(STARTUP_S) or self.conn.recv() != _READY:
             self.kill()
+            raise QueryError(f"a query worker did not start within {STARTUP_S:g} s")
+
+    def kill(self) -> int | None:
+        """Stop the worker (SIGKILL; it may have exited already) and reap it, once; its exit
+        code (negative: the signal; None when unknown)."""
+        if not self._reaped:
+            with contextlib.suppress(ProcessLookupError):  # unreaped, so the pid is still its
+                os.kill(self.pid, signal.SIGKILL)
+            self.exitcode = self._forkserver.reap(self.pid)
+            self._reaped = True
+            self.conn.close()
+        return self.exitcode
 
 
 class QuerySandbox:
     """Worker processes that answer queries under limits, at most ``workers`` at once.
 
-    Thread-safe: each caller takes an idle worker (or starts one, up to ``workers``), so
+    Thread-safe: each caller takes an idle worker (or forks one, up to ``workers``), so
     concurrent queries run in parallel and a runaway one delays none of the others. A query
-    that finds every worker busy waits for one, at most its own time limit.
+    that finds every worker busy waits for one, at most its own time limit. The workers are
+    forked from a forkserver of the sandbox's own, a Python process started once (about a
+    second) that has imported clingo and :mod:`cobt.asp`.
     """
 
     def __init__(self, workers: int = 4, limits: QueryLimits = QueryLimits()):
@@ -175,18 +314,23 @@ class QuerySandbox:
             raise QueryError(f"a query sandbox needs at least 1 worker, not {workers}")
         self.workers = workers
         self.limits = limits
-        self._context = multiprocessing.get_context("forkserver")
-        self._context.set_forkserver_preload(["cobt.sandbox"])
+        self._forkserver = _Forkserver()
         self._lock = threading.Lock()
         self._idle: list[_Worker] = []
         self._free = threading.Semaphore(workers)
         self._closed = False
 
     def start(self, workers: int = 1) -> None:
-        """Start ``workers`` workers now, so that the first queries do not wait for them."""
+        """Start ``workers`` workers and wait until they are ready, so that the first queries
+        do not wait for them.
+
+        Raises:
+            QueryError: a worker did not start within :data:`STARTUP_S`.
+        """
         with self._lock:
-            while len(self._idle) < min(workers, self.workers):
-                self._idle.append(_Worker(self._context))
+            missing = min(workers, self.workers) - len(self._idle)
+        for worker in [_Worker(self._forkserver) for _ in range(missing)]:
+            self._give_back(worker)
 
     def close(self) -> None:
         """Stop the idle workers; a query still running stops its worker when it ends."""
@@ -194,7 +338,8 @@ class QuerySandbox:
             self._closed = True
             idle, self._idle = self._idle, []
         for worker in idle:
-            worker.close()
+            worker.kill()
+        self._forkserver.close()
 
     def __enter__(self) -> QuerySandbox:
         return self
@@ -244,7 +389,7 @@ class QuerySandbox:
                 raise QueryError("the query sandbox is closed")
             if self._idle:
                 return self._idle.pop()
-        return _Worker(self._context)
+        return _Worker(self._forkserver)
 
     def _replace(self, worker: _Worker) -> None:
         """Kill ``worker`` and start another in its place, so the next query need not wait."""
@@ -252,23 +397,22 @@ class QuerySandbox:
         with self._lock:
             if self._closed:
                 return
-        self._give_back(_Worker(self._context))
+        self._give_back(_Worker(self._forkserver))
 
     def _give_back(self, worker: _Worker) -> None:
         with self._lock:
             if not self._closed:
                 self._idle.append(worker)
                 return
-        worker.close()
+        worker.kill()
 
     def _call(
         self, worker: _Worker, query: str, texts: Sequence[str], limits: QueryLimits
     ) -> tuple[str, object]:
         try:
             worker.conn.send((query, list(texts), limits))
-        except OSError:  # the worker died while idle (killed from outside)
-            worker.process.join(timeout=1.0)
-            raise QueryError(_death_message(query, limits, worker.process.exitcode)) from None
+        except (OSError, EOFError):  # the worker died while idle (killed from outside)
+            raise QueryError(_death_message(query, limits, worker.kill())) from None
         if not worker.conn.poll(limits.time_s):
             raise QueryError(
                 f"the query {query!r} exceeded its time limit of {limits.time_s:g} s and was "
@@ -277,8 +421,7 @@ class QuerySandbox:
         try:
             return worker.conn.recv()
         except EOFError:
-            worker.process.join(timeout=1.0)
-            raise QueryError(_death_message(query, limits, worker.process.exitcode)) from None
+            raise QueryError(_death_message(query, limits, worker.kill())) from None
 
 
 def _memory_message(query: str, limits: QueryLimits) -> str:
