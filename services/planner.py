@@ -172,7 +172,9 @@ class Planner:
         self.kb_lock = _ReadWriteLock()
         self.started = time.time()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
-        # A process per worker thread: a query over its time limit stops only its own worker.
+        # Queries have threads of their own, each with a worker process of the sandbox: queries
+        # at their time limit hold up other queries only, never a learn or an explain.
+        self._query_pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="query")
         self.sandbox = QuerySandbox(workers, query_limits or QueryLimits())
         self._handlers = {
             "ping": self._ping,
@@ -203,6 +205,7 @@ class Planner:
             if entity is not None:
                 entity.undeclare()
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._query_pool.shutdown(wait=True, cancel_futures=True)
         self.sandbox.close()
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -210,7 +213,8 @@ class Planner:
         if key == f"{self.base}/ping":  # no-op: answered at once, not queued behind learns
             p.answer(query, self.base, p.PLANNER_METHODS, self._serve)
         else:
-            self._pool.submit(p.answer, query, self.base, p.PLANNER_METHODS, self._serve)
+            pool = self._query_pool if key == f"{self.base}/query" else self._pool
+            pool.submit(p.answer, query, self.base, p.PLANNER_METHODS, self._serve)
 
     def _serve(self, request: p.Request) -> Any:
         return self._handlers[request.method](request.args)
