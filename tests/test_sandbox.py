@@ -214,7 +214,7 @@ def test_a_query_over_its_memory_limit_is_stopped_with_the_limit_named(sandbox) 
 
 
 def test_while_a_runaway_query_runs_another_is_answered(sandbox) -> None:
-    limits = QueryLimits(time_s=3.0)
+    limits = QueryLimits(time_s=2.0)
     failed: list[QueryError] = []
 
     def runaway() -> None:
@@ -305,3 +305,64 @@ def test_an_include_on_the_command_line_is_an_error_message(kb, capsys) -> None:
     assert main(["query", '#include "/etc/hostname".', "--kb", str(kb.root)]) == 2
     err = capsys.readouterr().err
     assert "#include at query:1:1" in err and "may not read files" in err
+
+
+# --- the planner: a query RPC runs in the sandbox ---------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def planner(kb):
+    """A planner in this process (3 query workers, 1 s limit) and a client, over loopback."""
+    from services import protocol as p
+    from services.bench import free_endpoint, wait_ready
+    from services.client import Client
+    from services.config import Network, open_session
+    from services.planner import Planner
+
+    endpoint = free_endpoint()
+    session = open_session(Network("peer", (endpoint,)), "planner")
+    planner = Planner(session, kb, workers=3, query_limits=QueryLimits(time_s=1.0))
+    planner.start()
+    planner.sandbox.start(3)
+    client = Client(connect=[endpoint], mode="peer")
+    wait_ready(client)
+    yield client, p
+    client.close()
+    planner.close()
+    session.close()
+
+
+def test_an_include_over_rpc_is_refused_and_leaks_nothing(planner, tmp_path) -> None:
+    client, p = planner
+    secret = tmp_path / "secret.lp"
+    secret.write_text('api_key("s3cr3t").\n')
+    with pytest.raises(p.RemoteError) as refused:
+        client.planner("query", {"query": f'#include "{secret}". leak(X) :- api_key(X).'}, 10.0)
+    assert "#include at query:1:1" in refused.value.message
+    assert "s3cr3t" not in refused.value.message
+
+
+def test_over_rpc_runaway_queries_delay_neither_a_query_nor_a_listing(planner) -> None:
+    client, p = planner
+    failed: list[str] = []
+
+    def runaway() -> None:
+        with pytest.raises(p.RemoteError) as stopped:
+            client.planner("query", {"query": RUNAWAY["an infinite chain"]}, 10.0)
+        failed.append(stopped.value.message)
+
+    threads = [threading.Thread(target=runaway) for _ in range(2)]
+    for t in threads:
+        t.start()
+    time.sleep(0.3)  # both runaway queries are in their workers
+    t0 = time.perf_counter()
+    listed = client.planner("skills/list", {}, 10.0)
+    answered = client.planner("query", {"query": "eff(S,A,g,close)"}, 10.0)
+    took = time.perf_counter() - t0
+    assert all(t.is_alive() for t in threads), "a runaway query ended before the others"
+    for t in threads:
+        t.join()
+    assert len(listed["skills"]) == 2
+    assert answered["answers"][0]["rows"] == [["cube_to_tray", 2], ["other", 2]]
+    assert took < 0.7
+    assert len(failed) == 2 and all("exceeded its time limit of 1 s" in m for m in failed)
