@@ -255,7 +255,11 @@ class _Forkserver:
         )
         theirs.close()
         conn = Connection(ours.detach())
-        if not conn.poll(STARTUP_S) or conn.recv() != _READY:
+        try:
+            ready = conn.poll(STARTUP_S) and conn.recv() == _READY
+        except EOFError:
+            ready = False
+        if not ready:
             self._process.kill()
             self._process.wait()
             raise QueryError(f"the query forkserver did not start within {STARTUP_S:g} s")
@@ -283,7 +287,11 @@ class _Worker:
         self.pid, self.conn = forkserver.fork()
         self.exitcode: int | None = None
         self._reaped = False
-        if not self.conn.poll(STARTUP_S) or self.conn.recv() != _READY:
+        try:
+            ready = self.conn.poll(STARTUP_S) and self.conn.recv() == _READY
+        except EOFError:
+            ready = False
+        if not ready:
             self.kill()
             raise QueryError(f"a query worker did not start within {STARTUP_S:g} s")
 
@@ -367,7 +375,12 @@ class QuerySandbox:
         try:
             worker = self._take()
             try:
-                kind, payload = self._call(worker, query, texts, limits)
+                try:
+                    kind, payload = self._call(worker, query, texts, limits)
+                except _IdleWorkerDied:  # killed from outside while idle: once more, afresh
+                    worker.kill()
+                    worker = _Worker(self._forkserver)
+                    kind, payload = self._call(worker, query, texts, limits)
             except BaseException:
                 self._replace(worker)
                 raise
@@ -397,7 +410,12 @@ class QuerySandbox:
         with self._lock:
             if self._closed:
                 return
-        self._give_back(_Worker(self._forkserver))
+        try:
+            replacement = _Worker(self._forkserver)
+        except QueryError as error:  # the next query forks one; keep the query's own error
+            _log.warning("no worker in place of a stopped one: %s", error)
+            return
+        self._give_back(replacement)
 
     def _give_back(self, worker: _Worker) -> None:
         with self._lock:
@@ -409,10 +427,13 @@ class QuerySandbox:
     def _call(
         self, worker: _Worker, query: str, texts: Sequence[str], limits: QueryLimits
     ) -> tuple[str, object]:
+        # An idle worker has nothing to say: a readable socket is the end of a dead one.
+        if worker.conn.poll(0):
+            raise _IdleWorkerDied
         try:
             worker.conn.send((query, list(texts), limits))
-        except (OSError, EOFError):  # the worker died while idle (killed from outside)
-            raise QueryError(_death_message(query, limits, worker.kill())) from None
+        except OSError:
+            raise _IdleWorkerDied from None
         if not worker.conn.poll(limits.time_s):
             raise QueryError(
                 f"the query {query!r} exceeded its time limit of {limits.time_s:g} s and was "
@@ -420,8 +441,12 @@ class QuerySandbox:
             )
         try:
             return worker.conn.recv()
-        except EOFError:
+        except (EOFError, OSError):
             raise QueryError(_death_message(query, limits, worker.kill())) from None
+
+
+class _IdleWorkerDied(Exception):
+    """A worker taken from the idle ones was dead (killed from outside, the OOM killer)."""
 
 
 def _memory_message(query: str, limits: QueryLimits) -> str:
@@ -437,10 +462,15 @@ def _death_message(query: str, limits: QueryLimits, exitcode: int | None) -> str
             f"the query {query!r} exceeded its time limit of {limits.time_s:g} s (CPU) and was "
             "stopped"
         )
-    how = f"signal {signal.Signals(-exitcode).name}" if exitcode and exitcode < 0 else exitcode
+    if exitcode is not None and exitcode > 0:
+        return (
+            f"the worker answering the query {query!r} failed (exit code {exitcode}; its error "
+            "is in the log)"
+        )
+    how = f"signal {signal.Signals(-exitcode).name}" if exitcode else "unknown cause"
     return (
         f"the worker answering the query {query!r} died ({how}); the likeliest cause is the "
-        f"memory limit of {limits.memory_mb} MB"
+        f"memory limit of {limits.memory_mb} MB or the system running out of memory"
     )
 
 

@@ -5,7 +5,9 @@ runaway one delays no other."""
 from __future__ import annotations
 
 import dataclasses
+import os
 import random
+import signal
 import threading
 import time
 from pathlib import Path
@@ -366,3 +368,15 @@ def test_over_rpc_runaway_queries_delay_neither_a_query_nor_a_listing(planner) -
     assert answered["answers"][0]["rows"] == [["cube_to_tray", 2], ["other", 2]]
     assert took < 0.7
     assert len(failed) == 2 and all("exceeded its time limit of 1 s" in m for m in failed)
+
+
+def test_a_stopped_worker_is_gone_and_a_dead_idle_one_is_replaced(sandbox) -> None:
+    pid = sandbox._idle[-1].pid  # the worker the next query takes
+    with pytest.raises(QueryError, match="exceeded its"):
+        sandbox.run(RUNAWAY["an infinite chain"], [])
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # killed and reaped: no process left behind
+    idle = sandbox._idle[-1]
+    os.kill(idle.pid, signal.SIGKILL)  # as the system's OOM killer would, while it is idle
+    assert idle.conn.poll(5.0)  # it is dead: its socket is at its end
+    assert rows(sandbox.run("p(1). #show p/1.", [])) == [(1,)]
