@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import ctypes
 import json
 import logging
 import os
@@ -113,6 +114,7 @@ def _forkserver_main(fd: int) -> None:
             if pid == 0:
                 conn.close()
                 ours.close()
+                _die_with_parent()
                 _run_worker(theirs)
             theirs.close()
             conn.send(pid)
@@ -122,6 +124,21 @@ def _forkserver_main(fd: int) -> None:
             _, pid = request
             _, status = os.waitpid(pid, 0)
             conn.send(os.waitstatus_to_exitcode(status))
+
+
+def _die_with_parent() -> None:
+    """Have Linux kill this process when its parent (the single-threaded forkserver) dies, so
+    that a caller killed mid-query leaves no worker running (elsewhere: RLIMIT_CPU ends it)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except (OSError, AttributeError):  # not Linux
+        return
+    if os.getppid() == 1:  # the forkserver died before prctl took effect
+        os._exit(1)
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 def _run_worker(sock: socket.socket) -> NoReturn:
