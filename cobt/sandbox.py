@@ -21,6 +21,7 @@ import contextlib
 import ctypes
 import json
 import logging
+import math
 import os
 import resource
 import signal
@@ -66,8 +67,8 @@ class QueryLimits:
     def __post_init__(self) -> None:
         for name in ("time_s", "memory_mb", "max_rows", "max_bytes"):
             value = getattr(self, name)
-            if not value > 0:
-                raise QueryError(f"query limit {name}={value!r} must be positive")
+            if not (value > 0 and math.isfinite(value)):
+                raise QueryError(f"query limit {name}={value!r} must be positive and finite")
 
 
 # --- the worker process ----------------------------------------------------------------------
@@ -99,9 +100,6 @@ def _forkserver_main(fd: int) -> None:
     back its pid and the caller's end of its socket; ``("reap", pid)`` waits for a worker that
     was killed and sends back its exit code (negative: the signal)."""
     conn = Connection(fd)
-    devnull = os.open(os.devnull, os.O_RDONLY)
-    os.dup2(devnull, 0)  # nothing a query does may wait on the caller's terminal
-    os.close(devnull)
     conn.send(_READY)
     while True:
         try:
@@ -267,7 +265,7 @@ class _Forkserver:
         self._process = subprocess.Popen(
             [sys.executable, "-c", command],
             pass_fds=(theirs.fileno(),),
-            stdin=subprocess.DEVNULL,
+            stdin=subprocess.DEVNULL,  # nothing a query does may wait on the caller's terminal
             env=env,
         )
         theirs.close()

@@ -278,7 +278,7 @@ def test_a_query_error_in_the_worker_is_the_same_query_error(sandbox) -> None:
 
 @pytest.mark.parametrize("field", ["time_s", "memory_mb", "max_rows", "max_bytes"])
 def test_a_limit_must_be_positive(field) -> None:
-    with pytest.raises(QueryError, match=f"query limit {field}=0 must be positive"):
+    with pytest.raises(QueryError, match=f"query limit {field}=0 must be positive and finite"):
         QueryLimits(**{field: 0})
 
 
