@@ -292,18 +292,26 @@ def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int =
         out(f"knowledge base: {skills} skills from {demos} demonstrations, stored in "
             f"{time.perf_counter() - t0:.1f} s")
         # CPU time beside wall time: on a shared machine the wall clock also counts waiting.
+        # In the process (isolated=False) and, as a user's query runs, in the sandbox's worker.
+        query(kb, QUERIES[0])  # the sandbox's forkserver starts once, not in a timed query
         for q in QUERIES:
-            runs, cpu, answers = [], [], None
+            runs, cpu, sandboxed, answers = [], [], [], None
             for _ in range(repeats):
                 a, c = time.perf_counter(), time.process_time()
-                answers = query(kb, q)
+                answers = query(kb, q, isolated=False)
                 runs.append(time.perf_counter() - a)
                 cpu.append(time.process_time() - c)
+                a = time.perf_counter()
+                query(kb, q)
+                sandboxed.append(time.perf_counter() - a)
             ms, cpu_ms = 1e3 * statistics.median(runs), 1e3 * statistics.median(cpu)
-            figures["query_ms"][q] = {"wall": round(ms, 1), "cpu": round(cpu_ms, 1)}
+            sandbox_ms = 1e3 * statistics.median(sandboxed)
+            figures["query_ms"][q] = {"wall": round(ms, 1), "cpu": round(cpu_ms, 1),
+                                      "sandbox_wall": round(sandbox_ms, 1)}
             rows = sum(len(t.rows) for t in answers.tables)
             out(f"query over {answers.skills} skills, median of {repeats}: {ms:6.1f} ms wall, "
-                f"{cpu_ms:6.1f} ms CPU, {rows:>4} answers  {q}")
+                f"{cpu_ms:6.1f} ms CPU in process, {sandbox_ms:6.1f} ms wall sandboxed, "
+                f"{rows:>4} answers  {q}")
         command = [sys.executable, "-m", "cobt.cli", "query", QUERIES[0], "--kb", str(kb.root)]
         runs, cpu = [], []
         for _ in range(3):

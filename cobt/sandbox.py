@@ -53,7 +53,7 @@ class QueryLimits:
     """What one query may use.
 
     time_s: wall time from the query reaching its worker to its answer, seconds.
-    memory_mb: address space the query may add to its worker, MiB (``RLIMIT_AS`` on top of the
+    memory_mb: address space the query may add to its worker, MB (MiB) (``RLIMIT_AS`` on top of the
         worker's size when the query starts; not enforced on systems without it).
     max_rows: answers (rows of all tables together).
     max_bytes: size of the answers written as compact JSON, bytes (the reply grows with it).
@@ -145,7 +145,7 @@ def _run_worker(sock: socket.socket) -> NoReturn:
     try:
         _worker_main(Connection(sock.detach()))
         code = 0
-    except Exception:  # noqa: BLE001 (logged; the worker's exit code tells the caller)
+    except Exception:  # logged here; the exit code tells the caller, who reports it
         _log.exception("the query worker failed")
     finally:
         os._exit(code)
