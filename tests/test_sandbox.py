@@ -10,7 +10,6 @@ import random
 import signal
 import threading
 import time
-from pathlib import Path
 
 import pytest
 from clingo import ast
@@ -21,8 +20,6 @@ from cobt.cli import main
 from cobt.knowledge_base import KnowledgeBase
 from cobt.query import query
 from cobt.sandbox import QueryLimits, QuerySandbox, run_query_limited
-
-HOSTNAME = Path("/etc/hostname")
 
 RUNAWAY = {
     "a grid of four million atoms": "p(X,Y) :- X=1..2000, Y=1..2000.",
@@ -76,14 +73,18 @@ def test_an_include_is_refused_with_its_position(text, position) -> None:
         asp.run_query(text, [])
 
 
-def test_a_refused_include_says_nothing_of_the_file() -> None:
-    with pytest.raises(QueryError) as refused:
-        asp.run_query('#include "/etc/hostname".', [])
-    assert "#show, #defined, #const, #program base" in str(refused.value)  # what is valid
-    if HOSTNAME.is_file() and HOSTNAME.read_text().strip():
-        assert HOSTNAME.read_text().strip() not in str(refused.value).replace("/etc/hostname", "")
-    message = str(pytest.raises(QueryError, asp.run_query, '#include "/no/such.lp".', []).value)
-    assert "could not be opened" not in message and "no such" not in message.lower()[40:]
+def test_a_refused_include_says_nothing_of_the_file(tmp_path) -> None:
+    secret = tmp_path / "secret.lp"
+    secret.write_text('api_key("s3cr3t").\n')
+    broken = tmp_path / "broken.lp"
+    broken.write_text("api_key(\n")
+    messages = set()
+    for path in (secret, broken, tmp_path / "missing.lp"):
+        with pytest.raises(QueryError) as refused:
+            asp.run_query(f'#include "{path}". leak(X) :- api_key(X).', [])
+        messages.add(str(refused.value))
+    (message,) = messages  # the same words whether the file exists, parses or not
+    assert "s3cr3t" not in message and "#show, #defined, #const, #program base" in message
 
 
 @pytest.mark.parametrize(
