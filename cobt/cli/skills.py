@@ -98,7 +98,9 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 def cmd_query(args: argparse.Namespace) -> int:
     """``cobt query QUERY [--kb DIR] [--json]``."""
-    answers = query(common.kb(args), args.query)
+    # In this process: the directives are refused and the answers capped; time and memory are
+    # the user's own (Ctrl-C). The planner runs every query in its sandbox's worker processes.
+    answers = query(common.kb(args), args.query, isolated=False)
     print(json.dumps(answers.as_dict(), indent=2) if args.json else answers.text())
     return 0
 

@@ -1,7 +1,8 @@
 """The planner service: learn, skills, conditions, query, explain and compose on one knowledge base,
 served as zenoh queries on ``<prefix>/planner/<method>`` (``cobt serve planner``).
 
-Requests are answered by a small pool of worker threads, so a slow learn never delays a ping. The
+Requests are answered by a small pool of worker threads, so a slow learn never delays a ping; a
+query runs in a worker process under limits (:mod:`cobt.sandbox`), so none can freeze the service. The
 knowledge base is guarded by a readers–writer lock: a skill being replaced or deleted is never read
 half-way by a concurrent request of this process.
 """
@@ -26,6 +27,7 @@ from cobt.conditions import conditions_to_json, derive_conditions, states_from_j
 from cobt.errors import CobtError
 from cobt.knowledge_base import KnowledgeBase, skill_to_record
 from cobt.query import query
+from cobt.sandbox import QueryLimits, QuerySandbox
 from cobt.skill import skill_summary
 from cobt.tree import build_tree, render_text
 
@@ -98,7 +100,7 @@ def _explain(planner: Planner, args: dict) -> dict:
 
 def _query(planner: Planner, args: dict) -> dict:
     with planner.kb_lock.read():
-        answers = query(planner.kb, args["query"])
+        answers = query(planner.kb, args["query"], sandbox=planner.sandbox)
     return {**answers.as_dict(), "text": answers.text()}
 
 
@@ -134,6 +136,7 @@ class Planner:
         kb: KnowledgeBase,
         prefix: str = "cobt",
         workers: int = WORKERS,
+        query_limits: QueryLimits | None = None,
     ):
         self.session = session
         self.kb = kb
@@ -142,6 +145,10 @@ class Planner:
         self.kb_lock = _ReadWriteLock()
         self.started = time.time()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
+        # Queries have threads of their own, each with a worker process of the sandbox: queries
+        # at their time limit hold up other queries only, never a learn or an explain.
+        self._query_pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="query")
+        self.sandbox = QuerySandbox(workers, query_limits or QueryLimits())
         self._handlers = {
             "ping": self._ping,
             "learn": self._learn,
@@ -160,6 +167,7 @@ class Planner:
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
+        self.sandbox.start()
         self._queryable = self.session.declare_queryable(
             f"{self.base}/**", zenoh.handlers.Callback(self._on_query, indirect=False)
         )
@@ -170,13 +178,16 @@ class Planner:
             if entity is not None:
                 entity.undeclare()
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._query_pool.shutdown(wait=True, cancel_futures=True)
+        self.sandbox.close()
 
     def _on_query(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         if key == f"{self.base}/ping":  # no-op: answered at once, not queued behind learns
             p.answer(query, self.base, p.PLANNER_METHODS, self._serve)
         else:
-            self._pool.submit(p.answer, query, self.base, p.PLANNER_METHODS, self._serve)
+            pool = self._query_pool if key == f"{self.base}/query" else self._pool
+            pool.submit(p.answer, query, self.base, p.PLANNER_METHODS, self._serve)
 
     def _serve(self, request: p.Request) -> Any:
         return self._handlers[request.method](request.args)
