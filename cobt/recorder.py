@@ -53,7 +53,8 @@ class Recording:
     ``t`` (N,) s; ``ee`` (N, 7) TCP pose x, y, z (m), qw, qx, qy, qz; ``gripper`` (N,) measured
     closedness 0 open … 1 closed; ``objects`` name → (N, 7) tracked pose, same layout;
     ``placements`` the layout the demonstration started from, name → (x, y, yaw) m, m, rad;
-    ``mistakes`` those a novice demonstrator made (empty for the expert).
+    ``mistakes`` those a novice demonstrator made (empty for the expert); ``joints`` (N, 6) the
+    arm's measured joint angles, rad, in the order of ``cobt.sim.model.JOINT_NAMES``.
     Quaternions are unit and sign-continuous from sample to sample.
     """
 
@@ -65,6 +66,7 @@ class Recording:
     seed: int
     placements: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     mistakes: tuple[str, ...] = ()
+    joints: np.ndarray | None = None
 
     @property
     def duration(self) -> float:
@@ -492,12 +494,14 @@ def record(task: str = "pick_place", seed: int = 0, novice: bool = False) -> Rec
     t_out = np.empty(n + 1)
     ee = np.empty((n + 1, 7))
     grip = np.empty(n + 1)
+    joints = np.empty((n + 1, 6))
     objs = {name: np.empty((n + 1, 7)) for name in names}
 
     def sample(k: int) -> None:
         t_out[k] = robot.time
         ee[k] = robot.ee_pose().as_array()
         grip[k] = robot.gripper()
+        joints[k] = robot.joint_positions()
         for name in names:
             objs[name][k] = robot.object_pose(name).as_array()
 
@@ -528,6 +532,7 @@ def record(task: str = "pick_place", seed: int = 0, novice: bool = False) -> Rec
         seed,
         dict(layout),
         tuple(m for m in NOVICE_MISTAKES if m in mistakes),
+        joints,
     )
 
 
