@@ -221,7 +221,7 @@ def calibrate_held(
             "tracker and the robot streams share one clock, and that the tracker reports metres"
         )
     x = Pose.of(trans, matrix_to_quat(rot[None])[0])
-    r_grasp = rot @ quat_to_matrices(obj.quaternions[a:b][pick][keep]) 
+    r_grasp = rot @ quat_to_matrices(obj.quaternions[a:b][pick][keep])
     # G's rotation: R_tcp(i)ᵀ R R_obj(i), averaged over the kept samples.
     rel = np.einsum("nji,njk->nik", r_tcp[keep], r_grasp)
     q_rel = matrix_to_quat(rel)

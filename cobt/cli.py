@@ -103,11 +103,15 @@ def learn_summary(skill) -> dict:
 
 
 def cmd_learn(args) -> int:
+    from .cli_import import is_recording, learn_recording
     from .pipeline import learn_file
 
     kb = _kb(args)
-    skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
-                       repair=getattr(args, "repair", False))
+    if is_recording(args.demo):  # a ROS bag or a CoBT pickle: imported first
+        skill = learn_recording(args, kb)
+    else:
+        skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
+                           repair=getattr(args, "repair", False))
     if args.json:
         print(json.dumps(learn_summary(skill), indent=2))
         return 0
@@ -358,10 +362,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0, help="varies placements, speeds, pauses (default 0)")
     sp.add_argument("--novice", action="store_true", help="make a novice's mistakes (re-grasps, merged actions)")
 
-    sp = add("learn", cmd_learn, "learn a skill from one demonstration CSV",
+    sp = add("learn", cmd_learn, "learn a skill from one demonstration (CSV, ROS bag or CoBT pickle)",
              "Segment the demonstration, ground the state at each boundary, derive the pre/effect "
              "conditions in ASP, learn a DMP per action, build the tree and store the skill.")
-    sp.add_argument("demo", metavar="DEMO.csv", help="t,ee_x..ee_qz,gripper,<obj>_x..<obj>_qz,...")
+    sp.add_argument("demo", metavar="DEMO", help="a CSV t,ee_x..ee_qz,gripper,<obj>_x..<obj>_qz,...; or a bag "
+                    "(.bag, .db3, .mcap, ROS 2 bag directory) or .pkl, imported first (bag sources below)")
     sp.add_argument("--name", required=True, help="the skill's name in the knowledge base")
     kb_arg(sp)
     sp.add_argument("--target", metavar="OBJ", help="the carried object (default: found from the data)")
@@ -429,6 +434,10 @@ def build_parser() -> argparse.ArgumentParser:
     from .composition import register as register_composition
 
     register_composition(sub, add, kb_arg)
+
+    from .cli_import import register as register_import
+
+    register_import(sub, add, kb_arg)
 
     sp = add("demo", cmd_demo, "record, learn, show and run pick-and-place end to end (what `make demo` runs)")
     sp.add_argument("--out", default="demo_out", help="output directory (default demo_out)")

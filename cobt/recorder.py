@@ -54,7 +54,9 @@ class Recording:
     closedness 0 open … 1 closed; ``objects`` name → (N, 7) tracked pose, same layout;
     ``placements`` the layout the demonstration started from, name → (x, y, yaw) m, m, rad;
     ``mistakes`` those a novice demonstrator made (empty for the expert); ``joints`` (N, 6) the
-    arm's measured joint angles, rad, in the order of ``cobt.sim.model.JOINT_NAMES``.
+    arm's measured joint angles, rad, in the order of ``cobt.sim.model.JOINT_NAMES`` (``ee`` is
+    the TCP pose of the previous sample's joint angles: MuJoCo computes site poses before it
+    integrates a step).
     Quaternions are unit and sign-continuous from sample to sample.
     """
 

@@ -30,10 +30,11 @@ def in_tracker(poses: np.ndarray, tracker: Pose = TRACKER) -> np.ndarray:
     return np.hstack([p, q])
 
 
-def write_bag(path: Path, rec, kind: str, ee: str = "tf", gripper: str = "jointstate",
-              every: int = 1) -> Path:
-    """Write ``rec`` (a cobt.recorder.Recording) as a bag: ``kind`` ros1 | sqlite3 | mcap;
-    ``ee`` tf | pose | joints; ``gripper`` jointstate | float64; every ``every``-th sample."""
+def write_bag(path: Path, rec, kind: str, every: int = 1) -> Path:
+    """Write ``rec`` (a cobt.recorder.Recording) as a bag (``kind`` ros1 | sqlite3 | mcap) of its
+    every ``every``-th sample: the end effector on /tf (+ /tf_static) and /tcp_pose, the joint
+    angles and the gripper on /joint_states, the gripper on /gripper, the objects in the tracker
+    frame on /tracker/NAME, and the first object (1 in 5 samples) as TF tracker -> marker."""
     from rosbags.typesys import Stores, get_typestore
 
     ros1 = kind == "ros1"
@@ -97,25 +98,20 @@ def write_bag(path: Path, rec, kind: str, ee: str = "tf", gripper: str = "joints
         put("/start", F64(data=0.0), BAG_START_NS)
         static = FLANGE_TOOL0.as_array()
         put("/tf_static", TF(transforms=[transform(BAG_START_NS, "flange", "tool0", static)]), BAG_START_NS)
+        names = list(UR_JOINT_NAMES) + ["finger_joint"]
+        order = np.argsort(names)
         for k in range(n):
             ns = int(stamps[k])
             recv = ns + 300_000  # 0.3 ms transport delay
-            if ee == "tf":
-                put("/tf", TF(transforms=[transform(ns, "base", "flange", flange[k])]), recv)
-            elif ee == "pose":
-                put("/tcp_pose", pose(ns, "base", ee_pose[k]), recv)
+            put("/tf", TF(transforms=[transform(ns, "base", "flange", flange[k])]), recv)
+            put("/tcp_pose", pose(ns, "base", ee_pose[k]), recv)
             joints = rec.joints[idx[k]]
             g = float(rec.gripper[idx[k]])
-            if ee == "joints" or gripper == "jointstate":
-                names = list(UR_JOINT_NAMES) + ["finger_joint"]
-                # Alphabetical, as the UR driver publishes them.
-                order = np.argsort(names)
-                values = np.append(joints, g)
-                put("/joint_states", JS(header=header(ns, ""), name=[names[i] for i in order],
-                                        position=values[order], velocity=np.zeros(0),
-                                        effort=np.zeros(0)), recv)
-            if gripper == "float64":
-                put("/gripper", F64(data=g), recv)
+            # Alphabetical, as the UR driver publishes them.
+            put("/joint_states", JS(header=header(ns, ""), name=[names[i] for i in order],
+                                    position=np.append(joints, g)[order], velocity=np.zeros(0),
+                                    effort=np.zeros(0)), recv)
+            put("/gripper", F64(data=g), recv)
             for name, arr in objects.items():
                 put(f"/tracker/{name}", pose(ns, "tracker", arr[k]), recv + 100_000)
             if k % 5 == 0:
