@@ -3,6 +3,7 @@ from one simulated demonstration, read back, calibrated and learned."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import pickle
@@ -293,3 +294,29 @@ def test_cobt_import_reports_a_missing_topic_as_an_error(bags, tmp_path, capsys)
 def test_tracker_pose_of_the_test_bags_is_a_y_up_frame():
     # The tracker's y axis is the base's z axis (90° about x), the objects' frames untouched.
     assert np.allclose(Pose.of([0, 0, 0], TRACKER.quaternion).compose(Pose.of([0, 1, 0])).position, [0, 0, 1])
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_the_fast_decoders_agree_with_rosbags(bags, kind):
+    from cobt.importers import wire
+    from cobt.importers.bag import _Bag
+
+    with _Bag(bags[kind]) as bag:
+        for topic, decoder in [("/tf", wire.decode_tf), ("/tcp_pose", wire.decode_pose),
+                               ("/joint_states", wire.decode_joint_state), ("/gripper", wire.decode_float64)]:
+            fast = bag._fast(topic, decoder)[:40]
+            slow = list(itertools.islice(bag._messages(topic), 40))
+            for (t_fast, f), (t_slow, m) in zip(fast, slow, strict=True):
+                assert t_fast == t_slow
+                if topic == "/tf":
+                    tr = m.transforms[0]
+                    assert f[0][:2] == (tr.header.frame_id, tr.child_frame_id)
+                    assert f[0][4] == (tr.transform.rotation.w, tr.transform.rotation.x,
+                                       tr.transform.rotation.y, tr.transform.rotation.z)
+                elif topic == "/tcp_pose":
+                    assert f[1] == (m.pose.position.x, m.pose.position.y, m.pose.position.z)
+                    assert f[0] == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                elif topic == "/joint_states":
+                    assert f[1] == tuple(m.name) and f[2] == tuple(m.position)
+                else:
+                    assert f == m.data

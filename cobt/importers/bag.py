@@ -23,6 +23,7 @@ span its first or last sample is held.
 from __future__ import annotations
 
 import re
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ from ..demonstration import Demonstration, from_arrays
 from ..geometry import Pose
 from ..kinematics import fk
 from ..sim.model import JOINT_NAMES, TCP_OFFSET
-from . import RecordingError
+from . import RecordingError, wire
 from .streams import INTERPOLATIONS, PoseStream, compose, invert, resample_numbers
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
@@ -298,6 +299,22 @@ class _Bag:
         except (AnyReaderError, KeyError) as exc:
             raise RecordingError(f"{self.path}: cannot decode messages on {topic} ({exc})") from None
 
+    def _fast(self, topic: str, decoder):
+        """(receive time ns, decoded) of every message on ``topic`` by a :mod:`wire` decoder, or
+        None when it cannot decode one of them (rosbags then decodes the topic)."""
+        self.preload([topic])
+        ros1 = self.path.suffix == ".bag"
+        out = []
+        try:
+            for msgtype, t_ns, data in self._raw.get(topic, ()):
+                value = decoder(msgtype, data, ros1)
+                if value is None:
+                    return None
+                out.append((t_ns, value))
+        except (struct.error, UnicodeDecodeError, IndexError, ValueError):
+            return None
+        return out
+
     def _times(self, received: list[int], stamps: list[int | None]) -> np.ndarray:
         """Seconds from the bag's start: header stamps when they are on the bag's clock, else the
         times the messages were recorded."""
@@ -328,6 +345,13 @@ class _Bag:
                 f"{self.path}: topic {source} ({what}) has type {info.msgtype}; a pose topic must be "
                 f"one of {', '.join(POSE_TYPES)} (or give tf:PARENT:CHILD)"
             )
+        fast = self._fast(source, wire.decode_pose)
+        if fast is not None:
+            if not fast:
+                raise RecordingError(f"{self.path}: topic {source} ({what}) has no messages")
+            received = [t for t, _ in fast]
+            stamps, pos, quat = (list(x) for x in zip(*(v for _, v in fast), strict=True))
+            return self._pose_stream(received, stamps, pos, quat, f"topic {source}")
         outer, pos_name, rot_name = POSE_TYPES[kind]
         received, stamps, pos, quat = [], [], [], []
         for t_ns, msg in self._messages(source):
@@ -363,15 +387,11 @@ class _Bag:
         for topic in TF_TOPICS:
             if topic not in self.topics:
                 continue
-            for t_ns, msg in self._messages(topic):
-                for tr in getattr(msg, "transforms", ()):
-                    key = (tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/"))
-                    p, r = tr.transform.translation, tr.transform.rotation
-                    sample = (t_ns, self._stamp(tr), (p.x, p.y, p.z), (r.w, r.x, r.y, r.z))
-                    if topic == "/tf_static":
-                        static[key] = sample  # the latest one holds
-                    else:
-                        dynamic.setdefault(key, []).append(sample)
+            for key, sample in self._tf_samples(topic):
+                if topic == "/tf_static":
+                    static[key] = sample  # the latest one holds
+                else:
+                    dynamic.setdefault(key, []).append(sample)
         links: dict[tuple[str, str], PoseStream] = {}
         for key, (_, _, p, q) in static.items():
             if key not in dynamic:
@@ -384,6 +404,20 @@ class _Bag:
             TfLink(a, b, s.static, len(s.t)) for (a, b), s in sorted(links.items())
         ]
         return links
+
+    def _tf_samples(self, topic: str):
+        """((parent, child), (receive ns, stamp ns, position, quaternion)) of every transform."""
+        fast = self._fast(topic, wire.decode_tf)
+        if fast is not None:
+            for t_ns, transforms in fast:
+                for parent, child, stamp, p, q in transforms:
+                    yield (parent.strip("/"), child.strip("/")), (t_ns, stamp, p, q)
+            return
+        for t_ns, msg in self._messages(topic):
+            for tr in getattr(msg, "transforms", ()):
+                p, r = tr.transform.translation, tr.transform.rotation
+                yield ((tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/")),
+                       (t_ns, self._stamp(tr), (p.x, p.y, p.z), (r.w, r.x, r.y, r.z)))
 
     def tf_chain(self, parent: str, child: str, what: str) -> PoseStream:
         """The pose of ``child`` in ``parent`` through the TF tree, on the clock of the chain's
@@ -439,8 +473,23 @@ class _Bag:
         info = self._topic(topic, "gripper")
         kind = _short(info.msgtype)
         received, stamps, values = [], [], []
+        fast = None
+        if kind == "std_msgs/Float64" and field in ("", "data"):
+            fast = self._fast(topic, wire.decode_float64)
+            if fast is not None:
+                received, values = [t for t, _ in fast], [v for _, v in fast]
+                stamps = [None] * len(fast)
+        elif kind == JOINT_STATE:
+            fast = self._fast(topic, wire.decode_joint_state)
+            if fast is not None and (not fast or (not field and fast[0][1][2]) or field in fast[0][1][1]):
+                for t_ns, (stamp, names, positions) in fast:
+                    received.append(t_ns)
+                    stamps.append(stamp)
+                    values.append(positions[names.index(field)] if field else positions[0])
+            else:
+                fast = None
         getter = None
-        for t_ns, msg in self._messages(topic):
+        for t_ns, msg in (self._messages(topic) if fast is None else ()):
             if getter is None:
                 getter = self._number_getter(msg, kind, topic, field)
             received.append(t_ns)
@@ -496,13 +545,18 @@ class _Bag:
         received, stamps, rows = [], [], []
         index = None
         names: list[str] = []
-        for t_ns, msg in self._messages(topic):
-            if list(msg.name) != names:
-                names = list(msg.name)
+        fast = self._fast(topic, wire.decode_joint_state)
+        if fast is not None:
+            decoded = ((t_ns, stamp, list(n), p) for t_ns, (stamp, n, p) in fast)
+        else:
+            decoded = ((t_ns, self._stamp(m), list(m.name), m.position) for t_ns, m in self._messages(topic))
+        for t_ns, stamp, msg_names, position in decoded:
+            if msg_names != names:
+                names = msg_names
                 index = _match_joints(names, joint_names, self.path, topic)
-            pos = np.asarray(msg.position, float)
+            pos = np.asarray(position, float)
             received.append(t_ns)
-            stamps.append(self._stamp(msg))
+            stamps.append(stamp)
             rows.append(pos[index])
         if not rows:
             raise RecordingError(f"{self.path}: topic {topic} (joint angles) has no messages")
