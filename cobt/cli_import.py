@@ -55,6 +55,8 @@ def add_bag_options(sp, required: bool = True) -> None:
                    "FIELD a dotted path to a numeric field")
     g.add_argument("--object", dest="objects", action="append", type=_object_arg, default=[],
                    metavar="NAME=SOURCE", help="a tracked object: a pose topic or tf:PARENT:CHILD (repeat)")
+    g.add_argument("--gripper-interpolation", choices=("linear", "nearest"), default="linear",
+                   help="how the gripper signal is read between its samples (default linear)")
     g.add_argument("--start", type=float, metavar="S", help="crop: seconds from the bag's start")
     g.add_argument("--end", type=float, metavar="S", help="crop: seconds from the bag's start")
     add_calibration_options(sp)
@@ -85,7 +87,8 @@ def import_recording(args, path: str):
             kwargs["tcp_offset"] = args.tcp_offset
         demo = read_bag(path, ee=args.ee, joints=args.joints, gripper=args.gripper,
                         objects=_objects(args.objects), start=args.start, end=args.end,
-                        tracker_to_base=given, **kwargs)
+                        tracker_to_base=given,
+                        gripper_interpolation=getattr(args, "gripper_interpolation", "linear"), **kwargs)
     if given is not None:
         return demo, calibration.given(given)
     if getattr(args, "calibrate", None) == "held":

@@ -167,6 +167,13 @@ def test_a_missing_gripper_field_is_reported_with_the_numeric_fields_and_joints(
     assert "position[0..6]" in str(err.value) and "finger_joint" in str(err.value)
 
 
+def test_a_gripper_signal_can_be_any_numeric_field_by_its_dotted_path(rec, bags):
+    demo = read(bags, "ros1", gripper="/tcp_pose:pose.position.z", gripper_interpolation="nearest")
+    assert np.allclose(demo.gripper, demo.ee_positions[:, 2])
+    demo = read(bags, "ros1", gripper="/joint_states:position[1]")  # finger_joint, alphabetically second
+    assert np.array_equal(demo.gripper, sub(rec, rec.gripper))
+
+
 def test_a_pose_topic_of_another_type_is_refused_naming_the_valid_types(bags):
     with pytest.raises(RecordingError, match="has type std_msgs/msg/Float64; a pose topic must be one of"):
         read(bags, "mcap", ee="/gripper")
