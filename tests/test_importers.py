@@ -327,3 +327,27 @@ def test_the_fast_decoders_agree_with_rosbags(bags, kind):
                     assert f[1] == tuple(m.name) and f[2] == tuple(m.position)
                 else:
                     assert f == m.data
+
+
+def test_a_tf_chain_read_the_other_way_round_is_the_inverse_pose(bags):
+    forward = read(bags, "sqlite3", tracker_to_base=TRACKER)
+    backward = read(bags, "sqlite3", ee="tf:tool0:base", tracker_to_base=TRACKER)
+    for k in (0, 1234, 4000):
+        pose = Pose.of(forward.ee_positions[k], forward.ee_quaternions[k]).inverse()
+        assert np.allclose(pose.position, backward.ee_positions[k], atol=1e-9)
+        assert quat_angle(pose.quaternion, backward.ee_quaternions[k]) < 1e-6
+
+
+def test_cobt_import_cobt_memory_and_learn_a_pickle(rec, csv_table, tmp_path, capsys):
+    path = tmp_path / "demo.pkl"
+    path.write_bytes(pickle.dumps(memory(rec, "array")))
+    out = tmp_path / "demo.csv"
+    assert main(["import", "cobt-memory", str(path), "-o", str(out), "--calibrate", "held"]) == 0
+    assert "calibration held on target: residual" in capsys.readouterr().out
+    assert read_csv(out).object_names == ("target", "goal")
+    assert main(["learn", str(path), "--name", "from_pickle", "--kb", str(tmp_path / "kb"),
+                 "--calibrate", "held"]) == 0
+    from cobt.knowledge_base import KnowledgeBase
+
+    learned = table(KnowledgeBase(tmp_path / "kb").load("from_pickle"))
+    assert learned == ("target", "goal", csv_table[2])

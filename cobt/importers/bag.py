@@ -18,6 +18,9 @@ own clock uses the time it was recorded instead), in seconds from the bag's star
 resampled onto the end effector's clock (its samples between ``start`` and ``end``): positions
 linearly, quaternions by slerp, the gripper linearly (or by the nearest sample); outside a stream's
 span its first or last sample is held.
+
+The common message types are decoded straight from their bytes (:mod:`cobt.importers.wire`);
+rosbags decodes the rest from the definitions the bag carries.
 """
 
 from __future__ import annotations
