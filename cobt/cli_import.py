@@ -159,7 +159,8 @@ def learn_recording(args, kb):
     t0 = time.perf_counter()
     demo, cal = import_recording(args, args.demo)
     read_s = time.perf_counter() - t0
-    print(summary(demo, cal, read_s))
+    if not getattr(args, "json", False):  # --json prints one JSON object and nothing else
+        print(summary(demo, cal, read_s))
     sha = digest(args.demo)
     t1 = time.perf_counter()
     skill = pipeline.learn(demo, args.name, args.target, args.goal, args.threshold,
