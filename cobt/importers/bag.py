@@ -485,10 +485,17 @@ class _Bag:
         elif kind == JOINT_STATE:
             fast = self._fast(topic, wire.decode_joint_state)
             if fast is not None and (not fast or (not field and fast[0][1][2]) or field in fast[0][1][1]):
-                for t_ns, (stamp, names, positions) in fast:
+                for k, (t_ns, (stamp, names, positions)) in enumerate(fast):
+                    i = names.index(field) if field in names else (-1 if field else 0)
+                    if not 0 <= i < len(positions):
+                        raise RecordingError(
+                            f"{self.path}: {topic}, message {k}: no position of joint "
+                            f"{field or '0'}; this message has joints {', '.join(names) or 'none'} "
+                            f"and {len(positions)} positions"
+                        )
                     received.append(t_ns)
                     stamps.append(stamp)
-                    values.append(positions[names.index(field)] if field else positions[0])
+                    values.append(positions[i])
             else:
                 fast = None
         getter = None
@@ -558,6 +565,11 @@ class _Bag:
                 names = msg_names
                 index = _match_joints(names, joint_names, self.path, topic)
             pos = np.asarray(position, float)
+            if len(pos) <= index.max():
+                raise RecordingError(
+                    f"{self.path}: {topic}, message {len(rows)}: {len(pos)} positions for joints "
+                    f"{', '.join(names) or '(unnamed)'}; the arm needs {len(joint_names)}"
+                )
             received.append(t_ns)
             stamps.append(stamp)
             rows.append(pos[index])
