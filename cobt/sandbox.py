@@ -31,10 +31,9 @@ import sys
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
 from multiprocessing import reduction
 from multiprocessing.connection import Connection
-from typing import NoReturn
+from typing import NoReturn, cast
 
 from cobt import asp
 from cobt.asp import QueryAnswers, QueryError

@@ -17,7 +17,7 @@ from importlib import import_module
 
 from ..errors import CobtError
 from . import common as common_args
-from . import serve
+from . import imports, serve
 
 # The commands' modules are imported when their command runs: ``cobt learn`` never loads the
 # simulator, ``cobt --help`` loads nothing but this package's argument types.
@@ -113,10 +113,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0, help="varies placements, speeds, pauses (default 0)")
     sp.add_argument("--novice", action="store_true", help="make a novice's mistakes (re-grasps, merged actions)")
 
-    sp = add("learn", "skills:cmd_learn", "learn a skill from one demonstration CSV",
+    sp = add("learn", "skills:cmd_learn", "learn a skill from one demonstration (CSV, ROS bag or CoBT pickle)",
              "Segment the demonstration, ground the state at each boundary, derive the pre/effect "
              "conditions in ASP, learn a DMP per action, build the tree and store the skill.")
-    sp.add_argument("demo", metavar="DEMO.csv", help="t,ee_x..ee_qz,gripper,<obj>_x..<obj>_qz,...")
+    sp.add_argument("demo", metavar="DEMO", help="a CSV t,ee_x..ee_qz,gripper,<obj>_x..<obj>_qz,...; "
+                    "or a bag (.bag, .db3, .mcap, ROS 2 bag directory) or .pkl, imported first "
+                    "(bag options below)")
     sp.add_argument("--name", required=True, help="the skill's name in the knowledge base")
     kb_arg(sp)
     sp.add_argument("--target", metavar="OBJ", help="the carried object (default: found from the data)")
@@ -191,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="make stored VERSION (see --history) the current version of NAME")
 
     serve.register(sub, add, kb_arg)
+    imports.register(sub, add, kb_arg)
     _register_compose(add, kb_arg)
 
     sp = add("demo", "sim:cmd_demo", "record, learn, show and run pick-and-place end to end (what `make demo` runs)")

@@ -16,15 +16,18 @@ from ..pipeline import learn_file
 from ..query import query
 from ..skill import skill_summary
 from ..tree import build_tree, render_text, to_btcpp_xml
-from . import common, compose
+from . import common, compose, imports
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
     kb = common.kb(args)
     if args.plot:
         common.figures().figure_path(args.plot)  # a wrong suffix is refused before anything is stored
-    skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
-                       repair=getattr(args, "repair", False))
+    if imports.is_recording(args.demo):  # a ROS bag or a CoBT pickle: imported first
+        skill = imports.learn_recording(args, kb)
+    else:
+        skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
+                           repair=getattr(args, "repair", False))
     if args.plot:
         common.plot(skill, args.plot, quiet=args.json)
     if args.json:
