@@ -38,3 +38,11 @@ class SimulationError(CobtError):
 
 class ExecutionError(CobtError):
     """A skill cannot be executed (conflicted, wrong task, missing object)."""
+
+
+class BtcppError(CobtError):
+    """BehaviorTree.CPP (behaviortreepy) is unavailable, or refused or failed to run a tree."""
+
+
+class TreeImportError(CobtError):
+    """An edited behaviour-tree XML is refused: names the file, the line and the reason."""

@@ -106,16 +106,28 @@ class TrialResult:
         return dict(self.__dict__)
 
 
+ENGINES = ("py_trees", "btcpp")
+
+
 def execute(robot, skill: Skill, max_time_s: float | None = None,
-            on_tick: Callable[[int, py_trees.behaviour.Behaviour], None] | None = None) -> tuple[Status, int, str]:
-    """Tick the skill's tree until it succeeds or ``max_time_s`` of simulated time pass.
+            on_tick: Callable[[int, py_trees.behaviour.Behaviour], None] | None = None,
+            engine: str = "py_trees", groot_port: int | None = None) -> tuple[Status, int, str]:
+    """Tick the skill's tree until it succeeds or ``max_time_s`` of simulated time pass, in
+    py_trees or, with ``engine="btcpp"``, its exported XML in BehaviorTree.CPP
+    (:func:`cobt.btcpp.run_in_btcpp`, which publishes to Groot2 on ``groot_port`` if given).
 
     Returns the final status, the number of ticks, and the name of the node running at the end.
     """
-    world = SimWorld(robot, [skill])
-    root = build_tree(skill, world, TreeMemory())
+    if engine not in ENGINES:
+        raise ExecutionError(f"engine {engine!r} is not one of {', '.join(ENGINES)}")
     demo_time = skill.times[-1] - skill.times[0]
     limit = max_time_s if max_time_s is not None else 2.0 * demo_time + 20.0
+    if engine == "btcpp":
+        from .btcpp import run_in_btcpp
+
+        return run_in_btcpp([skill], robot, limit, on_tick=on_tick, groot_port=groot_port)
+    world = SimWorld(robot, [skill])
+    root = build_tree(skill, world, TreeMemory())
     return run_tree(robot, root, limit, on_tick)
 
 
@@ -143,9 +155,11 @@ def run_tree(robot, root: py_trees.behaviour.Behaviour, limit_s: float,
 
 
 def run_trial(skill: Skill, task: str, seed: int, reverse: bool = False,
-              perturb: Callable | None = None, render: str | None = None) -> TrialResult:
+              perturb: Callable | None = None, render: str | None = None,
+              engine: str = "py_trees", groot_port: int | None = None) -> TrialResult:
     """A fresh scene with objects placed at random (seeded), the skill executed, the outcome judged
-    from the physics by the task's success check. ``render``: a .mp4/.png file to draw the trial in."""
+    from the physics by the task's success check. ``render``: a .mp4/.png file to draw the trial in;
+    ``engine``: "py_trees" or "btcpp" (:func:`execute`)."""
     recorder = None
     if render is not None:
         from .render import TrialRecorder  # sets MUJOCO_GL before mujoco loads
@@ -169,7 +183,8 @@ def run_trial(skill: Skill, task: str, seed: int, reverse: bool = False,
             recorder(ticks, root)
 
     try:
-        status, ticks, tip = execute(robot, skill, on_tick=hook)
+        status, ticks, tip = execute(robot, skill, on_tick=hook, engine=engine,
+                                     groot_port=groot_port)
     except SimulationError as exc:
         kind = JOINT_LIMIT if "joint limits" in str(exc) else SIMULATION
         return TrialResult(seed, reverse, False, f"{kind}: {exc}", round(robot.time, 3),

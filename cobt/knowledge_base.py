@@ -37,7 +37,7 @@ from .geometry import Pose
 from .grounding import GroundedState, Grounder, Roles
 from .primitives import Primitive
 from .query import DERIVED_FILE, derived_facts
-from .skill import AppliedRepair, LearnedAction, Measurements, Skill
+from .skill import AppliedRepair, LearnedAction, Measurements, Skill, TreeSpec
 
 FORMAT = "cobt-skill"
 FORMAT_VERSION = 1
@@ -283,6 +283,8 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
         meta["measurements"] = skill.measurements.as_dict()
     if skill.repairs:
         meta["repairs"] = [r.as_dict() for r in skill.repairs]
+    if skill.tree is not None:
+        meta["tree"] = skill.tree.as_dict()
     return meta, arrays
 
 
@@ -331,6 +333,7 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
         created=meta.get("created", ""),
         measurements=Measurements.from_dict(meta["measurements"]) if meta.get("measurements") else None,
         repairs=tuple(AppliedRepair.from_dict(r) for r in meta.get("repairs", ())),
+        tree=TreeSpec.from_dict(meta["tree"]) if meta.get("tree") else None,
     )
 
 

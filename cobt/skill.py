@@ -133,6 +133,48 @@ class AppliedRepair:
         )
 
 
+TREE_KINDS = ("fallback", "sequence", "parallel", "condition", "completed", "action")
+
+
+@dataclass(frozen=True)
+class TreeSpec:
+    """One node of a stored tree structure (a tree imported from edited XML, ``cobt tree import``).
+
+    ``kind`` one of TREE_KINDS: ``fallback``/``sequence`` (reactive, memoryless), ``parallel``
+    (success on all) with ``children``; ``condition`` checks ``variable=value``; ``completed`` and
+    ``action`` refer to action ``action`` (1-based index of the skill's actions). ``name`` the node's
+    name ("" for the default name).
+    """
+
+    kind: str
+    name: str = ""
+    children: tuple[TreeSpec, ...] = ()
+    variable: str = ""
+    value: str = ""
+    action: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"kind": self.kind}
+        if self.name:
+            d["name"] = self.name
+        if self.kind in ("fallback", "sequence", "parallel"):
+            d["children"] = [c.as_dict() for c in self.children]
+        elif self.kind == "condition":
+            d["variable"], d["value"] = self.variable, self.value
+        else:
+            d["action"] = self.action
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TreeSpec:
+        kind = str(d["kind"])
+        if kind not in TREE_KINDS:
+            raise ValueError(f"tree node kind {kind!r} is not one of {', '.join(TREE_KINDS)}")
+        return cls(kind, str(d.get("name", "")),
+                   tuple(cls.from_dict(c) for c in d.get("children", ())),
+                   str(d.get("variable", "")), str(d.get("value", "")), int(d.get("action", 0)))
+
+
 @dataclass(frozen=True)
 class Skill:
     """A skill learned from one demonstration (the paper's memory entry, keyed by target object).
@@ -140,7 +182,8 @@ class Skill:
     ``boundaries`` sample indices of the demonstration, ``times`` their seconds, ``states`` the
     grounded state at each boundary; ``facts`` the ASP facts the conditions were derived from;
     ``measurements`` the distances behind the states (None for skills stored without them);
-    ``repairs`` the repairs applied at learn time (empty: none).
+    ``repairs`` the repairs applied at learn time (empty: none); ``tree`` a stored tree structure
+    that replaces the chained tree of the actions (None: the chain, design §6).
     """
 
     name: str
@@ -161,6 +204,7 @@ class Skill:
     created: str = ""
     measurements: Measurements | None = None
     repairs: tuple[AppliedRepair, ...] = ()
+    tree: TreeSpec | None = None
 
     @property
     def conflicted(self) -> bool:

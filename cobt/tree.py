@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Protocol
-from xml.sax.saxutils import quoteattr
 
 import numpy as np
 import py_trees
@@ -23,7 +22,7 @@ from py_trees.common import ParallelPolicy, Status
 from .geometry import Pose
 from .grounding import GroundedState
 from .primitives import DMP_DT, PrimitiveRunner
-from .skill import LearnedAction, Skill
+from .skill import LearnedAction, Skill, TreeSpec
 
 GOAL_TOLERANCE_M = 0.01
 SETTLE_TIMEOUT_S = 1.5
@@ -153,12 +152,38 @@ def atomic_tree(skill: str, action: LearnedAction, previous: py_trees.behaviour.
 
 def build_tree(skill: Skill, world: World | None = None,
                memory: TreeMemory | None = None) -> py_trees.behaviour.Behaviour:
-    """The chained tree of a skill; ``world=None`` builds the structure only (for show/export)."""
+    """The chained tree of a skill, or its stored tree (``Skill.tree``, an imported one) when it
+    has one; ``world=None`` builds the structure only (for show/export)."""
     memory = memory if memory is not None else TreeMemory()
+    if skill.tree is not None:
+        return build_stored(skill, skill.tree, world, memory)
     root = None
     for action in skill.actions:
         root = atomic_tree(skill.name, action, root, world, memory)
     return root
+
+
+def build_stored(skill: Skill, spec: TreeSpec, world: World | None,
+                 memory: TreeMemory) -> py_trees.behaviour.Behaviour:
+    """The tree a stored structure describes, with the same leaves as the chained tree."""
+    if spec.kind == "condition":
+        node = Condition(skill.name, spec.variable, spec.value, world)
+    elif spec.kind == "completed":
+        node = Completed(skill.name, spec.action, memory)
+    elif spec.kind == "action":
+        node = Action(skill.name, {a.index: a for a in skill.actions}[spec.action], world, memory)
+    else:
+        children = [build_stored(skill, c, world, memory) for c in spec.children]
+        if spec.kind == "fallback":
+            node = py_trees.composites.Selector(name="fallback", memory=False, children=children)
+        elif spec.kind == "sequence":
+            node = py_trees.composites.Sequence(name="sequence", memory=False, children=children)
+        else:
+            node = py_trees.composites.Parallel(name="parallel", policy=ParallelPolicy.SuccessOnAll(),
+                                                children=children)
+    if spec.name:
+        node.name = spec.name
+    return node
 
 
 def render_text(root: py_trees.behaviour.Behaviour) -> str:
@@ -166,44 +191,8 @@ def render_text(root: py_trees.behaviour.Behaviour) -> str:
 
 
 def to_btcpp_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
-    """BehaviorTree.CPP v4 XML of the tree (Groot2 opens it)."""
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>', '<root BTCPP_format="4" main_tree_to_execute='
-             + quoteattr(tree_id) + ">", f"  <BehaviorTree ID={quoteattr(tree_id)}>"]
+    """BehaviorTree.CPP v4 XML of the tree, which Groot2 opens and BT.CPP loads
+    (:func:`cobt.btcpp.to_xml`)."""
+    from .btcpp import to_xml
 
-    def emit(node, depth):
-        pad = "  " * depth
-        name = quoteattr(node.name)
-        if isinstance(node, py_trees.composites.Selector):
-            tag = "ReactiveFallback"
-        elif isinstance(node, py_trees.composites.Parallel):
-            n = len(node.children)
-            lines.append(f'{pad}<Parallel name={name} success_count="{n}" failure_count="1">')
-            for c in node.children:
-                emit(c, depth + 1)
-            lines.append(f"{pad}</Parallel>")
-            return
-        elif isinstance(node, py_trees.composites.Sequence):
-            tag = "ReactiveSequence"
-        elif isinstance(node, Condition):
-            lines.append(f'{pad}<Condition ID="StateIs" name={name} variable="{node.variable}" '
-                         f'value="{node.value}"/>')
-            return
-        elif isinstance(node, Completed):
-            lines.append(f'{pad}<Condition ID="ActionCompleted" name={name} action="{node.key[1]}"/>')
-            return
-        elif isinstance(node, Action):
-            p = node.action.primitive
-            lines.append(f'{pad}<Action ID="RunPrimitive" name={name} action="{node.action.index}" '
-                         f'relative_object="{p.relative_object}"/>')
-            return
-        else:
-            lines.append(f"{pad}<{type(node).__name__} name={name}/>")
-            return
-        lines.append(f"{pad}<{tag} name={name}>")
-        for c in node.children:
-            emit(c, depth + 1)
-        lines.append(f"{pad}</{tag}>")
-
-    emit(root, 2)
-    lines += ["  </BehaviorTree>", "</root>", ""]
-    return "\n".join(lines)
+    return to_xml(root, tree_id)
