@@ -35,6 +35,7 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from datetime import datetime, timezone
@@ -54,6 +55,10 @@ RUN_PRIMITIVE = "RunPrimitive"  # the subtree an action is, with ports skill, ac
 PRIMITIVE_STEP = "PrimitiveStep"  # its body: the one custom leaf, registered from Python
 GROOT_PORT = 1667  # Groot2's default monitoring port (BT.CPP's Groot2Publisher)
 GROOT_PROBE_S = 10.0  # seconds a trial publisher may take to start and stop before it counts as hung
+# behaviortreepy 0.1.4's Groot2Publisher hangs in its destructor, about every other time, when it is
+# destroyed within ~0.1 s of being made (measured: 5 of 8 at once, 0 of 28 after 0.3–3 s alive), so
+# a publisher is kept alive at least this long (wall-clock seconds).
+GROOT_MIN_LIFE_S = 1.0
 
 
 # -- export ----------------------------------------------------------------------------------------
@@ -308,6 +313,7 @@ def run_in_btcpp(skills: Sequence[Skill], robot, limit_s: float, xml: str | None
             publisher = tree.bt.Groot2Publisher(tree.tree, groot_port)
         except (RuntimeError, AttributeError) as exc:
             raise BtcppError(f"the Groot2 publisher cannot start on port {groot_port}: {exc}") from None
+        born = time.monotonic()
     steps = max(1, int(round(DMP_DT / robot.dt)))
     t0 = robot.time
     ticks = 0
@@ -324,17 +330,22 @@ def run_in_btcpp(skills: Sequence[Skill], robot, limit_s: float, xml: str | None
         return status, ticks, tree.tip().name
     finally:
         tree.halt()
-        del publisher
+        if publisher is not None:
+            time.sleep(max(0.0, GROOT_MIN_LIFE_S - (time.monotonic() - born)))
+            del publisher
 
 
 _PROBE = """
-import sys, behaviortreepy as bt
+import sys, time, behaviortreepy as bt
 f = bt.BehaviorTreeFactory()
 f.register_simple_condition("Probe", lambda n: bt.NodeStatus.SUCCESS)
 t = f.create_tree_from_text('<root BTCPP_format="4"><BehaviorTree ID="P"><Condition ID="Probe"/>'
                             '</BehaviorTree></root>')
 p = bt.Groot2Publisher(t, int(sys.argv[1]))
-t.tick_exactly_once()
+t0 = time.monotonic()
+while time.monotonic() - t0 < float(sys.argv[2]):
+    t.tick_exactly_once()
+    time.sleep(0.01)
 del p
 """
 
@@ -342,9 +353,11 @@ del p
 def probe_groot(port: int = GROOT_PORT, timeout_s: float = GROOT_PROBE_S) -> str | None:
     """Start and stop behaviortreepy's Groot2 publisher on ``port`` in a child process: None when
     it works, else why not (it hung for ``timeout_s`` seconds, the port is taken, no bindings).
-    A child process, because a publisher that hangs inside the bindings would hang the run."""
+    A child process, because a publisher that hangs inside the bindings would hang the run; the
+    child keeps its publisher GROOT_MIN_LIFE_S alive, as a run does."""
     try:
-        r = subprocess.run([sys.executable, "-c", _PROBE, str(port)], capture_output=True,
+        r = subprocess.run([sys.executable, "-c", _PROBE, str(port), str(GROOT_MIN_LIFE_S)],
+                           capture_output=True,
                            text=True, timeout=timeout_s)
     except subprocess.TimeoutExpired:
         return (f"behaviortreepy's Groot2 publisher did not start and stop on port {port} within "

@@ -1,4 +1,5 @@
-"""The ``cobt`` command: record, learn, show, run, conditions, explain, query, skills, demo, bench.
+"""The ``cobt`` command: record, learn, show, run, tree import, conditions, explain, query, skills,
+demo, bench.
 
 Typical session::
 
@@ -24,6 +25,8 @@ EPILOG = """examples:
   cobt learn demo.csv --name cube_to_tray
   cobt show cube_to_tray
   cobt run cube_to_tray --task pick_place --trials 20 --reverse
+  cobt run cube_to_tray --engine btcpp --groot
+  cobt show cube_to_tray --xml tree.xml && cobt tree import cube_to_tray tree.xml --name edited
   cobt conditions states.json --json
   cobt explain cube_to_tray --why-not 'eff(3,g,close)'
   cobt query 'relative_object(S,A,tray)'
@@ -181,6 +184,21 @@ def cmd_run(args) -> int:
         print(f"cobt: skill {skill.name!r} has conflicts ({kinds}); its tree may loop. "
               "Re-learn it, or pass --force to run it anyway.", file=sys.stderr)
         return 2
+    engine = getattr(args, "engine", "py_trees")
+    groot_port = None
+    if getattr(args, "groot", False):
+        from .btcpp import GROOT_PORT, probe_groot
+
+        if engine != "btcpp":
+            print("cobt: --groot publishes the BehaviorTree.CPP tree: add --engine btcpp", file=sys.stderr)
+            return 2
+        why_not = probe_groot(GROOT_PORT)
+        if why_not is None:
+            groot_port = GROOT_PORT
+            print(f"Groot2: publishing on port {GROOT_PORT} (Groot2 → Monitor → localhost, port "
+                  f"{GROOT_PORT}); the simulation runs faster than real time", flush=True)
+        else:
+            print(f"Groot2: NOT publishing: {why_not}; running without Groot2", flush=True)
     ok = 0
     for k in range(args.trials):
         seed = args.seed + k
@@ -190,13 +208,15 @@ def cmd_run(args) -> int:
             from .evaluation import ReactiveHarness
 
             perturb = ReactiveHarness(skill, seed, task=args.task)
-        r = run_trial(skill, args.task, seed, reverse=args.reverse, render=render, perturb=perturb)
+        r = run_trial(skill, args.task, seed, reverse=args.reverse, render=render, perturb=perturb,
+                      engine=engine, groot_port=groot_port)
         ok += r.success
         mark = "ok  " if r.success else "FAIL"
         print(f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
               f"{r.wall_time_s:5.1f} s wall  {r.reason}", flush=True)
         if not r.success:
             kb_flag = f" --kb {args.kb}" if args.kb else ""
+            kb_flag += " --engine btcpp" if engine == "btcpp" else ""
             print(f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} --seed {seed}"
                   f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
                   " --render trial.mp4", flush=True)
@@ -204,6 +224,27 @@ def cmd_run(args) -> int:
         print(f"trial 1 drawn in {args.render}")
     print(f"{ok}/{args.trials} succeeded")
     return 0 if ok == args.trials else 1
+
+
+def cmd_tree_import(args) -> int:
+    from .btcpp import import_tree, imported_skill
+
+    kb = _kb(args)
+    skill = kb.load(args.skill)
+    path = Path(args.xml)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        print(f"cobt: error: cannot read {path}: {exc.strerror}", file=sys.stderr)
+        return 2
+    spec = import_tree(skill, text, str(path))
+    new = imported_skill(skill, spec, args.name, str(path))
+    kb.save(new)
+    from .tree import build_tree, render_text
+
+    print(f"imported the tree of {path} over skill {skill.name!r} as {new.name!r} -> {kb.root / new.name}")
+    print(render_text(build_tree(new)))
+    return 0
 
 
 def cmd_conditions(args) -> int:
@@ -396,6 +437,27 @@ def build_parser() -> argparse.ArgumentParser:
                     "the tray while retreating): the tree must re-achieve what was undone")
     sp.add_argument("--render", metavar="FILE", help="draw the first trial offscreen: a .mp4 video or a "
                     ".png sheet of key frames")
+    sp.add_argument("--engine", choices=("py_trees", "btcpp"), default="py_trees",
+                    help="tick the tree in py_trees (default) or its exported XML in BehaviorTree.CPP v4 "
+                    "(behaviortreepy)")
+    sp.add_argument("--groot", action="store_true",
+                    help="with --engine btcpp: publish the running tree to Groot2 on port 1667 (skipped, "
+                    "with a message, when behaviortreepy's publisher hangs or the port is taken)")
+
+    sp = add("tree", None, "behaviour trees: import one edited in Groot2 or a text editor")
+    tree_sub = sp.add_subparsers(dest="tree_command", metavar="ACTION")
+    tree_sub.required = True
+    imp = tree_sub.add_parser(
+        "import", help="store an edited BehaviorTree.CPP XML of a skill's tree as a new skill",
+        description="Read FILE.xml (as `cobt show SKILL --xml` wrote it, then edited: conditions "
+                    "removed, fallbacks reordered, actions dropped), check every node against SKILL's "
+                    "actions and the conditions of its domain, and store SKILL with that tree as NEW. "
+                    "A refused file is reported with its line and the reason.")
+    imp.set_defaults(fn=cmd_tree_import)
+    imp.add_argument("skill", help="the skill whose actions the tree runs")
+    imp.add_argument("xml", metavar="FILE.xml", help="the edited tree")
+    imp.add_argument("--name", required=True, help="the new skill's name")
+    kb_arg(imp)
 
     sp = add("conditions", cmd_conditions, "derive pre/effect conditions from grounded states (logic only)",
              'Input: a JSON list of states, one per boundary, e.g. [{"g": null, "o": null, "e": '
