@@ -70,9 +70,19 @@ def _key_prefixes(root: py_trees.behaviour.Behaviour) -> dict[str, str]:
         skill = getattr(node, "skill", None) or (node.key[0] if isinstance(node, Completed) else None)
         if skill is not None and skill not in skills:
             skills.append(skill)
+    return key_prefixes(skills)
+
+
+def key_prefixes(skills: Sequence[str]) -> dict[str, str]:
+    """Blackboard key prefix of each named skill: "" for one, else ``<skill>_`` (a script
+    identifier: '-' becomes '_')."""
     if len(skills) <= 1:
         return {s: "" for s in skills}
-    return {s: re.sub(r"\W", "_", s) + "_" for s in skills}
+    prefix = {s: re.sub(r"\W", "_", s) + "_" for s in skills}
+    if len(set(prefix.values())) < len(prefix):
+        raise BtcppError(f"skills {', '.join(skills)} would share blackboard entries in BT.CPP "
+                         "(names differing only in '-' and '_'); rename one")
+    return prefix
 
 
 def condition_code(variable: str, value: str, prefix: str = "") -> str:
@@ -215,8 +225,7 @@ class BtcppTree:
         self.tree = load(xml, self._register)
         self.name = self.tree.root_node().name()
         self.blackboard = self.tree.root_blackboard()
-        self.prefix = {s.name: ("" if len(skills) == 1 else re.sub(r"\W", "_", s.name) + "_")
-                       for s in skills}
+        self.prefix = key_prefixes([s.name for s in skills])
         for s in skills:
             for a in s.actions:
                 self.blackboard.set_bool(completed_key(a.index, self.prefix[s.name]), False)

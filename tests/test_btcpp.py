@@ -89,6 +89,19 @@ def test_btcpp_refuses_the_export_it_was_given_before_ports_were_declared():
         load(old)
 
 
+@needs_btcpp
+def test_a_composite_tree_loads_in_btcpp_with_each_skills_entries_apart(synthetic_skill):
+    from dataclasses import replace
+
+    from cobt.composite import build_composite_tree
+
+    other = replace(synthetic_skill, name="cube-two")
+    xml = to_xml(build_composite_tree("kit", [synthetic_skill, other]), "kit")
+    assert "cube_to_tray_g == 'close'" in xml and "cube_two_g == 'close'" in xml
+    assert 'code="cube_two_finished := true"' in xml
+    load(xml)
+
+
 def test_cli_show_writes_the_btcpp_xml(recorded, tmp_path, capsys):
     skill, kb = recorded
     out = tmp_path / "tree.xml"
