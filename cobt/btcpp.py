@@ -489,7 +489,8 @@ def import_tree(skill: Skill, text: str, source: str = "<xml>") -> TreeSpec:
         return TreeSpec("condition", name, variable=variable, value=value)
 
     def action(e: _Element) -> TreeSpec:
-        check_attrs(e, {"skill", "action", "relative_object"})
+        # Groot2 writes _autoremap on subtrees; the leaf reads only literal ports either way.
+        check_attrs(e, {"skill", "action", "relative_object", "_autoremap"})
         text_index = e.attrs.get("action", "")
         if not text_index.isdigit() or int(text_index) not in actions:
             raise refuse(e, f"action={text_index!r} is not an action of {skill.name!r}; valid: "
