@@ -176,6 +176,15 @@ def to_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
 
 # -- the engine ------------------------------------------------------------------------------------
 
+def available() -> bool:
+    """Whether BehaviorTree.CPP's bindings (behaviortreepy) import."""
+    try:
+        import behaviortreepy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 def _bindings():
     try:
         import behaviortreepy
@@ -553,10 +562,9 @@ def imported_skill(skill: Skill, spec: TreeSpec, name: str, source: str) -> Skil
     new = replace(skill, name=name, tree=spec,
                   source=f"{source} (tree imported over skill {skill.name})",
                   created=datetime.now(timezone.utc).isoformat(timespec="seconds"))
-    xml = to_xml(build_tree(new), name)
-    try:
-        load(xml)
-    except BtcppError as exc:
-        if "not available" not in str(exc):
+    if available():
+        try:
+            load(to_xml(build_tree(new), name))
+        except BtcppError as exc:
             raise TreeImportError(f"{source}: {exc}") from None
     return new
