@@ -253,3 +253,10 @@ def test_a_tree_without_actions_is_refused(skill, xml):
     no_action = _edit(xml, lambda root: root.remove(_find(root, "achieve 5")))
     with pytest.raises(TreeImportError, match="runs no action"):
         imported_skill(skill, import_tree(skill, no_action, "x.xml"), "none", "x.xml")
+
+
+def test_an_unedited_export_imports_to_the_same_tree(skill, xml):
+    from dataclasses import replace
+
+    same = replace(skill, tree=import_tree(skill, xml, "tree.xml"))
+    assert to_xml(build_tree(same), skill.name) == xml
