@@ -177,6 +177,10 @@ def cmd_run(args) -> int:
     if (kb := _composite(args)) is not None:
         from .composition import command_run
 
+        if getattr(args, "engine", "py_trees") != "py_trees" or getattr(args, "groot", False):
+            print(f"cobt: {args.name!r} is a composite skill; composites run in py_trees only (their "
+                  "XML loads in BehaviorTree.CPP, `cobt show NAME --xml FILE`)", file=sys.stderr)
+            return 2
         return command_run(args, kb)
     skill = _kb(args).load(args.name)
     if skill.conflicted and not args.force:
