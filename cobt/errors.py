@@ -42,3 +42,11 @@ class ExecutionError(CobtError):
 
 class FigureError(CobtError):
     """A figure cannot be drawn or written as asked (file type, missing or changed source)."""
+
+
+class BtcppError(CobtError):
+    """BehaviorTree.CPP (behaviortreepy) is unavailable, or refused or failed to run a tree."""
+
+
+class TreeImportError(CobtError):
+    """An edited behaviour-tree XML is refused: names the file, the line and the reason."""

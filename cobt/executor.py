@@ -9,6 +9,7 @@ goal-adapted skills. Judging a trial is the simulator's business (:mod:`cobt.sim
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numpy as np
 import py_trees
@@ -85,22 +86,38 @@ def time_limit(skills: Sequence[Skill]) -> float:
     return sum(2.0 * (s.times[-1] - s.times[0]) + 20.0 for s in skills)
 
 
+ENGINES = ("py_trees", "btcpp")
+
+
 def execute(robot: Robot, skills: Sequence[Skill], composite: str | None = None,
             max_time_s: float | None = None, on_tick: OnTick | None = None,
-            ) -> tuple[Status, int, str]:
+            engine: str = "py_trees", groot_port: int | None = None) -> tuple[Status, int, str]:
     """Tick the tree of one skill (``composite`` None) or the composite tree named ``composite``
     of the goal-adapted ``skills`` until it succeeds or ``max_time_s`` (default
-    :func:`time_limit`) of robot time pass. Returns the final status, the number of ticks and the
-    name of the node running at the end."""
+    :func:`time_limit`) of robot time pass, in py_trees or, with ``engine="btcpp"``, its exported
+    XML in BehaviorTree.CPP (:func:`cobt.btcpp.run_in_btcpp`, publishing to Groot2 on
+    ``groot_port`` if given). Returns the final status, the number of ticks and the name of the
+    node running at the end."""
+    if engine not in ENGINES:
+        raise ExecutionError(f"engine {engine!r} is not one of {', '.join(ENGINES)}")
     if composite is None and len(skills) != 1:
         raise ExecutionError(f"one skill runs alone, {len(skills)} only as a composite")
+    limit = max_time_s if max_time_s is not None else time_limit(skills)
+    if engine == "btcpp":
+        if composite is not None:
+            raise ExecutionError(f"composite {composite!r}: --engine btcpp runs single skills; "
+                                 "run composites with py_trees")
+        from .btcpp import run_in_btcpp  # BT.CPP's bindings load only when asked for
+
+        # on_tick gets the BT.CPP tree, which answers tip() like a py_trees root does
+        return run_in_btcpp(list(skills), robot, limit, on_tick=cast(Any, on_tick),
+                            groot_port=groot_port)
     world = RobotWorld(robot, skills)
     if composite is None:
         root = build_tree(skills[0], TreeMemory())
     else:
         root = build_composite_tree(composite, skills, CompositeMemory())
     connect(root, world)
-    limit = max_time_s if max_time_s is not None else time_limit(skills)
     return run_tree(robot, root, limit, on_tick)
 
 

@@ -57,7 +57,7 @@ from .geometry import Pose
 from .grounding import GroundedState, Grounder, Roles
 from .primitives import Primitive
 from .query import DERIVED_FILE, derived_facts
-from .skill import AppliedRepair, LearnedAction, Measurements, Skill
+from .skill import AppliedRepair, LearnedAction, Measurements, Skill, TreeSpec
 
 FORMAT = "cobt-skill"
 FORMAT_VERSION = 2
@@ -918,6 +918,8 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
         meta["repairs"] = [r.as_dict() for r in skill.repairs]
     meta["entails"] = [list(e) for e in skill.entails]
     meta["task_goal"] = list(skill.task_goal)
+    if skill.tree is not None:
+        meta["tree"] = skill.tree.as_dict()
     return meta, arrays
 
 
@@ -968,6 +970,7 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
         measurements=Measurements.from_dict(meta["measurements"]) if meta.get("measurements") else None,
         repairs=tuple(AppliedRepair.from_dict(r) for r in meta.get("repairs", ())),
         **_domain(meta, facts),
+        tree=TreeSpec.from_dict(meta["tree"]) if meta.get("tree") else None,
     )
 
 

@@ -159,6 +159,27 @@ def build_parser() -> argparse.ArgumentParser:
                     "the tray while retreating): the tree must re-achieve what was undone")
     sp.add_argument("--render", metavar="FILE", help="draw the first trial offscreen: a .mp4 video or a "
                     ".png sheet of key frames")
+    sp.add_argument("--engine", choices=("py_trees", "btcpp"), default="py_trees",
+                    help="tick the tree in py_trees (default) or its exported XML in "
+                    "BehaviorTree.CPP v4 (behaviortreepy)")
+    sp.add_argument("--groot", action="store_true",
+                    help="with --engine btcpp: publish the running tree to Groot2 on port 1667 "
+                    "(skipped, with a message, when the publisher hangs or the port is taken)")
+
+    sp = add("tree", None, "behaviour trees: import one edited in Groot2 or a text editor")
+    tree_sub = sp.add_subparsers(dest="tree_command", metavar="ACTION")
+    tree_sub.required = True
+    imp = tree_sub.add_parser(
+        "import", help="store an edited BehaviorTree.CPP XML of a skill's tree as a new skill",
+        description="Read FILE.xml (as `cobt show SKILL --xml` wrote it, then edited: conditions "
+                    "removed, fallbacks reordered, actions dropped), check every node against "
+                    "SKILL's actions and the conditions of its domain, and store SKILL with that "
+                    "tree as NEW. A refused file is reported with its line and the reason.")
+    imp.set_defaults(fn="skills:cmd_tree_import")
+    imp.add_argument("skill", help="the skill whose actions the tree runs")
+    imp.add_argument("xml", metavar="FILE.xml", help="the edited tree")
+    imp.add_argument("--name", required=True, help="the new skill's name")
+    kb_arg(imp)
 
     sp = add("conditions", "skills:cmd_conditions", "derive pre/effect conditions from grounded states (logic only)",
              'Input: a JSON list of states, one per boundary, e.g. [{"g": null, "o": null, "e": '

@@ -42,8 +42,27 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     if (kb := skills_cli._composite(args)) is not None:
+        if args.engine != "py_trees" or args.groot:
+            print(f"cobt: {args.name!r} is a composite skill; composites run in py_trees only (their "
+                  "XML loads in BehaviorTree.CPP, `cobt show NAME --xml FILE`)", file=sys.stderr)
+            return 2
         return _run_composite(args, kb)
     skill = common.kb(args).load(args.name)
+    groot_port = None
+    if args.groot:
+        if args.engine != "btcpp":
+            print("cobt: --groot publishes the BehaviorTree.CPP tree: add --engine btcpp",
+                  file=sys.stderr)
+            return 2
+        from ..btcpp import GROOT_PORT, probe_groot  # BT.CPP's bindings only when asked for
+
+        why_not = probe_groot(GROOT_PORT)
+        if why_not is None:
+            groot_port = GROOT_PORT
+            print(f"Groot2: publishing on port {GROOT_PORT} (Groot2 → Monitor → localhost, port "
+                  f"{GROOT_PORT}); the simulation runs faster than real time", flush=True)
+        else:
+            print(f"Groot2: NOT publishing: {why_not}; running without Groot2", flush=True)
     if skill.conflicted and not args.force:
         kinds = ", ".join(sorted({c.kind for c in skill.conflicts}))
         print(f"cobt: skill {skill.name!r} has conflicts ({kinds}); its tree may loop. "
@@ -56,13 +75,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         perturb = None
         if args.reactive:
             perturb = ReactiveHarness(skill, args.task, seed)
-        r = run_trial(skill, args.task, seed, reverse=args.reverse, render=render, perturb=perturb)
+        r = run_trial(skill, args.task, seed, reverse=args.reverse, render=render, perturb=perturb,
+                      engine=args.engine, groot_port=groot_port)
         ok += r.success
         mark = "ok  " if r.success else "FAIL"
         print(f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
               f"{r.wall_time_s:5.1f} s wall  {r.reason}", flush=True)
         if not r.success:
             kb_flag = f" --kb {args.kb}" if args.kb else ""
+            kb_flag += " --engine btcpp" if args.engine == "btcpp" else ""
             print(f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} --seed {seed}"
                   f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
                   " --render trial.mp4", flush=True)
@@ -91,7 +112,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
               "from new random start poses")
         rc |= cmd_run(argparse.Namespace(name="cube_to_tray", kb=kb_dir, task="pick_place",
                                          trials=args.trials, seed=1000 if reverse else 100,
-                                         reverse=reverse, force=False, render=None, reactive=False))
+                                         reverse=reverse, force=False, render=None, reactive=False,
+                                         engine="py_trees", groot=False))
     return rc
 
 

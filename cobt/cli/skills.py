@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from .. import explain as explanations
@@ -167,4 +168,24 @@ def _history(kb: KnowledgeBase, name: str) -> int:
     for r in rows:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())
     print(f"make an older version current: cobt skills --rollback {name} VERSION")
+    return 0
+
+
+def cmd_tree_import(args: argparse.Namespace) -> int:
+    """``cobt tree import SKILL FILE.xml --name NEW``: an edited tree stored as a new skill."""
+    from ..btcpp import import_tree, imported_skill  # BT.CPP's bindings only when asked for
+
+    kb = common.kb(args)
+    skill = kb.load(args.skill)
+    path = Path(args.xml)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        print(f"cobt: error: cannot read {path}: {exc.strerror}", file=sys.stderr)
+        return 2
+    spec = import_tree(skill, text, str(path))
+    new = imported_skill(skill, spec, args.name, str(path))
+    stored = kb.save(new)
+    print(f"imported the tree of {path} over skill {skill.name!r} as {new.name!r} -> {stored}")
+    print(render_text(build_tree(new)))
     return 0

@@ -147,14 +147,16 @@ def scene_placements(task: str, rng: np.random.Generator) -> dict[str, tuple[flo
 def run_trial(skills: Skill | Sequence[Skill], task: str, seed: int, reverse: bool = False,
               perturb: Perturb | None = None, render: str | None = None,
               composite: str | None = None, judge_task: bool = False,
-              judge_places: bool = True) -> TrialResult:
+              judge_places: bool = True, engine: str = "py_trees",
+              groot_port: int | None = None) -> TrialResult:
     """One trial of a skill (``composite`` None) or of the composite ``composite`` of
     goal-adapted ``skills`` in task ``task``'s scene, seeded by ``seed``.
 
     ``perturb(robot, root, ticks)`` is called after every tick (reactive trials:
     :class:`cobt.sim.reactive.ReactiveHarness`); ``render`` a .mp4/.png file to draw the trial
     in. A composite is judged by :func:`trial_verdict` (``judge_task``, ``judge_places``); a
-    single skill by the task's success check.
+    single skill by the task's success check. ``engine`` "py_trees" or "btcpp", ``groot_port``:
+    see :func:`cobt.executor.execute`.
     """
     parts = [skills] if isinstance(skills, Skill) else list(skills)
     rng = np.random.default_rng(seed)
@@ -189,7 +191,8 @@ def run_trial(skills: Skill | Sequence[Skill], task: str, seed: int, reverse: bo
             recorder(ticks, root)
 
     try:
-        status, ticks, tip = execute(robot, parts, composite, on_tick=hook)
+        status, ticks, tip = execute(robot, parts, composite, on_tick=hook, engine=engine,
+                                     groot_port=groot_port)
     except SimulationError as exc:
         if composite is not None:
             raise
