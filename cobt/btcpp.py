@@ -28,6 +28,8 @@ skill's name (``cube_to_tray_g``) when a tree holds several skills.
 Control nodes map one to one: a memoryless Selector is ``ReactiveFallback``, a memoryless
 Sequence ``ReactiveSequence``, Parallel[SuccessOnAll] ``Parallel success_count="-1"
 failure_count="1"`` (all children; robust to a child being deleted in an editor).
+
+Long because export, the engine run and the import of an edited tree share one mapping between py_trees nodes and BT.CPP XML, which must stay in one place.
 """
 
 from __future__ import annotations

@@ -12,6 +12,8 @@ costs its own worker only; the other workers go on answering.
 Workers are forked from a forkserver process that has imported clingo and :mod:`cobt.asp` once,
 so a query does not pay Python's start-up, and a killed worker is replaced in milliseconds. (Not
 multiprocessing's own forkserver: it runs the caller's main module again in every new worker.)
+
+Long because the worker processes, their forkserver, the limits and the replacement of a killed worker only make sense read together.
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ import ast
 from pathlib import Path
 
 import networkx as nx
+import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "cobt"
 
@@ -58,3 +59,35 @@ def test_a_long_module_says_why_at_its_top():
         if lines > 520:
             doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
             assert "Long because" in doc, f"{path.relative_to(PACKAGE.parent)}: {lines} lines"
+
+
+# Distributions the package uses without importing them by name, and why.
+USED_INDIRECTLY = {
+    "daqp": "the QP solver mink.solve_ik is told to use by name (cobt/sim/robot.py)",
+    "imageio-ffmpeg": "imageio's MP4 writer (cobt/sim/render.py, --render FILE.mp4)",
+}
+IMPORT_NAMES = {"eclipse-zenoh": "zenoh", "py-trees": "py_trees", "ruamel.yaml": "ruamel",
+                "movement-primitives": "movement_primitives"}
+
+
+def test_every_declared_dependency_is_used_and_every_import_is_declared():
+    import re
+    import sys
+
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+    project = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["project"]
+    declared = {re.split(r"[<>=!;\[ ]", d, maxsplit=1)[0] for d in project["dependencies"]}
+    imported: set[str] = set()
+    for path in PACKAGE.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                imported |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                imported.add(node.module.split(".")[0])
+    third_party = imported - set(sys.stdlib_module_names) - {"cobt"}
+    names = {IMPORT_NAMES.get(d, d.replace("-", "_")): d for d in declared}
+    unused = sorted(d for n, d in names.items() if n not in imported and d not in USED_INDIRECTLY)
+    missing = sorted(third_party - set(names))
+    assert not unused, f"declared but never imported: {unused}"
+    assert not missing, f"imported but not declared: {missing}"

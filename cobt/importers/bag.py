@@ -21,6 +21,8 @@ span its first or last sample is held.
 
 The common message types are decoded straight from their bytes (:mod:`cobt.importers.wire`);
 rosbags decodes the rest from the definitions the bag carries.
+
+Long because one bag holds every stream kind (TF chains, pose topics, joint states, numeric fields) and each needs its own reader and its own error listing what the bag has.
 """
 
 from __future__ import annotations
