@@ -444,3 +444,9 @@ def test_the_zenoh_config_keeps_multicast_off_and_a_short_lease():
     assert Network().endpoints("planner")[0] == ["tcp/127.0.0.1:7448"]
     assert Network().endpoints("robot")[1] == ["tcp/127.0.0.1:7448"]
     assert Network(connect=("tcp/h:7447",)).effective_mode("robot") == "client"
+
+
+def test_a_name_with_a_trailing_newline_is_refused_at_the_rpc_boundary():
+    with pytest.raises(p.RequestError, match="not valid"):
+        p.check_id("skill", "cube_to_tray\n")
+    assert p.check_id("skill", "cube_to_tray") == "cube_to_tray"

@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 SCENE_FORMAT = "cobt-scene"
 SCENE_VERSION = 1
 ROLES = ("place", "reference")
-OBJECT_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
+OBJECT_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}")
 
 
 class SceneError(CobtError):
@@ -95,7 +95,7 @@ def scene_from_dict(data: Any, source: str = "goal scene") -> GoalScene:
                          f"poses, got {_kind(objects)}")
     parsed = []
     for name, entry in objects.items():
-        if not OBJECT_NAME_RE.match(name):
+        if not OBJECT_NAME_RE.fullmatch(name):
             raise SceneError(f"{source}: object name {name!r} is not valid: use 1–64 letters, "
                              "digits, '_' or '-', starting with a letter")
         where = f"{source}: object {name!r}"

@@ -58,7 +58,7 @@ POSE_TYPES = {
 }
 JOINT_STATE = "sensor_msgs/JointState"
 _NUMERIC = (int, float, np.number, np.bool_, bool)
-_OBJECT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
+_OBJECT_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}")
 
 
 @dataclass(frozen=True)
@@ -149,7 +149,7 @@ def read_bag(
     if not objects:
         raise RecordingError(f"{path}: no objects; give at least one NAME=TOPIC or NAME=tf:PARENT:CHILD")
     for name in objects:
-        if not _OBJECT_NAME.match(name):
+        if not _OBJECT_NAME.fullmatch(name):
             raise RecordingError(
                 f"object name {name!r} is not valid: a letter, then letters, digits, '_' or '-'"
             )

@@ -49,10 +49,10 @@ MAX_STATES = 1_000
 MAX_TEXT = 4_096  # query programs, condition atoms, labels
 MAX_ID = 128
 
-NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_-]{0,63}$")
+NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}")
 """Skill names, robot ids and object names: what ``cobt.knowledge_base.check_name`` accepts, and
 safe as one chunk of a key expression."""
-PREFIX_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}(/[A-Za-z0-9_-]{1,64}){0,3}$")
+PREFIX_RE = re.compile(r"[A-Za-z0-9_-]{1,64}(/[A-Za-z0-9_-]{1,64}){0,3}")
 
 # --- error codes --------------------------------------------------------------------------------
 NOT_UTF8 = "not_utf8"
@@ -156,7 +156,7 @@ def robot_key(prefix: str, robot: str, method: str = "") -> str:
 
 
 def check_prefix(prefix: str) -> str:
-    if not isinstance(prefix, str) or not PREFIX_RE.match(prefix):
+    if not isinstance(prefix, str) or not PREFIX_RE.fullmatch(prefix):
         raise RequestError(
             BAD_REQUEST,
             f"prefix {prefix!r} is not valid: use 1–4 '/'-separated chunks of letters, digits, "
@@ -166,7 +166,7 @@ def check_prefix(prefix: str) -> str:
 
 
 def check_id(kind: str, name: str) -> str:
-    if not isinstance(name, str) or not NAME_RE.match(name):
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise RequestError(
             BAD_REQUEST,
             f"{kind} {name!r} is not valid: use 1–64 letters, digits, '_' or '-', starting with a "
@@ -223,7 +223,7 @@ class Arg:
         if kind == "name":
             if not isinstance(value, str):
                 raise _bad(where, "a name (string)", value)
-            if not NAME_RE.match(value):
+            if not NAME_RE.fullmatch(value):
                 raise RequestError(
                     BAD_REQUEST,
                     f"{where}: {value[:80]!r} is not a valid name; use 1–64 letters, digits, '_' or "
@@ -571,7 +571,7 @@ def check_arrays(value: dict) -> DemonstrationArrays:
             TOO_LARGE, f"{where}.objects: {len(objects)} objects; at most {MAX_OBJECTS}"
         )
     for name, rows in objects.items():
-        if not NAME_RE.match(name):
+        if not NAME_RE.fullmatch(name):
             raise RequestError(
                 BAD_REQUEST, f"{where}.objects: {name[:64]!r} is not a valid object name"
             )
@@ -601,7 +601,7 @@ def check_placements(
     if len(value) > MAX_OBJECTS:
         raise RequestError(TOO_LARGE, f"{where}: {len(value)} objects; at most {MAX_OBJECTS}")
     for name, p in value.items():
-        if not NAME_RE.match(name):
+        if not NAME_RE.fullmatch(name):
             raise RequestError(BAD_REQUEST, f"{where}: {name[:64]!r} is not a valid object name")
         _numbers(f"{where}.{name}", p, 3)
         if not all(math.isfinite(x) for x in p):
