@@ -27,25 +27,27 @@ def positive_int(text: str) -> int:
     return v
 
 
-def threshold(text: str) -> float:
+def bounded_float(text: str, noun: str, ok, outside: str) -> float:
+    """``text`` as a number that ``ok`` accepts; else an argparse error naming ``noun`` (what the
+    text is not) or ``outside`` (a format string of ``v``, the number out of range)."""
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number (metres)") from None
-    if not 0.001 <= v <= 0.5:
-        raise argparse.ArgumentTypeError(f"{v} m is outside 0.001–0.5 m")
+        raise argparse.ArgumentTypeError(f"{text!r} is not {noun}") from None
+    if not ok(v):
+        raise argparse.ArgumentTypeError(outside.format(v=v))
     return v
+
+
+def threshold(text: str) -> float:
+    return bounded_float(text, "a number (metres)", lambda v: 0.001 <= v <= 0.5,
+                         "{v} m is outside 0.001–0.5 m")
 
 
 def metres(text: str) -> float:
     """A distance between 0 and 0.5 m (``--collision-distance``)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number (metres)") from None
-    if not 0.0 <= v <= 0.5:
-        raise argparse.ArgumentTypeError(f"{v} m is outside 0–0.5 m")
-    return v
+    return bounded_float(text, "a number (metres)", lambda v: 0.0 <= v <= 0.5,
+                         "{v} m is outside 0–0.5 m")
 
 
 def seeds(text: str) -> range:

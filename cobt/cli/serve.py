@@ -25,6 +25,7 @@ from pathlib import Path
 
 from ..services import protocol as p
 from ..services.config import LOCAL_ENDPOINT, Network
+from .common import bounded_float, positive_int
 
 EXIT_FAILED, EXIT_ERROR, EXIT_UNREACHABLE, EXIT_TIMEOUT = 1, 2, 3, 4
 
@@ -69,7 +70,7 @@ def register(sub, add, kb_arg) -> None:
     kb_arg(sp)
     _prefix_arg(sp)
     sp.add_argument(
-        "--workers", type=_positive_int, default=4, help="requests served at once (default 4)"
+        "--workers", type=positive_int, default=4, help="requests served at once (default 4)"
     )
     add_network_args(sp)
 
@@ -143,7 +144,7 @@ def register(sub, add, kb_arg) -> None:
     mp.add_argument("--robot", metavar="ID", help="ping this robot instead of the planner")
     mp.add_argument(
         "--count",
-        type=_positive_int,
+        type=positive_int,
         default=1,
         help="ping N times and print the median and p99 round trip",
     )
@@ -181,7 +182,7 @@ def register(sub, add, kb_arg) -> None:
     mp.add_argument("query")
     mp = method("explain", _call_explain, "why each condition of a skill is there")
     mp.add_argument("name")
-    mp.add_argument("--action", type=_positive_int, metavar="K")
+    mp.add_argument("--action", type=positive_int, metavar="K")
     mp.add_argument("--why-not", metavar="ATOM", help="why ATOM (e.g. eff(3,g,close)) is absent")
     mp = method("compose", _call_compose, "compose a goal scene (cobt-scene JSON) from the skills")
     mp.add_argument("scene", metavar="SCENE.json")
@@ -266,34 +267,14 @@ def network_from_args(args) -> Network:
     )
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} must be at least 1")
-    return v
-
-
 def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not 0 <= v <= 1000:
-        raise argparse.ArgumentTypeError(f"{v} is outside 0–1000 (0 = as fast as possible)")
-    return v
+    return bounded_float(text, "a number", lambda v: 0 <= v <= 1000,
+                         "{v} is outside 0–1000 (0 = as fast as possible)")
 
 
 def _timeout(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not 0 < v <= 86400:
-        raise argparse.ArgumentTypeError(f"{v} s is outside 0–86400 s")
-    return v
+    return bounded_float(text, "a number of seconds", lambda v: 0 < v <= 86400,
+                         "{v} s is outside 0–86400 s")
 
 
 def _prefix_arg(parser, suppress: bool = False) -> None:
