@@ -217,12 +217,128 @@ def release_and_leave(plan: Plan, t: float, rng: np.random.Generator, pause=(0.2
                       duration_range=DURATION_RANGE) -> Plan:
     """The usual ending from ``t`` on: rest ``pause`` s, open, rest; retreat up about 15 cm,
     drifting back a little; then :func:`finish`."""
-    t += rng.uniform(*pause)
-    plan.gripper.append((t, 0.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = gripper_in_pause(plan, t, rng, 0.0, pause)
     up = np.array([-abs(rng.normal(0, 0.02)), rng.normal(0, 0.02), rng.uniform(0.13, 0.17)])
     plan.moves.append(paced(t, lift_controls(up), rng.uniform(0.15, 0.3)))
     return finish(plan, plan.motion_end, rng, duration_range)
+
+
+def gripper_in_pause(plan: Plan, t: float, rng: np.random.Generator, value: float,
+                     pause=(0.25, 0.5), settle=(0.25, 0.5)) -> float:
+    """Rest ``pause`` s from ``t``, set the gripper to ``value`` (1 closed, 0 open), rest while the
+    fingers settle (0.45 s plus ``settle`` s); the time then."""
+    t += rng.uniform(*pause)
+    plan.gripper.append((t, value))
+    return t + 0.45 + rng.uniform(*settle)
+
+
+def grasp_in_pause(plan: Plan, t: float, rng: np.random.Generator, settle=(0.25, 0.5),
+                   mistakes: frozenset[str] = frozenset(),
+                   mistake_rng: np.random.Generator | None = None,
+                   nudge: Callable[[np.random.Generator], np.ndarray] | None = None) -> float:
+    """The grasp after the reach (the plan's last move) ending at ``t``: rest, close, rest while
+    the fingers settle; the time then. A novice's ``mistakes`` (drawn from ``mistake_rng``):
+    "merged_grasp" closes while the arm still arrives and moves on before it has stopped (reach
+    and grasp one motion, no pause); "regrasp", unhappy with the grasp, opens, moves the gripper
+    by ``nudge(mistake_rng)`` (m) and closes again."""
+    pause, settle_time = rng.uniform(0.25, 0.5), rng.uniform(*settle)
+    if "merged_grasp" in mistakes:
+        reach = plan.moves[-1]
+        plan.gripper.append((reach.end - mistake_rng.uniform(0.3, 0.4), 1.0))
+        t = reach.end - mistake_rng.uniform(0.0, 0.1)
+    else:
+        t += pause
+        plan.gripper.append((t, 1.0))
+        t += 0.45 + settle_time
+    if "regrasp" in mistakes:
+        mrng = mistake_rng
+        t += mrng.uniform(0.1, 0.4)
+        plan.gripper.append((t, 0.0))
+        t += 0.5
+        shift = nudge(mrng)
+        plan.moves.append(Move(t, 0.6, [np.zeros(3), shift / 3, 2 * shift / 3, shift]))
+        t += 0.6 + mrng.uniform(0.2, 0.4)
+        plan.gripper.append((t, 1.0))
+        t += 0.45 + mrng.uniform(0.25, 0.5)
+    return t
+
+
+def fingers_straddle(start: np.ndarray, reach: Move, over: np.ndarray, top: float) -> bool:
+    """True when the open fingertips of a ``reach`` from ``start`` (m) pass below ``top`` (m, plus
+    1 cm) only with the TCP within STRADDLE_TOLERANCE (xy) of ``over``."""
+    t = np.linspace(reach.start, reach.end, 300)
+    p = start + reach.displacement(t)
+    low = p[:, 2] - FINGERTIP_BELOW_TCP < top + 0.01
+    off = np.linalg.norm(p[:, :2] - over[:2], axis=1)
+    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
+
+
+def held_inside(start: np.ndarray, transport: Move, box: Pose, rim: float, below_tcp: float,
+                reach: float, inner_half) -> bool:
+    """True when an object held ``below_tcp`` m under the TCP of a ``transport`` from ``start``
+    goes below ``rim`` (m, height) only with its footprint (``reach`` m about its centre) inside
+    ``box``'s ``inner_half`` (m, x and y in the box's frame)."""
+    t = np.linspace(transport.start, transport.end, 300)
+    p = start + transport.displacement(t)
+    low = p[:, 2] - below_tcp < rim
+    local = (p[low] - box.position) @ quat_to_matrix(box.quaternion)
+    hx, hy = inner_half
+    return bool(np.all((np.abs(local[:, 0]) <= hx - reach) & (np.abs(local[:, 1]) <= hy - reach)))
+
+
+def first_clear_move(plan: Plan, t: float, rng: np.random.Generator, controls_at, ok,
+                     peak: float, turn: float, turn_sd: float | None = None,
+                     turn_each_try: bool = False, skew_once: bool = False,
+                     heights=(0.07, 0.12), step: float = 0.02, stop: float = 0.3) -> Move:
+    """The first motion from ``t`` along ``controls_at(h)`` (which may draw) that ``ok`` accepts,
+    trying heights ``h`` from one drawn from ``heights`` up by ``step`` below ``stop`` (m), at
+    ``peak`` m/s, turning ``turn`` rad (plus a draw of ``turn_sd`` rad, once or, with
+    ``turn_each_try``, in every try); a skew drawn once (``skew_once``) or in every try. Appended
+    to the plan. Draws, in order: the skew once, the turn once, the first height, then per try
+    whatever ``controls_at`` draws, the turn, the skew."""
+    skew = rng.uniform(0.9, 1.1) if skew_once else None
+    if turn_sd is not None and not turn_each_try:
+        turn = turn + rng.normal(0, turn_sd)
+    for h in np.arange(rng.uniform(*heights), stop, step):
+        controls = controls_at(h)
+        turn_now = turn + rng.normal(0, turn_sd) if turn_each_try else turn
+        move = paced(t, controls, peak, turn_now, skew if skew_once else rng.uniform(0.9, 1.1))
+        if ok(move):
+            break
+    plan.moves.append(move)
+    return move
+
+
+def reach_from_above(plan: Plan, t: float, rng: np.random.Generator, grasp: np.ndarray,
+                     top: float, over: np.ndarray, **search) -> Move:
+    """The reach from the plan's end (its start) to ``grasp`` (m, from there): swinging a little
+    sideways, over the grasp point and down onto it from above, the approach height the lowest at
+    which the open fingertips pass below ``top`` only over ``over`` (see
+    :func:`fingers_straddle`); peak speed 0.25–0.45 m/s; ``search`` as of
+    :func:`first_clear_move`."""
+    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
+    peak = rng.uniform(0.25, 0.45)
+    start = plan.end_position()
+    return first_clear_move(
+        plan, t, rng,
+        lambda a: [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, a], grasp],
+        lambda reach: fingers_straddle(start, reach, over, top), peak, **search)
+
+
+def lift_and_carry(plan: Plan, t: float, rng: np.random.Generator, place: np.ndarray, ok,
+                   lift_height=(0.10, 0.16), lower_sd: float = 0.01, **search) -> Move:
+    """The transport from the plan's end to ``place`` (m, from there) in one motion: lift
+    ``lift_height`` m (drifting a little), carry, and lower onto ``place`` from a height above
+    it, the lowest that ``ok(move)`` accepts; peak speed 0.3–0.5 m/s; ``search`` as of
+    :func:`first_clear_move`."""
+    lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(*lift_height)])
+    peak = rng.uniform(0.3, 0.5)
+
+    def controls_at(above: float) -> list:
+        lower = np.array([*rng.normal(0, lower_sd, 2), above])
+        return [np.zeros(3), lift, place + lower, place]
+
+    return first_clear_move(plan, t, rng, controls_at, ok, peak, **search)
 
 
 def nearest_equivalent(angle: float, reference: float, period: float) -> float:

@@ -18,15 +18,16 @@ from __future__ import annotations
 import numpy as np
 
 from ..recorder import (
-    FINGERTIP_BELOW_TCP,
-    STRADDLE_TOLERANCE,
     Move,
     Plan,
     duration_for,
     finish,
+    grasp_in_pause,
+    gripper_in_pause,
     lift_controls,
     nearest_equivalent,
     paced,
+    reach_from_above,
     register_demonstrator,
     yaw_of,
 )
@@ -40,19 +41,6 @@ PULL_PEAK_SPEED = (0.12, 0.28)  # m/s
 # m, RMS of the hand's sideways and vertical wander from the rail's line over the pull.
 PULL_WANDER = 0.0015
 
-
-
-
-
-
-def _straddles(plan: Plan, reach: Move, handle: np.ndarray) -> bool:
-    """True when the open fingertips pass below the bar's top (plus 1 cm) only with the TCP over
-    the grasp point."""
-    t = np.linspace(reach.start, reach.end, 300)
-    p = plan.end_position() + reach.displacement(t)
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < handle[2] + HANDLE_HALF[2] + 0.01
-    off = np.linalg.norm(p[:, :2] - (plan.end_position() + reach.controls[-1])[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
 
 
 def _drawer_plan(
@@ -80,38 +68,15 @@ def _drawer_plan(
         + [0, 0, rng.uniform(*GRASP_HEIGHT)]
     )
     grasp = handle + offset - plan.start
-    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-    peak = rng.uniform(0.25, 0.45)
-    turn = grasp_yaw + rng.normal(0, 0.02) - plan.start_yaw
-    for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-        reach = paced(t, controls, peak, turn, rng.uniform(0.9, 1.1))
-        if _straddles(plan, reach, handle):
-            break
-    plan.moves.append(reach)
+    reach = reach_from_above(plan, t, rng, grasp, handle[2] + HANDLE_HALF[2],
+                             plan.end_position() + grasp, turn=grasp_yaw - plan.start_yaw,
+                             turn_sd=0.02)
     t = reach.end
 
-    # Grasp: rest, close, rest while the fingers settle on the bar.
-    pause, settle = rng.uniform(0.25, 0.5), rng.uniform(0.3, 0.6)
-    if "merged_grasp" in mistakes:
-        # Closes while the arm is still arriving and starts the pull before it has stopped: reach
-        # and grasp become one motion, with no pause.
-        plan.gripper.append((reach.end - mrng.uniform(0.3, 0.4), 1.0))
-        t = reach.end - mrng.uniform(0.0, 0.1)
-    else:
-        t += pause
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + settle
-    if "regrasp" in mistakes:
-        # Unhappy with the grasp: open, nudge the gripper a few millimetres along the bar, close.
-        t += mrng.uniform(0.1, 0.4)
-        plan.gripper.append((t, 0.0))
-        t += 0.5
-        nudge = mrng.normal(0, 0.004) * along
-        plan.moves.append(Move(t, 0.6, [np.zeros(3), nudge / 3, 2 * nudge / 3, nudge]))
-        t += 0.6 + mrng.uniform(0.2, 0.4)
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + mrng.uniform(0.25, 0.5)
+    # Grasp: rest, close, rest while the fingers settle on the bar; a novice may close while the
+    # arm still arrives, or re-grasp after a nudge of a few millimetres along the bar.
+    t = grasp_in_pause(plan, t, rng, settle=(0.3, 0.6), mistakes=mistakes, mistake_rng=mrng,
+                       nudge=lambda r: r.normal(0, 0.004) * along)
 
     # Pull: out along the slide (the cabinet's −x), one bell of speed; the hand wanders a little
     # off the rail's line, which the grasp absorbs.
@@ -134,9 +99,7 @@ def _drawer_plan(
     t = pull.end
 
     # Release: rest, open, rest.
-    t += rng.uniform(0.25, 0.5)
-    plan.gripper.append((t, 0.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: straight up out of the handle first, then up to 13–17 cm, drifting a little.
     up = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.13, 0.17)])

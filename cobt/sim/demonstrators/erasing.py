@@ -15,12 +15,13 @@ import numpy as np
 
 from ...geometry import Pose, quat_to_matrix
 from ..recorder import (
-    FINGERTIP_BELOW_TCP,
-    STRADDLE_TOLERANCE,
     Move,
     Plan,
+    grasp_in_pause,
+    lift_and_carry,
     nearest_equivalent,
     paced,
+    reach_from_above,
     register_demonstrator,
     release_and_leave,
     yaw_of,
@@ -48,21 +49,9 @@ KNOB_TOP = 2 * KNOB_HALF[2] - GRASP_ABOVE_BLOCK  # m, the knob's top above the d
 
 
 
-
-
-
 def _rot_z(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _fingers_straddle(start: np.ndarray, reach: Move, knob: np.ndarray) -> bool:
-    """True when the open fingertips pass below the knob's top only with the TCP over the knob."""
-    t = np.linspace(reach.start, reach.end, 300)
-    p = start + reach.displacement(t)
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < knob[2] + KNOB_TOP + 0.01
-    off = np.linalg.norm(p[:, :2] - knob[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
 
 
 def _clears_board(start: np.ndarray, transport: Move, held: np.ndarray, board: Pose) -> bool:
@@ -97,21 +86,12 @@ def plan(
     grasp_yaw = nearest_equivalent(duster_yaw, plan.start_yaw, np.pi / 2) + rng.normal(0, 0.03)
     offset = np.array([*rng.normal(0, 0.001, 2), rng.uniform(*GRASP_ABOVE_FRAME)])
     grasp = duster.position + offset - plan.start
-    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-    peak = rng.uniform(0.25, 0.45)
-    skew = rng.uniform(0.9, 1.1)
-    for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-        reach = paced(t, controls, peak, grasp_yaw - plan.start_yaw, skew)
-        if _fingers_straddle(plan.start, reach, duster.position):
-            break
-    plan.moves.append(reach)
+    reach = reach_from_above(plan, t, rng, grasp, duster.position[2] + KNOB_TOP, duster.position,
+                             turn=grasp_yaw - plan.start_yaw, skew_once=True)
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the knob.
-    t += rng.uniform(0.25, 0.5)
-    plan.gripper.append((t, 1.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = grasp_in_pause(plan, t, rng)
 
     # Transport: lift, carry over the strip's start and lower the duster onto the board in one
     # motion, turning its long side across the strip (the duster's x along the board's x).
@@ -123,16 +103,9 @@ def plan(
     lateral_y = rng.normal(0, 0.003)
     on_board = board.position + board_rot @ [start_x, lateral_y, 0.0]
     set_down = on_board + [0, 0, GRASP_HEIGHT - PRESS_DEPTH - rng.uniform(0, 0.001)] - held - here
-    lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.10, 0.16)])
-    peak = rng.uniform(0.3, 0.5)
-    skew = rng.uniform(0.9, 1.1)
-    for above in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        lower = np.array([*rng.normal(0, 0.005, 2), above])
-        controls = [np.zeros(3), lift, set_down + lower, set_down]
-        transport = paced(t, controls, peak, turn, skew)
-        if _clears_board(here, transport, held, board):
-            break
-    plan.moves.append(transport)
+    transport = lift_and_carry(plan, t, rng, set_down,
+                               lambda move: _clears_board(here, move, held, board), turn=turn,
+                               skew_once=True, lower_sd=0.005)
     t = transport.end
 
     # Rest on the strip's start, pressing.

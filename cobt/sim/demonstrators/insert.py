@@ -14,14 +14,16 @@ import numpy as np
 
 from ...geometry import Pose, quat_to_matrix
 from ..recorder import (
-    FINGERTIP_BELOW_TCP,
-    STRADDLE_TOLERANCE,
     Move,
     Plan,
     duration_for,
     finish,
+    grasp_in_pause,
+    gripper_in_pause,
+    lift_and_carry,
     nearest_equivalent,
     paced,
+    reach_from_above,
     register_demonstrator,
     yaw_of,
 )
@@ -38,9 +40,6 @@ AIM_ERROR = 0.0005  # m, RMS error with which the hand aligns the peg over the h
 
 
 
-
-
-
 def _finger_x(yaw: float) -> np.ndarray:
     """The TCP's x axis (across the finger pads) in the base frame at ``yaw`` rad."""
     return np.array([np.cos(yaw), np.sin(yaw), 0.0])
@@ -50,14 +49,6 @@ def _positions(plan: Plan, move: Move, n: int = 300) -> np.ndarray:
     """(n, 3) m, the TCP's intended path during ``move`` when it is appended to ``plan``."""
     t = np.linspace(move.start, move.end, n)
     return plan.end_position() + move.displacement(t)
-
-
-def _straddles(plan: Plan, reach: Move, peg: np.ndarray) -> bool:
-    """True when the open fingertips pass below the peg's top only with the TCP over the peg."""
-    p = _positions(plan, reach)
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < peg[2] + PEG_HALF + 0.01
-    off = np.linalg.norm(p[:, :2] - peg[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
 
 
 def _clears_slot(plan: Plan, transport: Move, slot: Pose, peg_below_tcp: float) -> bool:
@@ -88,23 +79,13 @@ def plan(
     grasp_yaw = nearest_equivalent(yaw_of(peg.quaternion), plan.start_yaw, np.pi / 2)
     above_centre = rng.uniform(*GRASP_ABOVE_CENTRE)
     grasp = peg.position + [*rng.normal(0, 0.001, 2), above_centre] - plan.start
-    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-    peak = rng.uniform(0.25, 0.45)
-    skew = rng.uniform(0.9, 1.1)
-    turn = grasp_yaw + rng.normal(0, 0.02) - plan.start_yaw
-    for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-        reach = paced(t, controls, peak, turn, skew)
-        if _straddles(plan, reach, peg.position):
-            break
-    plan.moves.append(reach)
+    reach = reach_from_above(plan, t, rng, grasp, peg.position[2] + PEG_HALF, peg.position,
+                             turn=grasp_yaw - plan.start_yaw, turn_sd=0.02, skew_once=True)
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the peg (they centre it between them,
     # along the TCP's y axis; along its x axis the peg stays where the hand put it).
-    t += rng.uniform(0.25, 0.5)
-    plan.gripper.append((t, 1.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = grasp_in_pause(plan, t, rng)
     # m, the peg's centre from the TCP along the TCP's x axis
     in_hand = float((peg.position - plan.start - grasp) @ _finger_x(plan.end_yaw()))
 
@@ -115,17 +96,9 @@ def plan(
     hole = slot.position + [*rng.normal(0, AIM_ERROR, 2), PEG_HALF]
     hole_tcp = hole - in_hand * _finger_x(groove_yaw) + [0, 0, above_centre]  # the TCP, peg in
     over = hole_tcp + [0, 0, rng.uniform(*ABOVE_HOLE)]
-    lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.10, 0.16)])
-    peak = rng.uniform(0.3, 0.5)
-    skew = rng.uniform(0.9, 1.1)
-    turn = groove_yaw - plan.end_yaw() + rng.normal(0, 0.01)
-    for arrive in np.arange(rng.uniform(0.03, 0.06), 0.3, 0.02):
-        lower = np.array([*rng.normal(0, 0.01, 2), arrive])
-        controls = [np.zeros(3), lift, over - here + lower, over - here]
-        transport = paced(t, controls, peak, turn, skew)
-        if _clears_slot(plan, transport, slot, above_centre):
-            break
-    plan.moves.append(transport)
+    transport = lift_and_carry(
+        plan, t, rng, over - here, lambda move: _clears_slot(plan, move, slot, above_centre),
+        turn=groove_yaw - plan.end_yaw(), turn_sd=0.01, skew_once=True, heights=(0.03, 0.06))
     t = transport.end
 
     # Rest over the hole, steadying the peg.
@@ -149,9 +122,7 @@ def plan(
     t = place.end
 
     # Release: rest, open, rest.
-    t += rng.uniform(0.25, 0.5)
-    plan.gripper.append((t, 0.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: straight up out of the groove, drifting back a little once clear of the block.
     up = np.array([-abs(rng.normal(0, 0.01)), rng.normal(0, 0.01), rng.uniform(0.13, 0.17)])

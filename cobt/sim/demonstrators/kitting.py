@@ -11,15 +11,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...geometry import Pose, quat_to_matrix
+from ...geometry import Pose
 from .. import model as mdl
 from ..recorder import (
-    FINGERTIP_BELOW_TCP,
     Move,
     Plan,
-    duration_for,
+    grasp_in_pause,
+    held_inside,
+    lift_and_carry,
     nearest_equivalent,
-    paced,
+    reach_from_above,
     register_demonstrator,
     release_and_leave,
     yaw_of,
@@ -38,33 +39,15 @@ from ..scenes.kitting import (
 # m, how far a piece reaches from its centre in the horizontal plane (at any heading).
 FOOTPRINT = {"cube": mdl.CUBE_HALF * np.sqrt(2), "cylinder": CYLINDER_RADIUS,
              "block": BLOCK_HALF[0] * np.sqrt(2)}
-STRADDLE_TOLERANCE = 0.01  # m: TCP this close (xy) to the piece before the fingertips pass its top
 TRAY_MARGIN = 0.006  # m between the carried piece and the tray walls
 
 
 
-
-
-
-def _straddles(plan: Plan, reach: Move, piece: str, where: np.ndarray) -> bool:
-    """True when the open fingertips pass below the piece's top only with the TCP over it."""
-    t = np.linspace(reach.start, reach.end, 300)
-    p = plan.end_position() + reach.displacement(t)
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < where[2] + PIECE_HALF_HEIGHT[piece] + 0.01
-    off = np.linalg.norm(p[:, :2] - where[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
-
-
 def _clears_tray(plan: Plan, transport: Move, piece: str, tray: Pose) -> bool:
     """True when the held piece goes below the tray's wall tops only inside the tray."""
-    t = np.linspace(transport.start, transport.end, 300)
-    p = plan.end_position() + transport.displacement(t)
     rim = tray.position[2] + KIT_TRAY_WALL_HEIGHT + TRAY_MARGIN
-    low = p[:, 2] - PIECE_HALF_HEIGHT[piece] < rim
-    local = (p[low] - tray.position) @ quat_to_matrix(tray.quaternion)
-    reach = FOOTPRINT[piece] + TRAY_MARGIN
-    hx, hy = KIT_TRAY_INNER_HALF
-    return bool(np.all((np.abs(local[:, 0]) <= hx - reach) & (np.abs(local[:, 1]) <= hy - reach)))
+    return held_inside(plan.end_position(), transport, tray, rim, PIECE_HALF_HEIGHT[piece],
+                       FOOTPRINT[piece] + TRAY_MARGIN, KIT_TRAY_INNER_HALF)
 
 
 def _planner(piece: str):
@@ -78,22 +61,14 @@ def _planner(piece: str):
         # two of its faces.
         grasp_yaw = nearest_equivalent(yaw_of(where.quaternion), plan.start_yaw, np.pi / 2)
         grasp = where.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-        lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-        peak = rng.uniform(0.25, 0.45)
-        for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-            controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-            reach = Move(t, 1.0, controls, grasp_yaw + rng.normal(0, 0.03) - plan.start_yaw)
-            reach = Move(t, duration_for(reach.length, peak), controls, reach.turn,
-                         rng.uniform(0.9, 1.1))
-            if _straddles(plan, reach, piece, where.position):
-                break
-        plan.moves.append(reach)
+        reach = reach_from_above(plan, t, rng, grasp,
+                                 where.position[2] + PIECE_HALF_HEIGHT[piece], where.position,
+                                 turn=grasp_yaw - plan.start_yaw, turn_sd=0.03,
+                                 turn_each_try=True)
         t = reach.end
 
         # Grasp: rest, close, rest while the fingers settle.
-        t += rng.uniform(0.25, 0.5)
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + rng.uniform(0.25, 0.5)
+        t = grasp_in_pause(plan, t, rng)
 
         # Transport: lift, carry over the tray and lower until the piece nearly touches the floor,
         # near the tray's centre, keeping the grasp's heading.
@@ -101,16 +76,9 @@ def _planner(piece: str):
         gap = rng.uniform(0.0005, 0.003)
         spot = tray.compose(Pose.of([*rng.normal(0, 0.01, 2), PIECE_HALF_HEIGHT[piece] + gap]))
         place = spot.position - here
-        lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.10, 0.16)])
-        peak = rng.uniform(0.3, 0.5)
-        turn = rng.normal(0, 0.03)
-        for above in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-            lower = np.array([*rng.normal(0, 0.01, 2), above])
-            controls = [np.zeros(3), lift, place + lower, place]
-            transport = paced(t, controls, peak, turn, rng.uniform(0.9, 1.1))
-            if _clears_tray(plan, transport, piece, tray):
-                break
-        plan.moves.append(transport)
+        transport = lift_and_carry(plan, t, rng, place,
+                                   lambda move: _clears_tray(plan, move, piece, tray),
+                                   turn=0.0, turn_sd=0.03)
         t = transport.end
 
         # Release, retreat, idle.

@@ -11,15 +11,17 @@ from ...geometry import Pose, quat_multiply, quat_to_matrix
 from .. import model as mdl
 from ..recorder import (
     DOWN,
-    FINGERTIP_BELOW_TCP,
-    STRADDLE_TOLERANCE,
     Move,
     Plan,
-    duration_for,
     finish,
+    grasp_in_pause,
+    gripper_in_pause,
+    held_inside,
+    lift_and_carry,
     lift_controls,
     nearest_equivalent,
     paced,
+    reach_from_above,
     register_demonstrator,
     yaw_of,
 )
@@ -46,40 +48,14 @@ def _pick_place_plan(
     # turning square to two of the cube's faces.
     grasp_yaw = nearest_equivalent(yaw_of(cube.quaternion), plan.start_yaw, np.pi / 2)
     grasp = cube.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-    peak = rng.uniform(0.25, 0.45)
-    for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-        reach = Move(t, 1.0, controls, grasp_yaw + rng.normal(0, 0.03) - plan.start_yaw, 1.0)
-        reach = Move(
-            t, duration_for(reach.length, peak), controls, reach.turn, rng.uniform(0.9, 1.1)
-        )
-        if _fingers_straddle(plan, reach, cube.position):
-            break
-    plan.moves.append(reach)
+    reach = reach_from_above(plan, t, rng, grasp, cube.position[2] + mdl.CUBE_HALF, cube.position,
+                             turn=grasp_yaw - plan.start_yaw, turn_sd=0.03, turn_each_try=True)
     t = reach.end
 
-    # Grasp: rest, close, rest while the fingers settle on the cube.
-    pause, settle = rng.uniform(0.25, 0.5), rng.uniform(0.25, 0.5)
-    if "merged_grasp" in mistakes:
-        # Closes while the arm is still arriving (the pads meet the cube as it stops) and starts
-        # the lift before it has stopped: reach and grasp become one motion, with no pause.
-        plan.gripper.append((reach.end - mrng.uniform(0.3, 0.4), 1.0))
-        t = reach.end - mrng.uniform(0.0, 0.1)
-    else:
-        t += pause
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + settle
-    if "regrasp" in mistakes:
-        # Unhappy with the grasp: open, nudge the gripper a few millimetres, close again.
-        t += mrng.uniform(0.1, 0.4)
-        plan.gripper.append((t, 0.0))
-        t += 0.5
-        nudge = np.array([*mrng.normal(0, 0.004, 2), 0.0])
-        plan.moves.append(Move(t, 0.6, [np.zeros(3), nudge / 3, 2 * nudge / 3, nudge]))
-        t += 0.6 + mrng.uniform(0.2, 0.4)
-        plan.gripper.append((t, 1.0))
-        t += 0.45 + mrng.uniform(0.25, 0.5)
+    # Grasp: rest, close, rest while the fingers settle on the cube; a novice may close while the
+    # arm still arrives, or re-grasp after a nudge of a few millimetres.
+    t = grasp_in_pause(plan, t, rng, mistakes=mistakes, mistake_rng=mrng,
+                       nudge=lambda r: np.array([*r.normal(0, 0.004, 2), 0.0]))
 
     # Transport: lift, carry over the tray and lower to place height in one motion, keeping the
     # grasp's heading (open fingers clear the tray's walls at any heading).
@@ -87,26 +63,12 @@ def _pick_place_plan(
     # Lowered until the cube (nearly) touches the tray floor, so that it does not drop when released.
     gap = rng.uniform(0.0005, 0.003)
     place = tray.position + [*rng.normal(0, 0.006, 2), mdl.CUBE_HALF + gap] - here
-    lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.10, 0.16)])
-    peak = rng.uniform(0.3, 0.5)
-    turn = rng.normal(0, 0.03)
-    for above in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        lower = np.array([*rng.normal(0, 0.01, 2), above])
-        controls = [np.zeros(3), lift, place + lower, place]
-        transport = Move(t, 1.0, controls)
-        transport = Move(
-            t, duration_for(transport.length, peak), controls, turn, rng.uniform(0.9, 1.1)
-        )
-        if _clears_tray(plan, transport, tray):
-            break
-    plan.moves.append(transport)
+    transport = lift_and_carry(plan, t, rng, place, lambda move: _clears_tray(plan, move, tray),
+                               turn=0.0, turn_sd=0.03)
     t = transport.end
 
     # Release: rest, open, rest.
-    t += rng.uniform(0.25, 0.5)
-    release = t
-    plan.gripper.append((t, 0.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: up about 15 cm, drifting back a little.
     up = np.array([-abs(rng.normal(0, 0.02)), rng.normal(0, 0.02), rng.uniform(0.13, 0.17)])
@@ -146,25 +108,12 @@ def _yaw_quaternion(yaw: float) -> np.ndarray:
 
 
 
-def _fingers_straddle(plan: Plan, reach: Move, cube: np.ndarray) -> bool:
-    """True when the open fingertips pass below the cube's top only with the TCP over the cube."""
-    t = np.linspace(reach.start, reach.end, 300)
-    p = plan.end_position() + reach.displacement(t)
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < cube[2] + mdl.CUBE_HALF + 0.01
-    off = np.linalg.norm(p[:, :2] - cube[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
-
-
 def _clears_tray(plan: Plan, transport: Move, tray: Pose) -> bool:
     """True when the held cube goes below the tray's wall tops only inside the tray."""
-    t = np.linspace(transport.start, transport.end, 300)
-    p = plan.end_position() + transport.displacement(t)
+    # Before the transport is appended, the plan ends where the transport starts.
     rim = tray.position[2] + mdl.TRAY_WALL_HEIGHT + TRAY_MARGIN
-    low = p[:, 2] - mdl.CUBE_HALF < rim
-    local = (p[low] - tray.position) @ quat_to_matrix(tray.quaternion)
-    reach = mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN
-    hx, hy = mdl.TRAY_INNER_HALF
-    return bool(np.all((np.abs(local[:, 0]) <= hx - reach) & (np.abs(local[:, 1]) <= hy - reach)))
+    return held_inside(plan.end_position(), transport, tray, rim, mdl.CUBE_HALF,
+                       mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN, mdl.TRAY_INNER_HALF)
 
 
 

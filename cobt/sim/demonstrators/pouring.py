@@ -23,13 +23,13 @@ from ...geometry import Pose, quat_to_matrix
 from .. import model as mdl
 from ..recorder import (
     DURATION_RANGE,
-    FINGERTIP_BELOW_TCP,
-    STRADDLE_TOLERANCE,
     Move,
     Plan,
     duration_for,
+    grasp_in_pause,
+    lift_and_carry,
     nearest_equivalent,
-    paced,
+    reach_from_above,
     register_demonstrator,
     release_and_leave,
     yaw_of,
@@ -60,9 +60,6 @@ OUTER_HALF = scene.BOWL_INNER_HALF + scene.BOWL_WALL  # m
 
 
 
-
-
-
 def _cup_extent(relative_yaw: float) -> float:
     """m, half the extent of the cup's square footprint along an axis ``relative_yaw`` rad from
     its faces."""
@@ -78,16 +75,6 @@ def _cup_clears_bowl(points: np.ndarray, bowl: Pose, relative_yaw: float,
     local = (points[low] - scene.bowl_centre(bowl)) @ quat_to_matrix(bowl.quaternion)
     outside = OUTER_HALF + _cup_extent(relative_yaw)
     return bool(np.all(np.abs(local[:, :2]).max(axis=1) >= outside))
-
-
-def _reach_straddles(plan: Plan, reach: Move, cup: np.ndarray) -> bool:
-    """True when the open fingertips pass below the cup's rim only with the TCP over the cup."""
-    t = np.linspace(reach.start, reach.end, 300)
-    p = plan.end_position() + reach.displacement(t)
-    rim = cup[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT
-    low = p[:, 2] - FINGERTIP_BELOW_TCP < rim + 0.01
-    off = np.linalg.norm(p[:, :2] - cup[:2], axis=1)
-    return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
 
 
 def _path(plan: Plan, move: Move) -> np.ndarray:
@@ -116,24 +103,16 @@ def pouring_plan(
         yaw_of(cup.quaternion), float(np.arctan2(across[0], -across[1])), np.pi / 2
     )
     grasp = cup.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.003)] - plan.start
-    lateral = np.array([*rng.normal(0, 0.03, 2), rng.uniform(-0.02, 0.03)])
-    peak = rng.uniform(0.25, 0.45)
-    turn = grasp_yaw + rng.normal(0, 0.03) - plan.start_yaw
-    for approach in np.arange(rng.uniform(0.07, 0.12), 0.3, 0.02):
-        controls = [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, approach], grasp]
-        reach = paced(t, controls, peak, turn, rng.uniform(0.9, 1.1))
-        if _reach_straddles(plan, reach, cup.position):
-            break
-    plan.moves.append(reach)
+    reach = reach_from_above(plan, t, rng, grasp,
+                             cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
+                             cup.position, turn=grasp_yaw - plan.start_yaw, turn_sd=0.03)
     t = reach.end
     yaw = plan.end_yaw()
     tilt_axis = np.array([np.sin(yaw), -np.cos(yaw), 0.0])  # the grasp axis
     pour_direction = np.cross(tilt_axis, [0.0, 0.0, 1.0])  # where the mouth faces when tipped
 
     # Grasp: rest, close, rest while the fingers settle on the cup.
-    t += rng.uniform(0.25, 0.5)
-    plan.gripper.append((t, 1.0))
-    t += 0.45 + rng.uniform(0.25, 0.5)
+    t = grasp_in_pause(plan, t, rng)
 
     # Transport: lift, carry above the middle of the bowl and lower a little, in one motion.
     here = plan.end_position()
@@ -145,19 +124,10 @@ def pouring_plan(
     near[2] = (mdl.TABLE_TOP_Z + scene.BOWL_BASE_THICKNESS + scene.BOWL_WALL_HEIGHT
                + scene.GRASP_HEIGHT + rng.uniform(*NEAR_CLEARANCE))
     near -= here
-    lift = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.11, 0.15)])
-    peak = rng.uniform(0.3, 0.5)
-    for above in np.arange(rng.uniform(0.02, 0.04), 0.2, 0.01):
-        lower = np.array([*rng.normal(0, 0.01, 2), above])
-        controls = [np.zeros(3), lift, near + lower, near]
-        transport = Move(t, 1.0, controls)
-        transport = Move(
-            t, duration_for(transport.length, peak), controls, rng.normal(0, 0.03),
-            rng.uniform(0.9, 1.1),
-        )
-        if _cup_clears_bowl(_path(plan, transport), bowl, cup_in_bowl):
-            break
-    plan.moves.append(transport)
+    transport = lift_and_carry(
+        plan, t, rng, near, lambda move: _cup_clears_bowl(_path(plan, move), bowl, cup_in_bowl),
+        lift_height=(0.11, 0.15), turn=0.0, turn_sd=0.03, turn_each_try=True,
+        heights=(0.02, 0.04), step=0.01, stop=0.2)
     t = transport.end + rng.uniform(0.35, 0.7)  # the rest above the bowl
 
     # Pour: tip the cup (drifting a little towards the +x wall, where it is going), hold while the
