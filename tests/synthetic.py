@@ -12,6 +12,25 @@ from cobt.demonstration import Demonstration, from_arrays
 
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # tool pointing down (180° about x)
 
+# The five actions' (pre, eff) of a pick-and-place (design §4), learned from any of its recordings.
+PICK_PLACE_TABLE = [
+    ({"e": "not_near"}, {"e": "near"}),
+    ({"e": "near"}, {"g": "close", "e": "near"}),
+    ({"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"}),
+    ({"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
+    ({"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
+]
+# The states of a place with the extra o=near boundary (design §4: erasing, insert).
+NEAR_GOAL_STATES = [
+    "(_,_,not_near)",
+    "(_,_,near)",
+    "(close,_,near)",
+    "(close,near,near)",
+    "(close,on_goal,near)",
+    "(open,on_goal,near)",
+    "(open,on_goal,not_near)",
+]
+
 
 def _min_jerk(n: int) -> np.ndarray:
     s = np.linspace(0.0, 1.0, n)

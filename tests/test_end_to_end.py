@@ -2,20 +2,13 @@
 
 import numpy as np
 import pytest
+from synthetic import PICK_PLACE_TABLE
 
 from cobt import pipeline
 from cobt.cli import main
 from cobt.demonstration import from_arrays, read_csv
 from cobt.sim.recorder import record, write_csv
 from cobt.sim.trial import run_trial
-
-PICK_PLACE_TABLE = [
-    ({"e": "not_near"}, {"e": "near"}),
-    ({"e": "near"}, {"g": "close", "e": "near"}),
-    ({"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ({"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ({"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
 
 
 def _table(skill):

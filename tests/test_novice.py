@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from synthetic import PICK_PLACE_TABLE
 
 from cobt import pipeline
 from cobt.conditions import derive_conditions, parse_states, propose_repairs
@@ -16,15 +17,6 @@ PICK_PLACE = (
     "(_,_,not_near) (_,_,near) (close,_,near) (close,on_goal,near) (open,on_goal,near)"
     " (open,on_goal,not_near)"
 )
-PICK_PLACE_TABLE = [
-    ({"e": "not_near"}, {"e": "near"}),
-    ({"e": "near"}, {"g": "close", "e": "near"}),
-    ({"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ({"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ({"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
-
-
 def _inside(action: int, samples: str) -> list[list]:
     inside = [[] for _ in range(5)]
     inside[action - 1] = parse_states(samples, at_least=0)

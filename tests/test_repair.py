@@ -8,21 +8,13 @@ import json
 
 import numpy as np
 import pytest
-from synthetic import DOWN, _min_jerk, pick_place
+from synthetic import DOWN, PICK_PLACE_TABLE, _min_jerk, pick_place
 
 from cobt import pipeline
 from cobt.cli import main
 from cobt.conditions import parse_states, propose_repairs
 from cobt.demonstration import Demonstration, from_arrays
 from cobt.knowledge_base import KnowledgeBase
-
-PICK_AND_PLACE_TABLE = [
-    ({"e": "not_near"}, {"e": "near"}),
-    ({"e": "near"}, {"g": "close", "e": "near"}),
-    ({"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ({"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ({"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
 
 
 def regrasp(hz: float = 500.0) -> Demonstration:
@@ -102,7 +94,7 @@ def test_without_repair_the_regrasp_is_learned_with_its_livelocks(demo) -> None:
 
 
 def test_the_repaired_regrasp_is_the_pick_and_place_skill_without_conflicts(repaired) -> None:
-    assert [(a.pre, a.eff) for a in repaired.actions] == PICK_AND_PLACE_TABLE
+    assert [(a.pre, a.eff) for a in repaired.actions] == PICK_PLACE_TABLE
     assert [a.label for a in repaired.actions] == [
         "reach",
         "grasp",

@@ -3,6 +3,7 @@
 import mujoco
 import numpy as np
 import pytest
+from synthetic import PICK_PLACE_TABLE
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
@@ -19,14 +20,6 @@ from cobt.sim.scenes.drawer import (
 )
 from cobt.sim.tasks import MIN_DIRECTION_DY, sample_placements, success
 from cobt.sim.trial import run_trial
-
-FIVE_ACTION_TABLE = [
-    ({"e": "not_near"}, {"e": "near"}),
-    ({"e": "near"}, {"g": "close", "e": "near"}),
-    ({"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ({"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ({"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
 
 
 def _open(robot: SimRobot, travel: float) -> None:
@@ -122,7 +115,7 @@ def test_a_recorded_demonstration_gives_the_five_action_table_pulling_relative_t
     skill,
 ):
     assert (skill.target, skill.goal) == ("drawer", "cabinet")
-    assert [(a.pre, a.eff) for a in skill.actions] == FIVE_ACTION_TABLE
+    assert [(a.pre, a.eff) for a in skill.actions] == PICK_PLACE_TABLE
     assert not skill.conflicts
     # The pull's goal is the cabinet's pose ∘ the demonstrated transform: along the slide.
     assert skill.actions[2].primitive.relative_object == "cabinet"
@@ -131,7 +124,7 @@ def test_a_recorded_demonstration_gives_the_five_action_table_pulling_relative_t
 def test_another_demonstrator_seed_gives_the_same_table():
     rec = record("drawer", seed=2)
     skill = pipeline.learn(from_arrays(rec.t, rec.ee, rec.gripper, rec.objects), "drawer")
-    assert [(a.pre, a.eff) for a in skill.actions] == FIVE_ACTION_TABLE, [
+    assert [(a.pre, a.eff) for a in skill.actions] == PICK_PLACE_TABLE, [
         str(s) for s in skill.states
     ]
     assert not skill.conflicts

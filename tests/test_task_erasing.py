@@ -4,6 +4,7 @@ demonstration's six actions, and record → learn → run (design §10)."""
 import mujoco
 import numpy as np
 import pytest
+from synthetic import NEAR_GOAL_STATES
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
@@ -15,16 +16,6 @@ from cobt.sim.scenes import erasing
 from cobt.sim.tasks import get_task, sample_placements, success
 from cobt.sim.trial import run_trial
 
-# The published erasing structure (the extra o=near boundary of design §4).
-ERASING_STATES = [
-    "(_,_,not_near)",
-    "(_,_,near)",
-    "(close,_,near)",
-    "(close,near,near)",
-    "(close,on_goal,near)",
-    "(open,on_goal,near)",
-    "(open,on_goal,not_near)",
-]
 ERASING_LABELS = ["reach", "grasp", "transport", "place", "release", "retreat"]
 
 
@@ -115,7 +106,7 @@ def test_trial_placements_keep_the_duster_off_the_board():
 
 
 def test_a_recorded_demonstration_gives_the_six_action_table(skill):
-    assert [str(s) for s in skill.states] == ERASING_STATES
+    assert [str(s) for s in skill.states] == NEAR_GOAL_STATES
     assert [a.label for a in skill.actions] == ERASING_LABELS
     assert not skill.conflicts
     # The wipe runs relative to the board, so it follows the board wherever it lies.

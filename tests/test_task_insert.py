@@ -3,6 +3,7 @@
 import mujoco
 import numpy as np
 import pytest
+from synthetic import NEAR_GOAL_STATES
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
@@ -12,16 +13,6 @@ from cobt.sim.scenes import insert
 from cobt.sim.tasks import get_task, success
 from cobt.sim.trial import run_trial
 
-# design §4 with the extra o=near boundary over the hole
-INSERT_STATES = [
-    "(_,_,not_near)",
-    "(_,_,near)",
-    "(close,_,near)",
-    "(close,near,near)",
-    "(close,on_goal,near)",
-    "(open,on_goal,near)",
-    "(open,on_goal,not_near)",
-]
 INSERT_TABLE = [
     ("reach", {"e": "not_near"}, {"e": "near"}),
     ("grasp", {"e": "near"}, {"g": "close", "e": "near"}),
@@ -87,7 +78,7 @@ def test_a_recorded_insert_demonstration_gives_the_six_action_table(demonstratio
     rec, demo = demonstration
     assert 15.0 <= rec.duration <= 30.0
     skill = pipeline.learn(demo, "peg_into_slot")
-    assert [str(s) for s in skill.states] == INSERT_STATES
+    assert [str(s) for s in skill.states] == NEAR_GOAL_STATES
     assert _table(skill) == INSERT_TABLE
     assert not skill.conflicts
     # The transport ends over the hole and the place starts after the hand rested there.
