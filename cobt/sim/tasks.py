@@ -149,6 +149,62 @@ TCP_CLEARANCE = 0.03  # m between TCP and cube centre
 FLOOR_TOLERANCE = 0.005  # m: the cube centre within this of CUBE_HALF above the tray floor
 
 
+def release_problems(robot: SimRobot, clear_of, tilted=None, moving=(), also=(),
+                     clearance: float = TCP_CLEARANCE) -> list[str]:
+    """What the success checks find wrong at the end of a task, in this order: ``tilted``
+    (label, wxyz quaternion), an object tilted by more than 10°; each of ``moving`` (object
+    names) not at rest; the gripper not open; ``also`` (more problems, as they are); the TCP
+    within ``clearance`` m of each of ``clear_of`` ((distance m, label) pairs)."""
+    from ..geometry import quat_to_matrix
+
+    problems = []
+    if tilted is not None and quat_to_matrix(tilted[1])[2, 2] < np.cos(np.radians(10)):
+        problems.append(f"{tilted[0]} is tilted by more than 10°")
+    problems += [p for p in (moving_problem(robot, n) for n in moving) if p]
+    if robot.gripper() > OPEN_BELOW:
+        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
+    problems += also
+    for distance, label in clear_of:
+        if distance <= clearance:
+            problems.append(f"TCP only {distance * 100:.1f} cm from {label}")
+    return problems
+
+
+def moving_problem(robot: SimRobot, name: str) -> str | None:
+    """What is wrong when object ``name`` is not at rest, else None."""
+    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity(name))
+    if speed > REST_SPEED or spin > REST_ANGULAR_SPEED:
+        return f"{name} still moving ({speed:.3f} m/s, {spin:.2f} rad/s)"
+    return None
+
+
+def verdict(problems: list[str], done: str) -> tuple[bool, str]:
+    """A success check's answer: False and the ``problems`` when there are any, else True and
+    ``done``."""
+    if problems:
+        return False, "; ".join(problems)
+    return True, done
+
+
+def set_free_pose(robot: SimRobot, body: str, pose: Pose) -> None:
+    """Put ``body``'s free joint at ``pose`` (the world frame is the robot base frame), at rest."""
+    m, d = robot.model, robot.data
+    joint = m.body_jntadr[m.body(body).id]
+    adr, dof = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
+    d.qpos[adr:adr + 3] = pose.position
+    d.qpos[adr + 3:adr + 7] = pose.quaternion
+    d.qvel[dof:dof + 6] = 0.0
+
+
+def settled_poses(robot: SimRobot, seconds: float) -> dict[str, Pose]:
+    """Every object's pose after ``seconds`` of physics from the state as set."""
+    import mujoco
+
+    mujoco.mj_forward(robot.model, robot.data)
+    robot.step(int(round(seconds / robot.dt)))
+    return {n: robot.object_pose(n) for n in robot.object_names}
+
+
 SuccessCheck = Callable[["SimRobot"], tuple[bool, str]]
 _SUCCESS: dict[str, SuccessCheck] = {}
 

@@ -36,7 +36,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...errors import SimulationError
-from ...geometry import quat_to_matrix
 from .. import model as mdl
 from .. import tasks
 
@@ -267,7 +266,6 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
     speed = abs(float(robot.data.qvel[m.jnt_dofadr[m.joint("drawer").id]]))
     handle = robot.object_pose("drawer").position
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - handle))
-    cabinet_up = quat_to_matrix(robot.object_pose("cabinet").quaternion)[:, 2]
     problems = []
     if opening < OPEN_REQUIRED:
         problems.append(
@@ -276,20 +274,14 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
         )
     if speed > REST_SPEED:
         problems.append(f"drawer still sliding ({speed:.3f} m/s)")
-    if cabinet_up[2] < np.cos(np.radians(10)):
-        problems.append("the cabinet is tilted by more than 10°")
-    if robot.gripper() > tasks.OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
-    if _gripper_touches_drawer(robot):
-        problems.append("the gripper still touches the drawer")
-    if tcp_distance <= tasks.TCP_CLEARANCE:
-        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the handle")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (
+    touching = ["the gripper still touches the drawer"] if _gripper_touches_drawer(robot) else []
+    problems += tasks.release_problems(
+        robot, [(tcp_distance, "the handle")],
+        tilted=("the cabinet", robot.object_pose("cabinet").quaternion), also=touching)
+    return tasks.verdict(problems, (
         f"drawer open {opening * 100:.1f} cm (≥ {OPEN_REQUIRED * 100:.1f} cm), gripper open, "
         f"TCP {tcp_distance * 100:.1f} cm from the handle"
-    )
+    ))
 
 
 tasks.register_task(

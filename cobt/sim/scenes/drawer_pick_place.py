@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...errors import SimulationError
-from ...geometry import Pose, quat_from_yaw, quat_to_matrix
+from ...geometry import Pose, quat_from_yaw
 from .. import model as mdl
 from .. import tasks
 from . import drawer as dr
@@ -104,20 +104,15 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
     elif abs(local[2] - CUBE_IN_DRAWER[2]) > FLOOR_TOLERANCE:
         problems.append(f"cube centre {local[2] - CUBE_IN_DRAWER[2] + mdl.CUBE_HALF:.3f} m above "
                         f"the drawer floor, not standing on it ({mdl.CUBE_HALF:.3f} m)")
-    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("cube"))
-    if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
-        problems.append(f"cube still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
-    if quat_to_matrix(robot.object_pose("cabinet").quaternion)[2, 2] < np.cos(np.radians(10)):
-        problems.append("the cabinet is tilted by more than 10°")
-    if robot.gripper() > tasks.OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
+    # The cube at rest comes before the cabinet's tilt among the reasons.
+    problems += [p for p in [tasks.moving_problem(robot, "cube")] if p]
     gap = float(np.linalg.norm(robot.ee_pose().position - cube.position))
-    if gap <= tasks.TCP_CLEARANCE:
-        problems.append(f"TCP only {gap * 100:.1f} cm from the cube")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (f"drawer open {opening * 100:.1f} cm, cube resting in it at ({local[0]:+.3f}, "
-                  f"{local[1]:+.3f}) m from the handle, gripper open")
+    problems += tasks.release_problems(
+        robot, [(gap, "the cube")],
+        tilted=("the cabinet", robot.object_pose("cabinet").quaternion))
+    return tasks.verdict(problems, (
+        f"drawer open {opening * 100:.1f} cm, cube resting in it at ({local[0]:+.3f}, "
+        f"{local[1]:+.3f}) m from the handle, gripper open"))
 
 
 def _arrange(rng: np.random.Generator) -> dict[str, Pose]:
@@ -136,16 +131,9 @@ def _arrange(rng: np.random.Generator) -> dict[str, Pose]:
     jitter = rng.uniform(-0.003, 0.003, 2)
     spot = (CUBE_IN_DRAWER[0] + jitter[0], CUBE_IN_DRAWER[1] + jitter[1], CUBE_IN_DRAWER[2] + 0.001)
     cube = robot.object_pose("drawer").compose(Pose.of(spot, quat_from_yaw(rng.uniform(-0.05, 0.05))))
-    # World frame = base frame; the cube's free joint holds its world pose. Set 1 mm above the
-    # drawer's floor, it settles onto it.
-    joint = m.body_jntadr[m.body("cube").id]
-    adr, dof = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
-    d.qpos[adr:adr + 3] = cube.position
-    d.qpos[adr + 3:adr + 7] = cube.quaternion
-    d.qvel[dof:dof + 6] = 0.0
-    mujoco.mj_forward(m, d)
-    robot.step(int(round(SETTLE_S / robot.dt)))
-    return {n: robot.object_pose(n) for n in robot.object_names}
+    # Set 1 mm above the drawer's floor, the cube settles onto it.
+    tasks.set_free_pose(robot, "cube", cube)
+    return tasks.settled_poses(robot, SETTLE_S)
 
 
 _LAYOUT = (("cabinet", (0.33, 0.2, 0.0)), ("cube", (0.5, -0.2, 0.0)))

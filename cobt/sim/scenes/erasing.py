@@ -179,25 +179,18 @@ class WipeTracker:
 def _erasing_success(robot: SimRobot) -> tuple[bool, str]:
     tracker = robot.observers["wiping"]
     fraction = tracker.fraction
-    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("duster"))
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose("duster").position))
     problems = []
     if fraction < WIPED_FRACTION:
         problems.append(
             f"only {100 * fraction:.0f} % of the marked strip wiped (needs {100 * WIPED_FRACTION:.0f} %)"
         )
-    if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
-        problems.append(f"duster still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
-    if robot.gripper() > tasks.OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
-    if tcp_distance <= TCP_CLEARANCE:
-        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the duster's grasp point")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (
+    problems += tasks.release_problems(robot, [(tcp_distance, "the duster's grasp point")],
+                                       moving=("duster",), clearance=TCP_CLEARANCE)
+    return tasks.verdict(problems, (
         f"{100 * fraction:.0f} % of the marked strip wiped, duster resting, gripper open, "
         f"TCP {tcp_distance * 100:.1f} cm away"
-    )
+    ))
 
 
 tasks.register_task(

@@ -28,7 +28,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ...geometry import quat_to_matrix
 from .. import model as mdl
 from .. import tasks
 
@@ -110,9 +109,7 @@ mdl.register_kind("slot", _slot_xml, SLOT_BASE)
 def _insert_success(robot: SimRobot) -> tuple[bool, str]:
     peg, slot = robot.object_pose("peg"), robot.object_pose("slot")
     in_slot = peg.relative_to(slot).position
-    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("peg"))
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - peg.position))
-    slot_up = quat_to_matrix(slot.quaternion)[:, 2]
     below_rim = SLOT_DEPTH - in_slot[2]
     problems = []
     if abs(in_slot[0]) > HOLE_HALF or abs(in_slot[1]) > HOLE_HALF:
@@ -125,21 +122,13 @@ def _insert_success(robot: SimRobot) -> tuple[bool, str]:
             f"peg centre is {below_rim * 1000:+.1f} mm below the rim, not inserted "
             f"(at least {RIM_MARGIN * 1000:.0f} mm)"
         )
-    if slot_up[2] < np.cos(np.radians(10)):
-        problems.append("the slot is tilted by more than 10°")
-    if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
-        problems.append(f"peg still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
-    if robot.gripper() > tasks.OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
-    if tcp_distance <= tasks.TCP_CLEARANCE:
-        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the peg")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (
+    problems += tasks.release_problems(robot, [(tcp_distance, "the peg")],
+                                       tilted=("the slot", slot.quaternion), moving=("peg",))
+    return tasks.verdict(problems, (
         f"peg inserted, its centre {below_rim * 1000:.1f} mm below the rim at "
         f"({in_slot[0] * 1000:+.1f}, {in_slot[1] * 1000:+.1f}) mm from the hole's axis, gripper open, "
         f"TCP {tcp_distance * 100:.1f} cm away"
-    )
+    ))
 
 
 tasks.register_task(

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...errors import SimulationError
-from ...geometry import Pose, quat_from_yaw, quat_to_matrix
+from ...geometry import Pose, quat_from_yaw
 from .. import model as mdl
 from .. import tasks
 
@@ -166,26 +166,13 @@ def _sampler(pieces: tuple[str, ...], directed: bool):
 # --- success ----------------------------------------------------------------------------------
 
 
-def _resting(robot: SimRobot, name: str) -> str | None:
-    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity(name))
-    if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
-        return f"{name} still moving ({speed:.3f} m/s, {spin:.2f} rad/s)"
-    return None
-
-
 def _common_problems(robot: SimRobot, pieces: tuple[str, ...]) -> list[str]:
-    problems = []
-    if quat_to_matrix(robot.object_pose(TRAY).quaternion)[2, 2] < np.cos(np.radians(10)):
-        problems.append("the kit tray is tilted by more than 10°")
-    problems += [p for p in (_resting(robot, n) for n in pieces) if p]
-    if robot.gripper() > tasks.OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
     tcp = robot.ee_pose().position
-    for n in pieces:
-        gap = float(np.linalg.norm(tcp - robot.object_pose(n).position))
-        if gap <= tasks.TCP_CLEARANCE:
-            problems.append(f"TCP only {gap * 100:.1f} cm from the {n}")
-    return problems
+    gaps = [(float(np.linalg.norm(tcp - robot.object_pose(n).position)), f"the {n}")
+            for n in pieces]
+    return tasks.release_problems(robot, gaps, tilted=("the kit tray",
+                                                       robot.object_pose(TRAY).quaternion),
+                                  moving=pieces)
 
 
 def _in_tray_success(piece: str):
@@ -200,10 +187,8 @@ def _in_tray_success(piece: str):
             problems.append(f"{piece} centre is {local[2]:.3f} m above the tray floor, not standing "
                             f"on it ({PIECE_HALF_HEIGHT[piece]:.3f} m)")
         problems += _common_problems(robot, (piece,))
-        if problems:
-            return False, "; ".join(problems)
-        return True, (f"{piece} resting in the kit tray at ({local[0]:+.3f}, {local[1]:+.3f}) m "
-                      "from its centre, gripper open")
+        return tasks.verdict(problems, (f"{piece} resting in the kit tray at ({local[0]:+.3f}, "
+                                        f"{local[1]:+.3f}) m from its centre, gripper open"))
 
     return check
 
@@ -224,9 +209,8 @@ def _kitting_success(robot: SimRobot) -> tuple[bool, str]:
             problems.append(f"{piece} is {off * 100:.1f} cm from its place in the kit "
                             f"(tolerance {PLACE_TOLERANCE * 100:.0f} cm)")
     problems += _common_problems(robot, PIECES)
-    if problems:
-        return False, "; ".join(problems)
-    return True, "every kit piece at its place: " + ", ".join(offs) + "; gripper open"
+    return tasks.verdict(problems, "every kit piece at its place: " + ", ".join(offs)
+                         + "; gripper open")
 
 
 # --- the goal arrangement (cobt scene capture) ------------------------------------------------
@@ -234,8 +218,6 @@ def _kitting_success(robot: SimRobot) -> tuple[bool, str]:
 
 def _arrangement(task: str, pieces: tuple[str, ...]):
     def arrange(rng: np.random.Generator) -> dict[str, Pose]:
-        import mujoco
-
         from ..robot import SimRobot
 
         spec = tasks.get_task(task)
@@ -245,7 +227,6 @@ def _arrangement(task: str, pieces: tuple[str, ...]):
                         yaw + rng.uniform(-0.1, 0.1))
         robot = SimRobot(task, placements=layout, seed=int(rng.integers(1 << 30)))
         tray = robot.object_pose(TRAY)
-        m, d = robot.model, robot.data
         for piece in pieces:
             sx, sy = SLOTS[piece] if len(pieces) > 1 else (0.0, 0.0)
             jitter = rng.uniform(-ARRANGEMENT_JITTER, ARRANGEMENT_JITTER, 2)
@@ -253,16 +234,9 @@ def _arrangement(task: str, pieces: tuple[str, ...]):
                                          PIECE_HALF_HEIGHT[piece] + 0.001],
                                         quat_from_yaw(rng.uniform(-ARRANGEMENT_YAW_JITTER,
                                                                   ARRANGEMENT_YAW_JITTER))))
-            # World frame = base frame; the free joint holds the piece's world pose. Set 1 mm
-            # above the floor, it settles onto it.
-            joint = m.body_jntadr[m.body(piece).id]
-            adr, dof = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
-            d.qpos[adr:adr + 3] = pose.position
-            d.qpos[adr + 3:adr + 7] = pose.quaternion
-            d.qvel[dof:dof + 6] = 0.0
-        mujoco.mj_forward(m, d)
-        robot.step(int(round(SETTLE_S / robot.dt)))
-        return {n: robot.object_pose(n) for n in robot.object_names}
+            # Set 1 mm above the floor, the piece settles onto it.
+            tasks.set_free_pose(robot, piece, pose)
+        return tasks.settled_poses(robot, SETTLE_S)
 
     return arrange
 

@@ -6,10 +6,9 @@ on its floor, the gripper open and the TCP clear of the cube. The goal arrangeme
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
-from ...geometry import Pose, quat_from_yaw, quat_to_matrix
+from ...geometry import Pose, quat_from_yaw
 from .. import model as mdl
 from .. import tasks
 from ..robot import SimRobot
@@ -31,9 +30,7 @@ def success(robot: SimRobot) -> tuple[bool, str]:
     cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
     in_tray = cube.relative_to(tray).position
     hx, hy = mdl.TRAY_INNER_HALF
-    speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity("cube"))
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - cube.position))
-    tray_up = quat_to_matrix(tray.quaternion)[:, 2]
     problems = []
     if abs(in_tray[0]) > hx or abs(in_tray[1]) > hy:
         problems.append(
@@ -45,20 +42,12 @@ def success(robot: SimRobot) -> tuple[bool, str]:
             f"cube centre is {in_tray[2]:.3f} m above the tray floor, not resting on it "
             f"({mdl.CUBE_HALF:.3f} m)"
         )
-    if tray_up[2] < np.cos(np.radians(10)):
-        problems.append("the tray is tilted by more than 10°")
-    if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
-        problems.append(f"cube still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
-    if robot.gripper() > tasks.OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
-    if tcp_distance <= tasks.TCP_CLEARANCE:
-        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the cube")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (
+    problems += tasks.release_problems(robot, [(tcp_distance, "the cube")],
+                                       tilted=("the tray", tray.quaternion), moving=("cube",))
+    return tasks.verdict(problems, (
         f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre, "
         f"gripper open, TCP {tcp_distance * 100:.1f} cm away"
-    )
+    ))
 
 
 def arrangement(rng: np.random.Generator) -> dict[str, Pose]:
@@ -70,17 +59,9 @@ def arrangement(rng: np.random.Generator) -> dict[str, Pose]:
     spot = (rng.uniform(-hx + margin, hx - margin), rng.uniform(-hy + margin, hy - margin),
             mdl.CUBE_HALF + 0.001)
     cube = tray.compose(Pose.of(spot, quat_from_yaw(rng.uniform(-0.4, 0.4))))
-    # The world frame is the robot base frame (cobt.sim.model); the cube's free joint holds its
-    # world pose. It is set 1 mm above the tray floor and falls into place.
-    m, d = robot.model, robot.data
-    joint = m.body_jntadr[m.body("cube").id]
-    adr, dof = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
-    d.qpos[adr:adr + 3] = cube.position
-    d.qpos[adr + 3:adr + 7] = cube.quaternion
-    d.qvel[dof:dof + 6] = 0.0
-    mujoco.mj_forward(m, d)
-    robot.step(int(round(SETTLE_CAPTURE_S / robot.dt)))
-    return {n: robot.object_pose(n) for n in robot.object_names}
+    # Set 1 mm above the tray floor, the cube falls into place.
+    tasks.set_free_pose(robot, "cube", cube)
+    return tasks.settled_poses(robot, SETTLE_CAPTURE_S)
 
 
 tasks.register_task(SPEC, success)

@@ -24,7 +24,7 @@ import numpy as np
 from ...geometry import Pose, quat_to_matrix
 from .. import model as mdl
 from ..model import _WORLD, _f
-from ..tasks import OPEN_BELOW, TaskSpec, register_task
+from ..tasks import TaskSpec, register_task, release_problems, verdict
 
 if TYPE_CHECKING:
     from ..robot import SimRobot
@@ -137,7 +137,6 @@ def balls_in_bowl(robot: SimRobot, cup: str = "cup", bowl: str = "bowl") -> int:
 
 def _pouring_success(robot: SimRobot) -> tuple[bool, str]:
     inside = balls_in_bowl(robot)
-    bowl_up = quat_to_matrix(robot.object_pose("bowl").quaternion)[:, 2]
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose("cup").position))
     problems = []
     if inside < SUCCESS_FRACTION * N_BALLS:
@@ -145,18 +144,13 @@ def _pouring_success(robot: SimRobot) -> tuple[bool, str]:
             f"only {inside} of {N_BALLS} balls are in the bowl "
             f"(needs {int(np.ceil(SUCCESS_FRACTION * N_BALLS))})"
         )
-    if bowl_up[2] < np.cos(np.radians(10)):
-        problems.append("the bowl is tilted by more than 10°")
-    if robot.gripper() > OPEN_BELOW:
-        problems.append(f"gripper not open (closedness {robot.gripper():.2f})")
-    if tcp_distance <= TCP_CLEARANCE:
-        problems.append(f"TCP only {tcp_distance * 100:.1f} cm from the cup")
-    if problems:
-        return False, "; ".join(problems)
-    return True, (
+    problems += release_problems(robot, [(tcp_distance, "the cup")],
+                                 tilted=("the bowl", robot.object_pose("bowl").quaternion),
+                                 clearance=TCP_CLEARANCE)
+    return verdict(problems, (
         f"{inside} of {N_BALLS} balls in the bowl, gripper open, TCP {tcp_distance * 100:.1f} cm "
         "from the cup"
-    )
+    ))
 
 
 register_task(
