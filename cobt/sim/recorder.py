@@ -183,6 +183,11 @@ class Plan:
         return max((m.end for m in self.moves), default=0.0)
 
 
+def start_plan(robot: SimRobot) -> Plan:
+    """An empty plan from where the robot's TCP is now, at yaw 0."""
+    return Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+
+
 def duration_for(distance: float, peak_speed: float) -> float:
     """Duration (s) of a minimum-jerk motion over ``distance`` m peaking at ``peak_speed`` m/s."""
     return max(0.4, 1.875 * distance / peak_speed)

@@ -29,6 +29,7 @@ from ..recorder import (
     paced,
     reach_from_above,
     register_demonstrator,
+    start_plan,
     yaw_of,
 )
 from ..robot import SimRobot
@@ -43,15 +44,11 @@ PULL_WANDER = 0.0015
 
 
 
-def _drawer_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng: np.random.Generator | None = None,
-) -> Plan:
+def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
+                 mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script, with ``mistakes`` drawn from ``mistake_rng`` (the expert's own draws
     stay the same, so a novice's demonstration differs only there)."""
-    plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+    plan = start_plan(robot)
     mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
     handle = robot.object_pose("drawer").position
     cabinet_yaw = yaw_of(robot.object_pose("cabinet").quaternion)

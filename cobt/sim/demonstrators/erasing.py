@@ -24,6 +24,7 @@ from ..recorder import (
     reach_from_above,
     register_demonstrator,
     release_and_leave,
+    start_plan,
     yaw_of,
 )
 from ..robot import SimRobot
@@ -66,15 +67,11 @@ def _clears_board(start: np.ndarray, transport: Move, held: np.ndarray, board: P
                        & (np.abs(local[:, 1]) <= BOARD_HALF[1] - FELT_HALF[1])))
 
 
-def plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng: np.random.Generator | None = None,
-) -> Plan:
+def plan(robot: SimRobot, rng: np.random.Generator,
+         mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script (``mistakes`` are not modelled for this task)."""
     del mistakes, mistake_rng
-    plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+    plan = start_plan(robot)
     duster, board = robot.object_pose("duster"), robot.object_pose("board")
     board_rot = quat_to_matrix(board.quaternion)
 

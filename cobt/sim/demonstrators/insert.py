@@ -25,6 +25,7 @@ from ..recorder import (
     paced,
     reach_from_above,
     register_demonstrator,
+    start_plan,
     yaw_of,
 )
 from ..robot import SimRobot
@@ -61,15 +62,11 @@ def _clears_slot(plan: Plan, transport: Move, slot: Pose, peg_below_tcp: float) 
     return bool(np.all(bottom >= SLOT_DEPTH + SLOT_CLEARANCE))
 
 
-def plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng: np.random.Generator | None = None,
-) -> Plan:
+def plan(robot: SimRobot, rng: np.random.Generator,
+         mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's insert script (``mistakes`` is ignored: there is no novice insert)."""
     del mistakes, mistake_rng
-    plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+    plan = start_plan(robot)
     peg, slot = robot.object_pose("peg"), robot.object_pose("slot")
 
     t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)

@@ -23,6 +23,7 @@ from ..recorder import (
     reach_from_above,
     register_demonstrator,
     release_and_leave,
+    start_plan,
     yaw_of,
 )
 from ..robot import SimRobot
@@ -53,7 +54,7 @@ def _clears_tray(plan: Plan, transport: Move, piece: str, tray: Pose) -> bool:
 def _planner(piece: str):
     def plan_kit(robot: SimRobot, rng: np.random.Generator, mistakes=frozenset(),
                  mistake_rng=None) -> Plan:
-        plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+        plan = start_plan(robot)
         where, tray = robot.object_pose(piece), robot.object_pose(TRAY)
         t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
 

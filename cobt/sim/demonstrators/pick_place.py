@@ -23,6 +23,7 @@ from ..recorder import (
     paced,
     reach_from_above,
     register_demonstrator,
+    start_plan,
     yaw_of,
 )
 from ..robot import SimRobot
@@ -30,15 +31,11 @@ from ..robot import SimRobot
 TRAY_MARGIN = 0.006  # m between the carried cube's corners and the tray walls
 
 
-def _pick_place_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng: np.random.Generator | None = None,
-) -> Plan:
+def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
+                     mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mistake_rng``
     (the expert's own draws stay the same, so a novice's demonstration differs only there)."""
-    plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+    plan = start_plan(robot)
     mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
     cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
 

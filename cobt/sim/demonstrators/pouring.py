@@ -32,6 +32,7 @@ from ..recorder import (
     reach_from_above,
     register_demonstrator,
     release_and_leave,
+    start_plan,
     yaw_of,
 )
 from ..robot import SimRobot
@@ -82,14 +83,10 @@ def _path(plan: Plan, move: Move) -> np.ndarray:
     return plan.end_position() + move.displacement(t)
 
 
-def pouring_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng: np.random.Generator | None = None,
-) -> Plan:
+def pouring_plan(robot: SimRobot, rng: np.random.Generator,
+                 mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script (``mistakes`` are not modelled for pouring and are ignored)."""
-    plan = Plan(start=robot.ee_pose().position.copy(), start_yaw=0.0)
+    plan = start_plan(robot)
     cup, bowl = robot.object_pose("cup"), robot.object_pose("bowl")
     towards = bowl.position[:2] - cup.position[:2]
     towards /= np.linalg.norm(towards)
