@@ -300,6 +300,7 @@ CONDITIONS_CASES = [
     ),
 ]
 
+# Tables of cases, one Case per row: rows alike in shape by nature.
 CONFLICTS_CASES = [
     Case("pick_and_place_has_no_conflict", PICK_AND_PLACE, NO_CONFLICT),
     Case("six_action_task_has_no_conflict_because_on_goal_entails_near", SIX_ACTIONS, NO_CONFLICT),

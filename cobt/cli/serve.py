@@ -187,6 +187,7 @@ def register(sub, add, kb_arg) -> None:
     mp = method("compose", _call_compose, "compose a goal scene (cobt-scene JSON) from the skills")
     mp.add_argument("scene", metavar="SCENE.json")
     mp.add_argument("--name", required=True, help="the composite's name")
+    # argparse declarations of off-switches, alike by nature (as learn's above).
     mp.add_argument(
         "--no-store",
         dest="store",

@@ -17,21 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..recorder import (
-    Move,
-    Plan,
-    duration_for,
-    finish,
-    grasp_in_pause,
-    gripper_in_pause,
-    lift_controls,
-    nearest_equivalent,
-    paced,
-    reach_from_above,
-    register_demonstrator,
-    start_plan,
-    yaw_of,
-)
+from .. import recorder as rec
+from ..recorder import Move, Plan, duration_for, lift_controls, nearest_equivalent, paced, yaw_of
 from ..robot import SimRobot
 from ..scenes.drawer import DEMO_TRAVEL, HANDLE_HALF
 
@@ -48,7 +35,7 @@ def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
                  mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script, with ``mistakes`` drawn from ``mistake_rng`` (the expert's own draws
     stay the same, so a novice's demonstration differs only there)."""
-    plan = start_plan(robot)
+    plan = rec.start_plan(robot)
     mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
     handle = robot.object_pose("drawer").position
     cabinet_yaw = yaw_of(robot.object_pose("cabinet").quaternion)
@@ -65,15 +52,15 @@ def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
         + [0, 0, rng.uniform(*GRASP_HEIGHT)]
     )
     grasp = handle + offset - plan.start
-    reach = reach_from_above(plan, t, rng, grasp, handle[2] + HANDLE_HALF[2],
-                             plan.end_position() + grasp, turn=grasp_yaw - plan.start_yaw,
-                             turn_sd=0.02)
+    reach = rec.reach_from_above(plan, t, rng, grasp, handle[2] + HANDLE_HALF[2],
+                                 plan.end_position() + grasp, turn=grasp_yaw - plan.start_yaw,
+                                 turn_sd=0.02)
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the bar; a novice may close while the
     # arm still arrives, or re-grasp after a nudge of a few millimetres along the bar.
-    t = grasp_in_pause(plan, t, rng, settle=(0.3, 0.6), mistakes=mistakes, mistake_rng=mrng,
-                       nudge=lambda r: r.normal(0, 0.004) * along)
+    t = rec.grasp_in_pause(plan, t, rng, settle=(0.3, 0.6), mistakes=mistakes, mistake_rng=mrng,
+                           nudge=lambda r: r.normal(0, 0.004) * along)
 
     # Pull: out along the slide (the cabinet's −x), one bell of speed; the hand wanders a little
     # off the rail's line, which the grasp absorbs.
@@ -96,7 +83,7 @@ def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
     t = pull.end
 
     # Release: rest, open, rest.
-    t = gripper_in_pause(plan, t, rng, 0.0)
+    t = rec.gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: straight up out of the handle first, then up to 13–17 cm, drifting a little.
     up = np.array([*rng.normal(0, 0.015, 2), rng.uniform(0.13, 0.17)])
@@ -115,7 +102,7 @@ def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
     plan.moves.append(retreat)
     t = plan.motion_end
 
-    return finish(plan, t, rng)
+    return rec.finish(plan, t, rng)
 
 
-register_demonstrator("drawer", _drawer_plan, novice=True)
+rec.register_demonstrator("drawer", _drawer_plan, novice=True)

@@ -14,19 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from ...geometry import Pose, quat_to_matrix
-from ..recorder import (
-    Move,
-    Plan,
-    grasp_in_pause,
-    lift_and_carry,
-    nearest_equivalent,
-    paced,
-    reach_from_above,
-    register_demonstrator,
-    release_and_leave,
-    start_plan,
-    yaw_of,
-)
+from .. import recorder as rec
+from ..recorder import Move, Plan, nearest_equivalent, paced, yaw_of
 from ..robot import SimRobot
 from ..scenes.erasing import (
     BOARD_HALF,
@@ -71,7 +60,7 @@ def plan(robot: SimRobot, rng: np.random.Generator,
          mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script (``mistakes`` are not modelled for this task)."""
     del mistakes, mistake_rng
-    plan = start_plan(robot)
+    plan = rec.start_plan(robot)
     duster, board = robot.object_pose("duster"), robot.object_pose("board")
     board_rot = quat_to_matrix(board.quaternion)
 
@@ -83,12 +72,12 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     grasp_yaw = nearest_equivalent(duster_yaw, plan.start_yaw, np.pi / 2) + rng.normal(0, 0.03)
     offset = np.array([*rng.normal(0, 0.001, 2), rng.uniform(*GRASP_ABOVE_FRAME)])
     grasp = duster.position + offset - plan.start
-    reach = reach_from_above(plan, t, rng, grasp, duster.position[2] + KNOB_TOP, duster.position,
-                             turn=grasp_yaw - plan.start_yaw, skew_once=True)
+    reach = rec.reach_from_above(plan, t, rng, grasp, duster.position[2] + KNOB_TOP,
+                                 duster.position, turn=grasp_yaw - plan.start_yaw, skew_once=True)
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the knob.
-    t = grasp_in_pause(plan, t, rng)
+    t = rec.grasp_in_pause(plan, t, rng)
 
     # Transport: lift, carry over the strip's start and lower the duster onto the board in one
     # motion, turning its long side across the strip (the duster's x along the board's x).
@@ -100,9 +89,9 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     lateral_y = rng.normal(0, 0.003)
     on_board = board.position + board_rot @ [start_x, lateral_y, 0.0]
     set_down = on_board + [0, 0, GRASP_HEIGHT - PRESS_DEPTH - rng.uniform(0, 0.001)] - held - here
-    transport = lift_and_carry(plan, t, rng, set_down,
-                               lambda move: _clears_board(here, move, held, board), turn=turn,
-                               skew_once=True, lower_sd=0.005)
+    transport = rec.lift_and_carry(plan, t, rng, set_down,
+                                   lambda move: _clears_board(here, move, held, board), turn=turn,
+                                   skew_once=True, lower_sd=0.005)
     t = transport.end
 
     # Rest on the strip's start, pressing.
@@ -118,7 +107,7 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     t = wipe.end
 
     # Release, retreat, idle.
-    return release_and_leave(plan, t, rng, pause=(0.3, 0.6), duration_range=DURATION_RANGE)
+    return rec.release_and_leave(plan, t, rng, pause=(0.3, 0.6), duration_range=DURATION_RANGE)
 
 
-register_demonstrator("erasing", plan)
+rec.register_demonstrator("erasing", plan)

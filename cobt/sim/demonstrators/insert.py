@@ -13,21 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from ...geometry import Pose, quat_to_matrix
-from ..recorder import (
-    Move,
-    Plan,
-    duration_for,
-    finish,
-    grasp_in_pause,
-    gripper_in_pause,
-    lift_and_carry,
-    nearest_equivalent,
-    paced,
-    reach_from_above,
-    register_demonstrator,
-    start_plan,
-    yaw_of,
-)
+from .. import recorder as rec
+from ..recorder import Move, Plan, duration_for, nearest_equivalent, paced, yaw_of
 from ..robot import SimRobot
 from ..scenes.insert import PEG_HALF, SLOT_DEPTH, SLOT_HALF
 
@@ -66,7 +53,7 @@ def plan(robot: SimRobot, rng: np.random.Generator,
          mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's insert script (``mistakes`` is ignored: there is no novice insert)."""
     del mistakes, mistake_rng
-    plan = start_plan(robot)
+    plan = rec.start_plan(robot)
     peg, slot = robot.object_pose("peg"), robot.object_pose("slot")
 
     t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
@@ -76,13 +63,13 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     grasp_yaw = nearest_equivalent(yaw_of(peg.quaternion), plan.start_yaw, np.pi / 2)
     above_centre = rng.uniform(*GRASP_ABOVE_CENTRE)
     grasp = peg.position + [*rng.normal(0, 0.001, 2), above_centre] - plan.start
-    reach = reach_from_above(plan, t, rng, grasp, peg.position[2] + PEG_HALF, peg.position,
-                             turn=grasp_yaw - plan.start_yaw, turn_sd=0.02, skew_once=True)
+    reach = rec.reach_from_above(plan, t, rng, grasp, peg.position[2] + PEG_HALF, peg.position,
+                                 turn=grasp_yaw - plan.start_yaw, turn_sd=0.02, skew_once=True)
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the peg (they centre it between them,
     # along the TCP's y axis; along its x axis the peg stays where the hand put it).
-    t = grasp_in_pause(plan, t, rng)
+    t = rec.grasp_in_pause(plan, t, rng)
     # m, the peg's centre from the TCP along the TCP's x axis
     in_hand = float((peg.position - plan.start - grasp) @ _finger_x(plan.end_yaw()))
 
@@ -93,7 +80,7 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     hole = slot.position + [*rng.normal(0, AIM_ERROR, 2), PEG_HALF]
     hole_tcp = hole - in_hand * _finger_x(groove_yaw) + [0, 0, above_centre]  # the TCP, peg in
     over = hole_tcp + [0, 0, rng.uniform(*ABOVE_HOLE)]
-    transport = lift_and_carry(
+    transport = rec.lift_and_carry(
         plan, t, rng, over - here, lambda move: _clears_slot(plan, move, slot, above_centre),
         turn=groove_yaw - plan.end_yaw(), turn_sd=0.01, skew_once=True, heights=(0.03, 0.06))
     t = transport.end
@@ -119,7 +106,7 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     t = place.end
 
     # Release: rest, open, rest.
-    t = gripper_in_pause(plan, t, rng, 0.0)
+    t = rec.gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: straight up out of the groove, drifting back a little once clear of the block.
     up = np.array([-abs(rng.normal(0, 0.01)), rng.normal(0, 0.01), rng.uniform(0.13, 0.17)])
@@ -128,7 +115,7 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     plan.moves.append(retreat)
     t = plan.motion_end
 
-    return finish(plan, t, rng, DURATION_RANGE)
+    return rec.finish(plan, t, rng, DURATION_RANGE)
 
 
-register_demonstrator("insert", plan)
+rec.register_demonstrator("insert", plan)

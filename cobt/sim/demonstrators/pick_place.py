@@ -9,23 +9,8 @@ import numpy as np
 
 from ...geometry import Pose, quat_multiply, quat_to_matrix
 from .. import model as mdl
-from ..recorder import (
-    DOWN,
-    Move,
-    Plan,
-    finish,
-    grasp_in_pause,
-    gripper_in_pause,
-    held_inside,
-    lift_and_carry,
-    lift_controls,
-    nearest_equivalent,
-    paced,
-    reach_from_above,
-    register_demonstrator,
-    start_plan,
-    yaw_of,
-)
+from .. import recorder as rec
+from ..recorder import DOWN, Move, Plan, lift_controls, nearest_equivalent, paced, yaw_of
 from ..robot import SimRobot
 
 TRAY_MARGIN = 0.006  # m between the carried cube's corners and the tray walls
@@ -35,7 +20,7 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
                      mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mistake_rng``
     (the expert's own draws stay the same, so a novice's demonstration differs only there)."""
-    plan = start_plan(robot)
+    plan = rec.start_plan(robot)
     mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
     cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
 
@@ -45,14 +30,15 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
     # turning square to two of the cube's faces.
     grasp_yaw = nearest_equivalent(yaw_of(cube.quaternion), plan.start_yaw, np.pi / 2)
     grasp = cube.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-    reach = reach_from_above(plan, t, rng, grasp, cube.position[2] + mdl.CUBE_HALF, cube.position,
-                             turn=grasp_yaw - plan.start_yaw, turn_sd=0.03, turn_each_try=True)
+    reach = rec.reach_from_above(plan, t, rng, grasp, cube.position[2] + mdl.CUBE_HALF,
+                                 cube.position, turn=grasp_yaw - plan.start_yaw, turn_sd=0.03,
+                                 turn_each_try=True)
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the cube; a novice may close while the
     # arm still arrives, or re-grasp after a nudge of a few millimetres.
-    t = grasp_in_pause(plan, t, rng, mistakes=mistakes, mistake_rng=mrng,
-                       nudge=lambda r: np.array([*r.normal(0, 0.004, 2), 0.0]))
+    t = rec.grasp_in_pause(plan, t, rng, mistakes=mistakes, mistake_rng=mrng,
+                           nudge=lambda r: np.array([*r.normal(0, 0.004, 2), 0.0]))
 
     # Transport: lift, carry over the tray and lower to place height in one motion, keeping the
     # grasp's heading (open fingers clear the tray's walls at any heading).
@@ -60,12 +46,12 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
     # Lowered until the cube (nearly) touches the tray floor, so that it does not drop when released.
     gap = rng.uniform(0.0005, 0.003)
     place = tray.position + [*rng.normal(0, 0.006, 2), mdl.CUBE_HALF + gap] - here
-    transport = lift_and_carry(plan, t, rng, place, lambda move: _clears_tray(plan, move, tray),
-                               turn=0.0, turn_sd=0.03)
+    transport = rec.lift_and_carry(plan, t, rng, place, lambda move: _clears_tray(plan, move, tray),
+                                   turn=0.0, turn_sd=0.03)
     t = transport.end
 
     # Release: rest, open, rest.
-    t = gripper_in_pause(plan, t, rng, 0.0)
+    t = rec.gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: up about 15 cm, drifting back a little.
     up = np.array([-abs(rng.normal(0, 0.02)), rng.normal(0, 0.02), rng.uniform(0.13, 0.17)])
@@ -95,7 +81,7 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
     plan.moves.append(retreat)
     t = plan.motion_end
 
-    return finish(plan, t, rng)
+    return rec.finish(plan, t, rng)
 
 
 
@@ -109,9 +95,9 @@ def _clears_tray(plan: Plan, transport: Move, tray: Pose) -> bool:
     """True when the held cube goes below the tray's wall tops only inside the tray."""
     # Before the transport is appended, the plan ends where the transport starts.
     rim = tray.position[2] + mdl.TRAY_WALL_HEIGHT + TRAY_MARGIN
-    return held_inside(plan.end_position(), transport, tray, rim, mdl.CUBE_HALF,
-                       mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN, mdl.TRAY_INNER_HALF)
+    return rec.held_inside(plan.end_position(), transport, tray, rim, mdl.CUBE_HALF,
+                           mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN, mdl.TRAY_INNER_HALF)
 
 
 
-register_demonstrator("pick_place", _pick_place_plan, novice=True)
+rec.register_demonstrator("pick_place", _pick_place_plan, novice=True)

@@ -21,20 +21,8 @@ import numpy as np
 
 from ...geometry import Pose, quat_to_matrix
 from .. import model as mdl
-from ..recorder import (
-    DURATION_RANGE,
-    Move,
-    Plan,
-    duration_for,
-    grasp_in_pause,
-    lift_and_carry,
-    nearest_equivalent,
-    reach_from_above,
-    register_demonstrator,
-    release_and_leave,
-    start_plan,
-    yaw_of,
-)
+from .. import recorder as rec
+from ..recorder import DURATION_RANGE, Move, Plan, duration_for, nearest_equivalent, yaw_of
 from ..robot import SimRobot
 from ..scenes import pouring as scene
 
@@ -86,7 +74,7 @@ def _path(plan: Plan, move: Move) -> np.ndarray:
 def pouring_plan(robot: SimRobot, rng: np.random.Generator,
                  mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
     """The expert's script (``mistakes`` are not modelled for pouring and are ignored)."""
-    plan = start_plan(robot)
+    plan = rec.start_plan(robot)
     cup, bowl = robot.object_pose("cup"), robot.object_pose("bowl")
     towards = bowl.position[:2] - cup.position[:2]
     towards /= np.linalg.norm(towards)
@@ -100,16 +88,16 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
         yaw_of(cup.quaternion), float(np.arctan2(across[0], -across[1])), np.pi / 2
     )
     grasp = cup.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.003)] - plan.start
-    reach = reach_from_above(plan, t, rng, grasp,
-                             cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
-                             cup.position, turn=grasp_yaw - plan.start_yaw, turn_sd=0.03)
+    reach = rec.reach_from_above(plan, t, rng, grasp,
+                                 cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
+                                 cup.position, turn=grasp_yaw - plan.start_yaw, turn_sd=0.03)
     t = reach.end
     yaw = plan.end_yaw()
     tilt_axis = np.array([np.sin(yaw), -np.cos(yaw), 0.0])  # the grasp axis
     pour_direction = np.cross(tilt_axis, [0.0, 0.0, 1.0])  # where the mouth faces when tipped
 
     # Grasp: rest, close, rest while the fingers settle on the cup.
-    t = grasp_in_pause(plan, t, rng)
+    t = rec.grasp_in_pause(plan, t, rng)
 
     # Transport: lift, carry above the middle of the bowl and lower a little, in one motion.
     here = plan.end_position()
@@ -121,7 +109,7 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
     near[2] = (mdl.TABLE_TOP_Z + scene.BOWL_BASE_THICKNESS + scene.BOWL_WALL_HEIGHT
                + scene.GRASP_HEIGHT + rng.uniform(*NEAR_CLEARANCE))
     near -= here
-    transport = lift_and_carry(
+    transport = rec.lift_and_carry(
         plan, t, rng, near, lambda move: _cup_clears_bowl(_path(plan, move), bowl, cup_in_bowl),
         lift_height=(0.11, 0.15), turn=0.0, turn_sd=0.03, turn_each_try=True,
         heights=(0.02, 0.04), step=0.01, stop=0.2)
@@ -168,7 +156,7 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
     t = set_down.end
 
     # Release, retreat, idle.
-    return release_and_leave(plan, t, rng, duration_range=POUR_DURATION_RANGE)
+    return rec.release_and_leave(plan, t, rng, duration_range=POUR_DURATION_RANGE)
 
 
-register_demonstrator("pouring", pouring_plan)
+rec.register_demonstrator("pouring", pouring_plan)

@@ -284,6 +284,7 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
     ))
 
 
+# A task declaration: keyword data, alike in every scene by nature.
 tasks.register_task(
     tasks.TaskSpec(
         name="drawer",

@@ -138,6 +138,7 @@ def _arrange(rng: np.random.Generator) -> dict[str, Pose]:
 
 _LAYOUT = (("cabinet", (0.33, 0.2, 0.0)), ("cube", (0.5, -0.2, 0.0)))
 
+# A task declaration: keyword data, alike in every scene by nature.
 tasks.register_task(
     tasks.TaskSpec(
         name="drawer_pick_place",

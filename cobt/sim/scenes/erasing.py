@@ -193,6 +193,7 @@ def _erasing_success(robot: SimRobot) -> tuple[bool, str]:
     ))
 
 
+# A task declaration: keyword data, alike in every scene by nature.
 tasks.register_task(
     tasks.TaskSpec(
         name="erasing",

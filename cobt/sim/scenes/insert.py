@@ -112,6 +112,7 @@ def _insert_success(robot: SimRobot) -> tuple[bool, str]:
     tcp_distance = float(np.linalg.norm(robot.ee_pose().position - peg.position))
     below_rim = SLOT_DEPTH - in_slot[2]
     problems = []
+    # Shaped like pick_place's in-tray check, but against the hole and its rim.
     if abs(in_slot[0]) > HOLE_HALF or abs(in_slot[1]) > HOLE_HALF:
         problems.append(
             f"peg centre ({in_slot[0]:+.3f}, {in_slot[1]:+.3f}) m in the slot frame is outside "
@@ -131,6 +132,7 @@ def _insert_success(robot: SimRobot) -> tuple[bool, str]:
     ))
 
 
+# A task declaration: keyword data, alike in every scene by nature.
 tasks.register_task(
     tasks.TaskSpec(
         name="insert",

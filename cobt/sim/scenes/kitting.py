@@ -67,6 +67,7 @@ ARRANGEMENT_YAW_JITTER = np.radians(3.0)  # rad
 SETTLE_S = 1.0  # s of physics after arranging, before the poses are read
 
 
+# The pieces' MJCF bodies (and model.py's cube): free bodies alike by nature.
 def _cylinder_xml(name: str) -> str:
     return f"""
     <body name="{name}" pos="0.45 0.2 {mdl.TABLE_TOP_Z + CYLINDER_HALF_HEIGHT:.6g}">
