@@ -234,7 +234,8 @@ def gripper_in_pause(plan: Plan, t: float, rng: np.random.Generator, value: floa
     fingers settle (0.45 s plus ``settle`` s); the time then."""
     t += rng.uniform(*pause)
     plan.gripper.append((t, value))
-    return t + 0.45 + rng.uniform(*settle)
+    t += 0.45 + rng.uniform(*settle)  # 0.45 + settle first: the float sum as before
+    return t
 
 
 def grasp_in_pause(plan: Plan, t: float, rng: np.random.Generator, settle=(0.25, 0.5),
