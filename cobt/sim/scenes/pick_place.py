@@ -15,6 +15,7 @@ from ..robot import SimRobot
 
 SETTLE_CAPTURE_S = 1.0  # s of physics after placing the cube, before the poses are read
 
+# A task declaration: keyword data, alike in every scene by nature.
 SPEC = tasks.TaskSpec(
     name="pick_place",
     target="cube",
