@@ -5,6 +5,10 @@ Each motion of the hand is one smooth curve (a reach arrives at the cube from ab
 lifts, carries and lowers) under a minimum-jerk time law, a single bell of speed peaking at
 0.15–0.5 m/s, with ~1 mm of smooth tremor on top; the hand rests while the gripper closes or
 opens. Everything is varied by the seed: layout, speeds, pauses, path shapes and tremor.
+
+Long because it also holds the motion snippets every demonstrator script shares (the reach from
+above, the grasp and release pauses, the lift-and-carry search, the straddle and in-tray checks):
+one copy here instead of one in each script under ``cobt.sim.demonstrators``.
 """
 
 from __future__ import annotations
