@@ -54,7 +54,10 @@ def _lasting(rec, seconds: float):
     dt = float(np.median(np.diff(rec.t)))
     t = np.concatenate([rec.t, rec.t[-1] + dt * np.arange(1, missing + 1)])
     return dataclasses.replace(
-        rec, t=t, ee=np.vstack([rec.ee, rec.ee[idx]]), gripper=np.concatenate([rec.gripper, rec.gripper[idx]]),
+        rec,
+        t=t,
+        ee=np.vstack([rec.ee, rec.ee[idx]]),
+        gripper=np.concatenate([rec.gripper, rec.gripper[idx]]),
         objects={k: np.vstack([v, v[idx]]) for k, v in rec.objects.items()},
     )
 
@@ -69,14 +72,19 @@ def bench(repeats: int = 5, seed: int = 0, out: Callable[[str], None] = lambda l
         write_csv(rec, csv)
         figures["record_wall_s"] = round(time.perf_counter() - t0, 3)
         duration = float(rec.t[-1] - rec.t[0])
-        out(f"demonstration: {len(rec.t)} samples, {duration:.1f} s (recorded in "
-            f"{figures['record_wall_s']:.1f} s wall)")
+        out(
+            f"demonstration: {len(rec.t)} samples, {duration:.1f} s (recorded in "
+            f"{figures['record_wall_s']:.1f} s wall)"
+        )
         kb = KnowledgeBase(Path(tmp) / "kb")
         runs = [learn_file(csv, "bench", kb).timing_s for _ in range(repeats)]
         stages = list(runs[0])
         med = {s: statistics.median(r[s] for r in runs) for s in stages}
         figures["learn_s"] = med
-        out(f"learning (median of {repeats}): " + ", ".join(f"{s} {v * 1000:.1f} ms" for s, v in med.items()))
+        out(
+            f"learning (median of {repeats}): "
+            + ", ".join(f"{s} {v * 1000:.1f} ms" for s, v in med.items())
+        )
         skill = kb.load("bench")
         figures["composition_s"] = bench_composition(skill, Path(tmp) / "kb200", out=out)
 
@@ -98,16 +106,27 @@ def bench(repeats: int = 5, seed: int = 0, out: Callable[[str], None] = lambda l
         if root.status.name == "SUCCESS":
             break
     wall = time.perf_counter() - wall0
-    figures["tick_ms"] = {"median": 1e3 * statistics.median(tick_t), "p99": 1e3 * float(np.percentile(tick_t, 99))}
-    figures["control_step_ms"] = {"median": 1e3 * statistics.median(step_t),
-                                  "p99": 1e3 * float(np.percentile(step_t, 99))}
+    figures["tick_ms"] = {
+        "median": 1e3 * statistics.median(tick_t),
+        "p99": 1e3 * float(np.percentile(tick_t, 99)),
+    }
+    figures["control_step_ms"] = {
+        "median": 1e3 * statistics.median(step_t),
+        "p99": 1e3 * float(np.percentile(step_t, 99)),
+    }
     figures["real_time_factor"] = round((robot.time - sim0) / wall, 2)
-    out(f"tree tick: median {figures['tick_ms']['median']:.3f} ms, p99 {figures['tick_ms']['p99']:.3f} ms "
-        "(budget: one 2 ms control cycle)")
-    out(f"control step (IK + physics, 2 ms simulated): median {figures['control_step_ms']['median']:.3f} ms, "
-        f"p99 {figures['control_step_ms']['p99']:.3f} ms")
-    out(f"trial: {robot.time - sim0:.1f} s simulated in {wall:.1f} s wall = "
-        f"{figures['real_time_factor']:.1f}× real time")
+    out(
+        f"tree tick: median {figures['tick_ms']['median']:.3f} ms, p99 {figures['tick_ms']['p99']:.3f} ms "
+        "(budget: one 2 ms control cycle)"
+    )
+    out(
+        f"control step (IK + physics, 2 ms simulated): median {figures['control_step_ms']['median']:.3f} ms, "
+        f"p99 {figures['control_step_ms']['p99']:.3f} ms"
+    )
+    out(
+        f"trial: {robot.time - sim0:.1f} s simulated in {wall:.1f} s wall = "
+        f"{figures['real_time_factor']:.1f}× real time"
+    )
     return figures
 
 
@@ -178,10 +197,14 @@ def bench_novice(
         root = Path(out_dir) if out_dir is not None else Path(tmp)
         root.mkdir(parents=True, exist_ok=True)
         kb = KnowledgeBase(root / "kb")
-        out(f"novice {task} demonstrations, seeds {_span(seeds)}; trial seed {trial_seed}; "
-            f"files in {root if out_dir is not None else 'a temporary directory'}")
-        header = (f"{'seed':>4}  {'mistakes':<30} {'acts':>4}  {'conflicts found':<34} "
-                  f"{'repair':<10} {'acts':>4}  {'left':<10} trial")
+        out(
+            f"novice {task} demonstrations, seeds {_span(seeds)}; trial seed {trial_seed}; "
+            f"files in {root if out_dir is not None else 'a temporary directory'}"
+        )
+        header = (
+            f"{'seed':>4}  {'mistakes':<30} {'acts':>4}  {'conflicts found':<34} "
+            f"{'repair':<10} {'acts':>4}  {'left':<10} trial"
+        )
         out(header)
         out("-" * len(header))
         for seed in seeds:
@@ -210,10 +233,12 @@ def bench_novice(
             )
             rows.append(row)
             outcome = {None: "refused", True: "ok", False: "FAIL"}[success]
-            out(f"{seed:>4}  {','.join(row.mistakes):<30} {row.actions_before:>4}  "
+            out(
+                f"{seed:>4}  {','.join(row.mistakes):<30} {row.actions_before:>4}  "
                 f"{'; '.join(row.conflicts) or '-':<34} {row.repair:<10} {row.actions_after:>4}  "
                 f"{'; '.join(row.conflicts_after) or '-':<10} {outcome}  "
-                f"({time.perf_counter() - t0:.0f} s)" + ("" if success else f"  {reason}"))
+                f"({time.perf_counter() - t0:.0f} s)" + ("" if success else f"  {reason}")
+            )
     _novice_totals(rows, out)
     return rows
 
@@ -249,11 +274,15 @@ def _novice_totals(rows: list[NoviceRow], out) -> None:
         made = [r for r in rows if m in r.mistakes]
         seen = sum(r.signs[m] for r in made)
         false = sum(r.signs[m] for r in rows if m not in r.mistakes)
-        out(f"{m:<15} made in {len(made):>2} seeds, its sign found in {seen:>2} "
-            f"(and in {false} seed(s) without it)")
+        out(
+            f"{m:<15} made in {len(made):>2} seeds, its sign found in {seen:>2} "
+            f"(and in {false} seed(s) without it)"
+        )
     conflicted = sum(bool(r.conflicts) for r in rows)
-    out(f"conflicts found in {conflicted}/{n} demonstrations; repaired {sum(r.repair != '-' for r in rows)}; "
-        f"conflict-free after --repair {sum(not r.conflicts_after for r in rows)}/{n}")
+    out(
+        f"conflicts found in {conflicted}/{n} demonstrations; repaired {sum(r.repair != '-' for r in rows)}; "
+        f"conflict-free after --repair {sum(not r.conflicts_after for r in rows)}/{n}"
+    )
     out(f"trials succeeded after --repair: {sum(bool(r.success) for r in rows)}/{n}")
 
 
@@ -268,8 +297,13 @@ QUERIES = (
 """The queries timed by :func:`bench_query` (those of kb/README.md)."""
 
 
-def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int = 0,
-                out: Callable[[str], None] = lambda line: None) -> dict:
+def bench_query(
+    skills: int = 100,
+    demos: int = 4,
+    repeats: int = 5,
+    seed: int = 0,
+    out: Callable[[str], None] = lambda line: None,
+) -> dict:
     """``cobt query`` over a knowledge base of ``skills`` skills, learned from ``demos``
     recorded pick-and-place demonstrations (half of them a novice's) and stored under distinct
     names: the median time of each query in the process (``query()``: reading every skill's
@@ -287,8 +321,10 @@ def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int =
         t0 = time.perf_counter()
         for i in range(skills):
             kb.save(dataclasses.replace(learned[i % demos], name=f"skill{i:03d}"))
-        out(f"knowledge base: {skills} skills from {demos} demonstrations, stored in "
-            f"{time.perf_counter() - t0:.1f} s")
+        out(
+            f"knowledge base: {skills} skills from {demos} demonstrations, stored in "
+            f"{time.perf_counter() - t0:.1f} s"
+        )
         # CPU time beside wall time: on a shared machine the wall clock also counts waiting.
         # In the process (isolated=False) and, as a user's query runs, in the sandbox's worker.
         query(kb, QUERIES[0])  # the sandbox's forkserver starts once, not in a timed query
@@ -304,13 +340,18 @@ def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int =
                 sandboxed.append(time.perf_counter() - a)
             ms, cpu_ms = 1e3 * statistics.median(runs), 1e3 * statistics.median(cpu)
             sandbox_ms = 1e3 * statistics.median(sandboxed)
-            figures["query_ms"][q] = {"wall": round(ms, 1), "cpu": round(cpu_ms, 1),
-                                      "sandbox_wall": round(sandbox_ms, 1)}
+            figures["query_ms"][q] = {
+                "wall": round(ms, 1),
+                "cpu": round(cpu_ms, 1),
+                "sandbox_wall": round(sandbox_ms, 1),
+            }
             assert answers is not None  # repeats >= 1: the query ran
             rows = sum(len(t.rows) for t in answers.tables)
-            out(f"query over {answers.skills} skills, median of {repeats}: {ms:6.1f} ms wall, "
+            out(
+                f"query over {answers.skills} skills, median of {repeats}: {ms:6.1f} ms wall, "
                 f"{cpu_ms:6.1f} ms CPU in process, {sandbox_ms:6.1f} ms wall sandboxed, "
-                f"{rows:>4} answers  {q}")
+                f"{rows:>4} answers  {q}"
+            )
         command = [sys.executable, "-m", "cobt.cli", "query", QUERIES[0], "--kb", str(kb.root)]
         runs, cpu = [], []
         for _ in range(3):
@@ -318,11 +359,15 @@ def bench_query(skills: int = 100, demos: int = 4, repeats: int = 5, seed: int =
             subprocess.run(command, check=True, capture_output=True)
             runs.append(time.perf_counter() - a)
             cpu.append(_children_cpu() - c)
-        figures["command_s"] = {"wall": round(statistics.median(runs), 3),
-                                "cpu": round(statistics.median(cpu), 3)}
-        out(f"the whole command `cobt query '{QUERIES[0]}'` (interpreter start and imports "
+        figures["command_s"] = {
+            "wall": round(statistics.median(runs), 3),
+            "cpu": round(statistics.median(cpu), 3),
+        }
+        out(
+            f"the whole command `cobt query '{QUERIES[0]}'` (interpreter start and imports "
             f"included), median of 3: {figures['command_s']['wall']:.2f} s wall, "
-            f"{figures['command_s']['cpu']:.2f} s CPU")
+            f"{figures['command_s']['cpu']:.2f} s CPU"
+        )
     return figures
 
 
@@ -332,27 +377,43 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def bench_composition(skill: Skill, kb_dir: str | Path, n_skills: int = 200, n_objects: int = 20,
-                      repeats: int = 5, out: Callable[[str], None] = lambda line: None) -> dict[str, Any]:
+def bench_composition(
+    skill: Skill,
+    kb_dir: str | Path,
+    n_skills: int = 200,
+    n_objects: int = 20,
+    repeats: int = 5,
+    out: Callable[[str], None] = lambda line: None,
+) -> dict[str, Any]:
     """Compose an ``n_objects`` goal scene (2 trays, the rest pieces on them) against a knowledge
     base of ``n_skills`` skills (``skill`` renamed: piece k → tray k mod 2, half the pieces
     carried by two skills). Prints and returns the median wall time per stage, seconds."""
     kb = KnowledgeBase(kb_dir)
     n_pieces = n_skills // 2
     for i in range(n_skills):
-        kb.save(renamed(skill, f"s{i:03d}", {skill.target: f"piece{i % n_pieces}",
-                                              skill.goal: f"tray{i % 2}"}))
+        kb.save(
+            renamed(
+                skill,
+                f"s{i:03d}",
+                {skill.target: f"piece{i % n_pieces}", skill.goal: f"tray{i % 2}"},
+            )
+        )
     objects = [SceneObject(f"tray{k}", Pose.of([0.35 + 0.2 * k, -0.3, 0.01])) for k in range(2)]
     for i in range(n_objects - 2):
         tray = objects[i % 2].pose.position
-        objects.append(SceneObject(f"piece{i}", Pose.of(tray + [0.05 * (i // 2 % 3) - 0.05,
-                                                                0.05 * (i // 6) - 0.05, 0.02])))
+        objects.append(
+            SceneObject(
+                f"piece{i}",
+                Pose.of(tray + [0.05 * (i // 2 % 3) - 0.05, 0.05 * (i // 6) - 0.05, 0.02]),
+            )
+        )
     scene = GoalScene(tuple(objects), "benchmark scene")
     runs = [compose_from_kb(scene, "bench_composite", kb).timing_s for _ in range(repeats)]
     median = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
-    out(f"composition ({n_objects}-object goal scene, {n_skills}-skill knowledge base, median of "
+    out(
+        f"composition ({n_objects}-object goal scene, {n_skills}-skill knowledge base, median of "
         f"{repeats}): total {median['total'] * 1000:.0f} ms (read {median['read'] * 1000:.0f} ms, "
         f"facts {median['facts'] * 1000:.0f} ms, logic {median['logic'] * 1000:.0f} ms, adapt "
-        f"{median['adapt'] * 1000:.0f} ms) for {n_objects - 2} matched skills")
+        f"{median['adapt'] * 1000:.0f} ms) for {n_objects - 2} matched skills"
+    )
     return median
-

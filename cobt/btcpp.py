@@ -64,10 +64,14 @@ from .tree import (
     build_tree,
 )
 
-RUN_PRIMITIVE = "RunPrimitive"  # the subtree an action is, with ports skill, action, relative_object
+RUN_PRIMITIVE = (
+    "RunPrimitive"  # the subtree an action is, with ports skill, action, relative_object
+)
 PRIMITIVE_STEP = "PrimitiveStep"  # its body: the one custom leaf, registered from Python
 GROOT_PORT = 1667  # Groot2's default monitoring port (BT.CPP's Groot2Publisher)
-GROOT_PROBE_S = 10.0  # seconds a trial publisher may take to start and stop before it counts as hung
+GROOT_PROBE_S = (
+    10.0  # seconds a trial publisher may take to start and stop before it counts as hung
+)
 # behaviortreepy 0.1.4's Groot2Publisher hangs in its destructor, about every other time, when it is
 # destroyed within ~0.1 s of being made (measured: 5 of 8 at once, 0 of 28 after 0.3–3 s alive), so
 # a publisher is kept alive at least this long (wall-clock seconds).
@@ -76,11 +80,14 @@ GROOT_MIN_LIFE_S = 1.0
 
 # -- export ----------------------------------------------------------------------------------------
 
+
 def _key_prefixes(root: py_trees.behaviour.Behaviour) -> dict[str, str]:
     """Blackboard key prefix of each skill in the tree: "" for a single skill, else ``<skill>_``."""
     skills = []
     for node in root.iterate():
-        skill = getattr(node, "skill", None) or (node.key[0] if isinstance(node, Completed) else None)
+        skill = getattr(node, "skill", None) or (
+            node.key[0] if isinstance(node, Completed) else None
+        )
         if skill is not None and skill not in skills:
             skills.append(skill)
     return key_prefixes(skills)
@@ -93,8 +100,10 @@ def key_prefixes(skills: Sequence[str]) -> dict[str, str]:
         return {s: "" for s in skills}
     prefix = {s: re.sub(r"\W", "_", s) + "_" for s in skills}
     if len(set(prefix.values())) < len(prefix):
-        raise BtcppError(f"skills {', '.join(skills)} would share blackboard entries in BT.CPP "
-                         "(names differing only in '-' and '_'); rename one")
+        raise BtcppError(
+            f"skills {', '.join(skills)} would share blackboard entries in BT.CPP "
+            "(names differing only in '-' and '_'); rename one"
+        )
     return prefix
 
 
@@ -116,9 +125,11 @@ def to_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
     composite tree), with a ``<TreeNodesModel>`` declaring its custom node types and their ports;
     BT.CPP 4 loads it as it is (:func:`load`) and Groot2 opens it."""
     prefix = _key_prefixes(root)
-    lines = ['<?xml version="1.0" encoding="UTF-8"?>',
-             f"<root BTCPP_format=\"4\" main_tree_to_execute={quoteattr(tree_id)}>",
-             f"  <BehaviorTree ID={quoteattr(tree_id)}>"]
+    lines = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<root BTCPP_format="4" main_tree_to_execute={quoteattr(tree_id)}>',
+        f"  <BehaviorTree ID={quoteattr(tree_id)}>",
+    ]
 
     def leaf(pad: str, tag: str, name: str, **attrs: str) -> None:
         extra = "".join(f" {k}={quoteattr(v)}" for k, v in attrs.items())
@@ -127,16 +138,27 @@ def to_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
     def emit(node: py_trees.behaviour.Behaviour, depth: int) -> None:
         pad = "  " * depth
         if isinstance(node, Condition):
-            leaf(pad, "ScriptCondition", node.name,
-                 code=condition_code(node.variable, node.value, prefix[node.skill]))
+            leaf(
+                pad,
+                "ScriptCondition",
+                node.name,
+                code=condition_code(node.variable, node.value, prefix[node.skill]),
+            )
             return
         if isinstance(node, Completed):
             skill, index = node.key
             leaf(pad, "ScriptCondition", node.name, code=completed_key(index, prefix[skill]))
             return
         if isinstance(node, Action):
-            leaf(pad, "SubTree", node.name, ID=RUN_PRIMITIVE, skill=node.skill,
-                 action=str(node.action.index), relative_object=node.action.primitive.relative_object)
+            leaf(
+                pad,
+                "SubTree",
+                node.name,
+                ID=RUN_PRIMITIVE,
+                skill=node.skill,
+                action=str(node.action.index),
+                relative_object=node.action.primitive.relative_object,
+            )
             return
         if isinstance(node, SkillCompleted):
             leaf(pad, "ScriptCondition", node.name, code=f"{prefix[node.skill]}finished")
@@ -147,18 +169,24 @@ def to_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
             return
         if isinstance(node, py_trees.composites.Parallel):
             if not isinstance(node.policy, ParallelPolicy.SuccessOnAll):
-                raise BtcppError(f"parallel {node.name!r} has policy {type(node.policy).__name__}; "
-                                 "the export supports SuccessOnAll only")
-            open_ = f'{pad}<Parallel name={quoteattr(node.name)} success_count="-1" failure_count="1">'
+                raise BtcppError(
+                    f"parallel {node.name!r} has policy {type(node.policy).__name__}; "
+                    "the export supports SuccessOnAll only"
+                )
+            open_ = (
+                f'{pad}<Parallel name={quoteattr(node.name)} success_count="-1" failure_count="1">'
+            )
             tag = "Parallel"
         elif isinstance(node, (py_trees.composites.Selector, py_trees.composites.Sequence)):
             base = "Fallback" if isinstance(node, py_trees.composites.Selector) else "Sequence"
             tag = base if node.memory else "Reactive" + base
             open_ = f"{pad}<{tag} name={quoteattr(node.name)}>"
         else:
-            raise BtcppError(f"node {node.name!r} of type {type(node).__name__} has no BT.CPP "
-                             "equivalent; known: Condition, Completed, Action, composite leaves, "
-                             "Selector, Sequence, Parallel")
+            raise BtcppError(
+                f"node {node.name!r} of type {type(node).__name__} has no BT.CPP "
+                "equivalent; known: Condition, Completed, Action, composite leaves, "
+                "Selector, Sequence, Parallel"
+            )
         lines.append(open_)
         for child in node.children:
             emit(child, depth + 1)
@@ -187,6 +215,7 @@ def to_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
 
 # -- the engine ------------------------------------------------------------------------------------
 
+
 def available() -> bool:
     """Whether BehaviorTree.CPP's bindings (behaviortreepy) import."""
     try:
@@ -200,8 +229,10 @@ def _bindings():
     try:
         import behaviortreepy
     except ImportError as exc:
-        raise BtcppError(f"BehaviorTree.CPP is not available: behaviortreepy does not import ({exc}); "
-                         "install it with `pip install 'behaviortreepy>=0.1.4,<0.2'`") from None
+        raise BtcppError(
+            f"BehaviorTree.CPP is not available: behaviortreepy does not import ({exc}); "
+            "install it with `pip install 'behaviortreepy>=0.1.4,<0.2'`"
+        ) from None
     return behaviortreepy
 
 
@@ -213,8 +244,9 @@ def load(xml: str, register: Callable | None = None):
     if register is not None:
         register(factory)
     else:
-        factory.register_simple_stateful_action(PRIMITIVE_STEP, lambda n: bt.NodeStatus.FAILURE,
-                                                lambda n: bt.NodeStatus.FAILURE)
+        factory.register_simple_stateful_action(
+            PRIMITIVE_STEP, lambda n: bt.NodeStatus.FAILURE, lambda n: bt.NodeStatus.FAILURE
+        )
     try:
         return factory.create_tree_from_text(xml)
     except RuntimeError as exc:
@@ -252,8 +284,9 @@ class BtcppTree:
             self.blackboard.set_bool(self.prefix[s.name] + "finished", False)
 
     def _register(self, factory) -> None:
-        factory.register_simple_stateful_action(PRIMITIVE_STEP, self._on_start, self._on_running,
-                                                self._on_halted)
+        factory.register_simple_stateful_action(
+            PRIMITIVE_STEP, self._on_start, self._on_running, self._on_halted
+        )
 
     def _leaf(self, node) -> Action:
         leaf = self.leaves.get(node.uid())
@@ -266,7 +299,8 @@ class BtcppTree:
                 raise BtcppError(
                     f"{RUN_PRIMITIVE} {node.full_path()!r} asks for action {index!r} of skill "
                     f"{skill!r}; the skills run are {', '.join(self.skills)}"
-                    + (f", whose actions are {', '.join(actions)}" if actions else ""))
+                    + (f", whose actions are {', '.join(actions)}" if actions else "")
+                )
             leaf = Action(skill, actions[index], self.memory)
             leaf.setup(world=self.world)
             self.leaves[node.uid()] = leaf
@@ -280,11 +314,16 @@ class BtcppTree:
             status = leaf.update()
             self._tip = leaf.name
             done = self.memory.completed.get((leaf.skill, leaf.action.index), False)
-            self.blackboard.set_bool(completed_key(leaf.action.index, self.prefix[leaf.skill]), done)
+            self.blackboard.set_bool(
+                completed_key(leaf.action.index, self.prefix[leaf.skill]), done
+            )
         except Exception as exc:  # raised again after the tick: BT.CPP cannot carry it through C++
             self._error = exc
             return self.bt.NodeStatus.FAILURE
-        ok = {Status.SUCCESS: self.bt.NodeStatus.SUCCESS, Status.RUNNING: self.bt.NodeStatus.RUNNING}
+        ok = {
+            Status.SUCCESS: self.bt.NodeStatus.SUCCESS,
+            Status.RUNNING: self.bt.NodeStatus.RUNNING,
+        }
         return ok.get(status, self.bt.NodeStatus.FAILURE)
 
     def _on_start(self, node):
@@ -309,9 +348,11 @@ class BtcppTree:
         if self._error is not None:
             error, self._error = self._error, None
             raise error
-        self.status = {self.bt.NodeStatus.SUCCESS: Status.SUCCESS,
-                       self.bt.NodeStatus.FAILURE: Status.FAILURE,
-                       self.bt.NodeStatus.RUNNING: Status.RUNNING}.get(result, Status.INVALID)
+        self.status = {
+            self.bt.NodeStatus.SUCCESS: Status.SUCCESS,
+            self.bt.NodeStatus.FAILURE: Status.FAILURE,
+            self.bt.NodeStatus.RUNNING: Status.RUNNING,
+        }.get(result, Status.INVALID)
         return self.status
 
     def tip(self) -> _Tip:
@@ -321,9 +362,14 @@ class BtcppTree:
         self.tree.halt_tree()
 
 
-def run_in_btcpp(skills: Sequence[Skill], robot, limit_s: float, xml: str | None = None,
-                 on_tick: Callable[[int, BtcppTree], None] | None = None,
-                 groot_port: int | None = None) -> tuple[Status, int, str]:
+def run_in_btcpp(
+    skills: Sequence[Skill],
+    robot,
+    limit_s: float,
+    xml: str | None = None,
+    on_tick: Callable[[int, BtcppTree], None] | None = None,
+    groot_port: int | None = None,
+) -> tuple[Status, int, str]:
     """Tick the BT.CPP tree of ``xml`` (default: the exported tree of the one skill) against
     ``robot`` every DMP_DT until it succeeds or ``limit_s`` simulated seconds pass, the servo
     stepping between ticks; returns what :func:`cobt.executor.run_tree` does: the final status,
@@ -340,7 +386,9 @@ def run_in_btcpp(skills: Sequence[Skill], robot, limit_s: float, xml: str | None
         try:
             publisher = tree.bt.Groot2Publisher(tree.tree, groot_port)
         except (RuntimeError, AttributeError) as exc:
-            raise BtcppError(f"the Groot2 publisher cannot start on port {groot_port}: {exc}") from None
+            raise BtcppError(
+                f"the Groot2 publisher cannot start on port {groot_port}: {exc}"
+            ) from None
         born = time.monotonic()
     steps = max(1, int(round(DMP_DT / robot.dt)))
     t0 = robot.time
@@ -384,12 +432,17 @@ def probe_groot(port: int = GROOT_PORT, timeout_s: float = GROOT_PROBE_S) -> str
     A child process, because a publisher that hangs inside the bindings would hang the run; the
     child keeps its publisher GROOT_MIN_LIFE_S alive, as a run does."""
     try:
-        r = subprocess.run([sys.executable, "-c", _PROBE, str(port), str(GROOT_MIN_LIFE_S)],
-                           capture_output=True,
-                           text=True, timeout=timeout_s)
+        r = subprocess.run(
+            [sys.executable, "-c", _PROBE, str(port), str(GROOT_MIN_LIFE_S)],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
     except subprocess.TimeoutExpired:
-        return (f"behaviortreepy's Groot2 publisher did not start and stop on port {port} within "
-                f"{timeout_s:.0f} s (it hangs)")
+        return (
+            f"behaviortreepy's Groot2 publisher did not start and stop on port {port} within "
+            f"{timeout_s:.0f} s (it hangs)"
+        )
     if r.returncode != 0:
         lines = (r.stderr or r.stdout).strip().splitlines()
         return f"behaviortreepy's Groot2 publisher failed on port {port}: {lines[-1] if lines else r.returncode}"
@@ -397,6 +450,7 @@ def probe_groot(port: int = GROOT_PORT, timeout_s: float = GROOT_PROBE_S) -> str
 
 
 # -- import ----------------------------------------------------------------------------------------
+
 
 @dataclass
 class _Element:
@@ -422,12 +476,17 @@ def _parse(text: str, source: str) -> _Element:
     try:
         parser.Parse(text, True)
     except expat.ExpatError as exc:
-        raise TreeImportError(f"{source}:{exc.lineno}: not well-formed XML: "
-                              f"{expat.ErrorString(exc.code)}") from None
+        raise TreeImportError(
+            f"{source}:{exc.lineno}: not well-formed XML: {expat.ErrorString(exc.code)}"
+        ) from None
     return top[0]
 
 
-_COMPOSITES = {"ReactiveFallback": "fallback", "ReactiveSequence": "sequence", "Parallel": "parallel"}
+_COMPOSITES = {
+    "ReactiveFallback": "fallback",
+    "ReactiveSequence": "sequence",
+    "Parallel": "parallel",
+}
 _NAME_ATTRS = {"name", "_description"}
 _SCRIPT = re.compile(r"^\s*(\w+)\s*==\s*(['\"])(\w+)\2\s*$")
 _DONE = re.compile(r"^\s*done_(\d+)\s*(==\s*true\s*)?$")
@@ -451,34 +510,48 @@ def import_tree(skill: Skill, text: str, source: str = "<xml>") -> TreeSpec:
         return TreeImportError(f"{source}:{e.line}: <{e.tag}>: {why}")
 
     if root.tag != "root":
-        raise refuse(root, "the document element must be <root BTCPP_format=\"4\">")
+        raise refuse(root, 'the document element must be <root BTCPP_format="4">')
     if root.attrs.get("BTCPP_format", "4") != "4":
         raise refuse(root, f"BTCPP_format={root.attrs['BTCPP_format']!r}; only format 4 is read")
     trees = [e for e in root.children if e.tag == "BehaviorTree"]
     main_id = root.attrs.get("main_tree_to_execute")
-    mains = [e for e in trees if e.attrs.get("ID") == main_id] if main_id else \
-        [e for e in trees if e.attrs.get("ID") != RUN_PRIMITIVE]
+    mains = (
+        [e for e in trees if e.attrs.get("ID") == main_id]
+        if main_id
+        else [e for e in trees if e.attrs.get("ID") != RUN_PRIMITIVE]
+    )
     if len(mains) != 1:
         ids = ", ".join(repr(e.attrs.get("ID")) for e in trees) or "none"
-        raise refuse(root, f"cannot tell the tree to run: main_tree_to_execute={main_id!r}, "
-                     f"BehaviorTree IDs {ids}")
+        raise refuse(
+            root,
+            f"cannot tell the tree to run: main_tree_to_execute={main_id!r}, "
+            f"BehaviorTree IDs {ids}",
+        )
     for e in trees:
         if e.attrs.get("ID") == RUN_PRIMITIVE:
             body = [_node_type(c) for c in e.children]
             if body != [PRIMITIVE_STEP] or e.children[0].children:
-                raise refuse(e, f"the {RUN_PRIMITIVE} subtree must hold exactly one "
-                             f"<Action ID=\"{PRIMITIVE_STEP}\"/>, it holds {body}")
+                raise refuse(
+                    e,
+                    f"the {RUN_PRIMITIVE} subtree must hold exactly one "
+                    f'<Action ID="{PRIMITIVE_STEP}"/>, it holds {body}',
+                )
     main = mains[0]
     if len(main.children) != 1:
-        raise refuse(main, f"a BehaviorTree holds exactly one root node, this one {len(main.children)}")
+        raise refuse(
+            main, f"a BehaviorTree holds exactly one root node, this one {len(main.children)}"
+        )
     actions = {a.index: a for a in skill.actions}
     domain = ", ".join(f"{v}={x}" for v in VARIABLES for x in VALUES[v])
 
     def check_attrs(e: _Element, allowed: set[str]) -> None:
         extra = sorted(set(e.attrs) - allowed - _NAME_ATTRS - {"ID"})
         if extra:
-            raise refuse(e, f"attribute(s) {', '.join(extra)} are not read for {_node_type(e)}; "
-                         f"allowed: {', '.join(sorted(allowed | _NAME_ATTRS))}")
+            raise refuse(
+                e,
+                f"attribute(s) {', '.join(extra)} are not read for {_node_type(e)}; "
+                f"allowed: {', '.join(sorted(allowed | _NAME_ATTRS))}",
+            )
 
     def condition(e: _Element) -> TreeSpec:
         code = e.attrs.get("code", "")
@@ -487,20 +560,29 @@ def import_tree(skill: Skill, text: str, source: str = "<xml>") -> TreeSpec:
         if m:
             index = int(m.group(1))
             if index not in actions:
-                raise refuse(e, f"{code!r} refers to action {index}; {skill.name!r} has actions "
-                             f"{', '.join(map(str, actions))}")
+                raise refuse(
+                    e,
+                    f"{code!r} refers to action {index}; {skill.name!r} has actions "
+                    f"{', '.join(map(str, actions))}",
+                )
             return TreeSpec("completed", name, action=index)
         terms = [_SCRIPT.match(t) for t in code.split("||")]
         if not code or not all(terms):
-            raise refuse(e, f"code {code!r} is not a condition the tree can check; write "
-                         "\"V == 'X'\" for a condition V=X of the domain, \"o == 'near' || "
-                         "o == 'on_goal'\" for o=near, or \"done_K\" for action K completed")
+            raise refuse(
+                e,
+                f"code {code!r} is not a condition the tree can check; write "
+                "\"V == 'X'\" for a condition V=X of the domain, \"o == 'near' || "
+                'o == \'on_goal\'" for o=near, or "done_K" for action K completed',
+            )
         pairs = [(m.group(1), m.group(3)) for m in terms if m is not None]
         if pairs == [("o", "near"), ("o", "on_goal")]:
             return TreeSpec("condition", name, variable="o", value="near")
         if len(pairs) != 1 or pairs[0] == ("o", "near"):
-            hint = (" (o=on_goal entails o=near: write \"o == 'near' || o == 'on_goal'\")"
-                    if ("o", "near") in pairs else "")
+            hint = (
+                " (o=on_goal entails o=near: write \"o == 'near' || o == 'on_goal'\")"
+                if ("o", "near") in pairs
+                else ""
+            )
             raise refuse(e, f"code {code!r} is not one condition of the domain {domain}{hint}")
         variable, value = pairs[0]
         if variable not in VALUES or value not in VALUES[variable]:
@@ -512,16 +594,23 @@ def import_tree(skill: Skill, text: str, source: str = "<xml>") -> TreeSpec:
         check_attrs(e, {"skill", "action", "relative_object", "_autoremap"})
         text_index = e.attrs.get("action", "")
         if not text_index.isdigit() or int(text_index) not in actions:
-            raise refuse(e, f"action={text_index!r} is not an action of {skill.name!r}; valid: "
-                         f"{', '.join(map(str, actions))}")
+            raise refuse(
+                e,
+                f"action={text_index!r} is not an action of {skill.name!r}; valid: "
+                f"{', '.join(map(str, actions))}",
+            )
         a = actions[int(text_index)]
         if e.attrs.get("skill", skill.name) != skill.name:
-            raise refuse(e, f"skill={e.attrs['skill']!r}, but the tree is imported into skill "
-                         f"{skill.name!r}")
+            raise refuse(
+                e, f"skill={e.attrs['skill']!r}, but the tree is imported into skill {skill.name!r}"
+            )
         rel = e.attrs.get("relative_object", a.primitive.relative_object)
         if rel != a.primitive.relative_object:
-            raise refuse(e, f"relative_object={rel!r}: action {a.index}'s primitive was learned "
-                         f"relative to {a.primitive.relative_object!r}, which it must stay")
+            raise refuse(
+                e,
+                f"relative_object={rel!r}: action {a.index}'s primitive was learned "
+                f"relative to {a.primitive.relative_object!r}, which it must stay",
+            )
         return TreeSpec("action", e.attrs.get("name", ""), action=a.index)
 
     def convert(e: _Element) -> TreeSpec:
@@ -530,18 +619,24 @@ def import_tree(skill: Skill, text: str, source: str = "<xml>") -> TreeSpec:
             if kind == "Parallel":
                 check_attrs(e, {"success_count", "failure_count"})
                 n = str(len(e.children))
-                if e.attrs.get("success_count", "-1") not in ("-1", n) or \
-                        e.attrs.get("failure_count", "1") != "1":
-                    raise refuse(e, f"success_count={e.attrs.get('success_count')!r} "
-                                 f"failure_count={e.attrs.get('failure_count')!r}: only success on "
-                                 f"all children is read: success_count=\"-1\" (or {n}) "
-                                 "failure_count=\"1\"")
+                if (
+                    e.attrs.get("success_count", "-1") not in ("-1", n)
+                    or e.attrs.get("failure_count", "1") != "1"
+                ):
+                    raise refuse(
+                        e,
+                        f"success_count={e.attrs.get('success_count')!r} "
+                        f"failure_count={e.attrs.get('failure_count')!r}: only success on "
+                        f'all children is read: success_count="-1" (or {n}) '
+                        'failure_count="1"',
+                    )
             else:
                 check_attrs(e, set())
             if not e.children:
                 raise refuse(e, "a control node needs at least one child")
-            return TreeSpec(_COMPOSITES[kind], e.attrs.get("name", ""),
-                            tuple(convert(c) for c in e.children))
+            return TreeSpec(
+                _COMPOSITES[kind], e.attrs.get("name", ""), tuple(convert(c) for c in e.children)
+            )
         if e.children:
             raise refuse(e, f"{kind} is a leaf; it cannot have children")
         if kind == "ScriptCondition":
@@ -549,9 +644,12 @@ def import_tree(skill: Skill, text: str, source: str = "<xml>") -> TreeSpec:
             return condition(e)
         if kind == "SubTree" and e.attrs.get("ID") == RUN_PRIMITIVE:
             return action(e)
-        raise refuse(e, f"node type {kind!r}{' ' + repr(e.attrs.get('ID')) if kind == 'SubTree' else ''} "
-                     "is not one the tree runs; valid: ReactiveFallback, ReactiveSequence, Parallel, "
-                     f"ScriptCondition, SubTree ID=\"{RUN_PRIMITIVE}\"")
+        raise refuse(
+            e,
+            f"node type {kind!r}{' ' + repr(e.attrs.get('ID')) if kind == 'SubTree' else ''} "
+            "is not one the tree runs; valid: ReactiveFallback, ReactiveSequence, Parallel, "
+            f'ScriptCondition, SubTree ID="{RUN_PRIMITIVE}"',
+        )
 
     spec = convert(main.children[0])
     if not any(n.kind == "action" for n in _walk(spec)):
@@ -569,9 +667,13 @@ def imported_skill(skill: Skill, spec: TreeSpec, name: str, source: str) -> Skil
     """``skill`` under a new ``name`` whose tree is ``spec`` (the imported one); its actions,
     primitives and conditions are the original's. Refused (TreeImportError) unless BT.CPP loads
     the re-exported tree, when behaviortreepy is installed."""
-    new = replace(skill, name=name, tree=spec,
-                  source=f"{source} (tree imported over skill {skill.name})",
-                  created=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+    new = replace(
+        skill,
+        name=name,
+        tree=spec,
+        source=f"{source} (tree imported over skill {skill.name})",
+        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    )
     if available():
         try:
             load(to_xml(build_tree(new), name))

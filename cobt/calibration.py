@@ -148,7 +148,10 @@ def given(tracker_to_base: Pose) -> Calibration:
 def apply(demo: Demonstration, tracker_to_base: Pose) -> Demonstration:
     """The demonstration with every object pose mapped from the tracker frame into the base frame."""
     n = demo.n_samples
-    base = (np.repeat(tracker_to_base.position[None], n, 0), np.repeat(tracker_to_base.quaternion[None], n, 0))
+    base = (
+        np.repeat(tracker_to_base.position[None], n, 0),
+        np.repeat(tracker_to_base.quaternion[None], n, 0),
+    )
     objects = []
     for o in demo.objects:
         p, q = compose(base, (o.positions, o.quaternions))
@@ -226,7 +229,9 @@ def calibrate_held(
     q_rel = matrix_to_quat(rel)
     q_rel = q_rel * np.sign(q_rel @ q_rel[0])[:, None]
     g = Pose.of(grasp, quat_normalize(q_rel.mean(0)))
-    return Calibration(x, "held", obj.name, g, rms, float(err[keep].max()) * 1000, int(keep.sum()), b - a)
+    return Calibration(
+        x, "held", obj.name, g, rms, float(err[keep].max()) * 1000, int(keep.sum()), b - a
+    )
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -261,8 +266,12 @@ def _fit(p_obj, p_tcp, r_tcp, rot0, grasp0):
 
     def fun(x):
         rot, trans, grasp = unpack(x)
-        return np.concatenate([_residual(rot, trans, grasp, p_obj, p_tcp, r_tcp).ravel(), prior * grasp])
+        return np.concatenate(
+            [_residual(rot, trans, grasp, p_obj, p_tcp, r_tcp).ravel(), prior * grasp]
+        )
 
     trans0 = np.mean(p_tcp + r_tcp @ grasp0 - p_obj @ rot0.T, axis=0)
-    sol = least_squares(fun, np.concatenate([np.zeros(3), trans0, grasp0]), method="lm", x_scale="jac")
+    sol = least_squares(
+        fun, np.concatenate([np.zeros(3), trans0, grasp0]), method="lm", x_scale="jac"
+    )
     return unpack(sol.x)

@@ -150,7 +150,9 @@ def parse_csv(text: str, source: str = "<csv>") -> Demonstration:
     """Parse and validate demonstration CSV text."""
     first, _, rest = text.partition("\n")
     if not first.strip():
-        raise DemonstrationError(f"{source}: empty file, expected a header row {','.join(EE_COLUMNS)},...")
+        raise DemonstrationError(
+            f"{source}: empty file, expected a header row {','.join(EE_COLUMNS)},..."
+        )
     header = [c.strip() for c in first.split(",")]
     _check_header(header, source)
     try:
@@ -179,14 +181,20 @@ def from_arrays(
     """Build and validate a demonstration from arrays: ``ee`` (N, 7) and each object (N, 7) as
     x, y, z, qw, qx, qy, qz."""
     try:
-        cols = [np.asarray(t, float)[:, None], np.asarray(ee, float), np.asarray(gripper, float)[:, None]]
+        cols = [
+            np.asarray(t, float)[:, None],
+            np.asarray(ee, float),
+            np.asarray(gripper, float)[:, None],
+        ]
         header = list(EE_COLUMNS)
         for name, arr in objects.items():
             cols.append(np.asarray(arr, float))
             header += [f"{name}_{s}" for s in POSE_SUFFIXES]
         table = np.hstack(cols)
     except (ValueError, TypeError, IndexError) as exc:
-        raise DemonstrationError(f"{source}: arrays do not fit the demonstration layout ({exc})") from None
+        raise DemonstrationError(
+            f"{source}: arrays do not fit the demonstration layout ({exc})"
+        ) from None
     _check_header(header, source)
     if table.shape[0] < MIN_SAMPLES:
         raise DemonstrationError(

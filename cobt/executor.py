@@ -89,9 +89,15 @@ def time_limit(skills: Sequence[Skill]) -> float:
 ENGINES = ("py_trees", "btcpp")
 
 
-def execute(robot: Robot, skills: Sequence[Skill], composite: str | None = None,
-            max_time_s: float | None = None, on_tick: OnTick | None = None,
-            engine: str = "py_trees", groot_port: int | None = None) -> tuple[Status, int, str]:
+def execute(
+    robot: Robot,
+    skills: Sequence[Skill],
+    composite: str | None = None,
+    max_time_s: float | None = None,
+    on_tick: OnTick | None = None,
+    engine: str = "py_trees",
+    groot_port: int | None = None,
+) -> tuple[Status, int, str]:
     """Tick the tree of one skill (``composite`` None) or the composite tree named ``composite``
     of the goal-adapted ``skills`` until it succeeds or ``max_time_s`` (default
     :func:`time_limit`) of robot time pass, in py_trees or, with ``engine="btcpp"``, its exported
@@ -105,13 +111,16 @@ def execute(robot: Robot, skills: Sequence[Skill], composite: str | None = None,
     limit = max_time_s if max_time_s is not None else time_limit(skills)
     if engine == "btcpp":
         if composite is not None:
-            raise ExecutionError(f"composite {composite!r}: --engine btcpp runs single skills; "
-                                 "run composites with py_trees")
+            raise ExecutionError(
+                f"composite {composite!r}: --engine btcpp runs single skills; "
+                "run composites with py_trees"
+            )
         from .btcpp import run_in_btcpp  # BT.CPP's bindings load only when asked for
 
         # on_tick gets the BT.CPP tree, which answers tip() like a py_trees root does
-        return run_in_btcpp(list(skills), robot, limit, on_tick=cast(Any, on_tick),
-                            groot_port=groot_port)
+        return run_in_btcpp(
+            list(skills), robot, limit, on_tick=cast(Any, on_tick), groot_port=groot_port
+        )
     world = RobotWorld(robot, skills)
     if composite is None:
         root = build_tree(skills[0], TreeMemory())
@@ -121,8 +130,9 @@ def execute(robot: Robot, skills: Sequence[Skill], composite: str | None = None,
     return run_tree(robot, root, limit, on_tick)
 
 
-def run_tree(robot: Robot, root: py_trees.behaviour.Behaviour, limit_s: float,
-             on_tick: OnTick | None = None) -> tuple[Status, int, str]:
+def run_tree(
+    robot: Robot, root: py_trees.behaviour.Behaviour, limit_s: float, on_tick: OnTick | None = None
+) -> tuple[Status, int, str]:
     """Tick a tree connected to ``robot``'s view every DMP_DT until it succeeds or ``limit_s`` of
     simulated time pass; the robot's servo steps between ticks. Returns what :func:`execute` does."""
     steps = max(1, int(round(DMP_DT / robot.dt)))

@@ -52,8 +52,12 @@ NODE_KINDS = ("sequence", "selector", "parallel", "decorator", "condition", "act
 GLYPHS = {"sequence": "→", "selector": "?", "parallel": "⇉", "decorator": "◇"}
 
 _STATE_COLOURS = {
-    "open": "#d9ead3", "close": "#f4cccc", "near": "#fff2cc", "on_goal": "#c9daf8",
-    "not_near": "#eeeeee", None: "#ffffff",
+    "open": "#d9ead3",
+    "close": "#f4cccc",
+    "near": "#fff2cc",
+    "on_goal": "#c9daf8",
+    "not_near": "#eeeeee",
+    None: "#ffffff",
 }
 _ACTION_COLOURS = ("#dbe8f6", "#f6eadb")
 SEGMENTATION_SIZE_IN = (11.0, 7.0)
@@ -93,14 +97,22 @@ class TreeFigure:
 
     @property
     def nodes(self) -> int:
-        return (self.sequences + self.selectors + self.parallels + self.decorators
-                + self.conditions + self.actions)
+        return (
+            self.sequences
+            + self.selectors
+            + self.parallels
+            + self.decorators
+            + self.conditions
+            + self.actions
+        )
 
     @property
     def summary(self) -> str:
         """What was drawn, in words: nodes, layers and size."""
-        return (f"{self.nodes} nodes in {self.depth + 1} layers, "
-                f"{self.width_in:.1f} × {self.height_in:.1f} in")
+        return (
+            f"{self.nodes} nodes in {self.depth + 1} layers, "
+            f"{self.width_in:.1f} × {self.height_in:.1f} in"
+        )
 
     def count(self, kind: str) -> int:
         """Nodes drawn of ``kind``, one of :data:`NODE_KINDS`."""
@@ -113,8 +125,10 @@ def figure_path(path: str | Path) -> Path:
     """``path`` as a figure file; :class:`FigureError` unless it ends in .png or .svg."""
     p = Path(path)
     if p.suffix.lower() not in SUFFIXES:
-        raise FigureError(f"{p}: cannot write a figure as {p.suffix or 'a file without suffix'!r}; "
-                          f"use {' or '.join(SUFFIXES)}")
+        raise FigureError(
+            f"{p}: cannot write a figure as {p.suffix or 'a file without suffix'!r}; "
+            f"use {' or '.join(SUFFIXES)}"
+        )
     return p
 
 
@@ -137,14 +151,18 @@ def source_demonstration(skill: Skill) -> Demonstration:
     """
     path = Path(skill.source)
     if not path.is_file():
-        raise FigureError(f"skill {skill.name!r} was learned from {path}, which does not exist "
-                          "(any more); restore the file or re-learn the skill from a demonstration")
+        raise FigureError(
+            f"skill {skill.name!r} was learned from {path}, which does not exist "
+            "(any more); restore the file or re-learn the skill from a demonstration"
+        )
     if skill.source_sha256:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
         if digest != skill.source_sha256:
-            raise FigureError(f"{path} has changed since skill {skill.name!r} was learned from it "
-                              f"(sha256 {digest[:12]}…, learned from {skill.source_sha256[:12]}…); "
-                              "restore the file or re-learn the skill")
+            raise FigureError(
+                f"{path} has changed since skill {skill.name!r} was learned from it "
+                f"(sha256 {digest[:12]}…, learned from {skill.source_sha256[:12]}…); "
+                "restore the file or re-learn the skill"
+            )
     return read_csv(path)
 
 
@@ -181,33 +199,80 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     for a, action in enumerate(skill.actions):
         s, e = bounds[action.index - 1], bounds[action.index]
         for ax in (ax_v, ax_g):
-            ax.axvspan(s, e, color=_ACTION_COLOURS[a % 2], lw=0, zorder=0,
-                       gid=f"action-{action.index}" if ax is ax_v else None)
+            ax.axvspan(
+                s,
+                e,
+                color=_ACTION_COLOURS[a % 2],
+                lw=0,
+                zorder=0,
+                gid=f"action-{action.index}" if ax is ax_v else None,
+            )
         # Alternate two heights so the labels of short actions (a grasp's pause) do not collide;
         # an action too short for its name shows its number (the table below names every action).
         y = top * (0.955 if a % 2 == 0 else 0.885)
         label = f"{action.index} {action.label}"
         if _text_width_in(label, ACTION_PT) > (e - s) / t_end * TIME_AXIS_IN:
             label = str(action.index)
-        ax_v.text((s + e) / 2, y, label, ha="center", va="top", fontsize=ACTION_PT,
-                  gid=f"action-label-{action.index}", zorder=4,
-                  bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
-    ax_v.plot(prof_t, seg.profile.speed, color="#1f4e79", lw=1.3, label="speed", gid="speed",
-              zorder=3)
-    ax_v.axhline(seg.threshold_, color="#7f7f7f", lw=0.8, ls=":", zorder=2,
-                 label=f"rest/motion {seg.threshold_:.3f} m/s", gid="threshold")
+        ax_v.text(
+            (s + e) / 2,
+            y,
+            label,
+            ha="center",
+            va="top",
+            fontsize=ACTION_PT,
+            gid=f"action-label-{action.index}",
+            zorder=4,
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+        )
+    ax_v.plot(
+        prof_t, seg.profile.speed, color="#1f4e79", lw=1.3, label="speed", gid="speed", zorder=3
+    )
+    ax_v.axhline(
+        seg.threshold_,
+        color="#7f7f7f",
+        lw=0.8,
+        ls=":",
+        zorder=2,
+        label=f"rest/motion {seg.threshold_:.3f} m/s",
+        gid="threshold",
+    )
     for i, cp in enumerate(seg.change_points_):
-        ax_v.axvline(prof_t[cp], color="#b45f06", lw=0.8, ls=(0, (3, 2)), zorder=2,
-                     label="change point" if i == 0 else "_change point", gid=f"change-point-{i}")
+        ax_v.axvline(
+            prof_t[cp],
+            color="#b45f06",
+            lw=0.8,
+            ls=(0, (3, 2)),
+            zorder=2,
+            label="change point" if i == 0 else "_change point",
+            gid=f"change-point-{i}",
+        )
     for k, tb in enumerate(bounds):
-        ax_v.axvline(tb, color="#990000", lw=1.8, zorder=3,
-                     label="boundary" if k == 0 else "_boundary", gid=f"boundary-{k}")
+        ax_v.axvline(
+            tb,
+            color="#990000",
+            lw=1.8,
+            zorder=3,
+            label="boundary" if k == 0 else "_boundary",
+            gid=f"boundary-{k}",
+        )
         ax_g.axvline(tb, color="#990000", lw=1.2, zorder=3)
     ax_v.set_ylabel("end-effector speed (m/s)")
-    ax_v.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=4, fontsize=8.5,
-                frameon=False, borderaxespad=0.2, handlelength=1.8, columnspacing=1.2)
-    ax_v.set_title(f"{skill.name}: {skill.target} → {skill.goal}, {len(skill.actions)} actions, "
-                   f"{demo.n_samples} samples ({demo.duration:.1f} s)", fontsize=10.5, loc="left")
+    ax_v.legend(
+        loc="lower right",
+        bbox_to_anchor=(1.0, 1.0),
+        ncol=4,
+        fontsize=8.5,
+        frameon=False,
+        borderaxespad=0.2,
+        handlelength=1.8,
+        columnspacing=1.2,
+    )
+    ax_v.set_title(
+        f"{skill.name}: {skill.target} → {skill.goal}, {len(skill.actions)} actions, "
+        f"{demo.n_samples} samples ({demo.duration:.1f} s)",
+        fontsize=10.5,
+        loc="left",
+    )
     ax_v.tick_params(labelbottom=False)
 
     ax_g.plot(demo.t - t0, demo.gripper, color="#38761d", lw=1.3, gid="gripper")
@@ -245,27 +310,73 @@ def _state_table(ax, skill: Skill, bounds: Sequence[float], t_end: float) -> Non
         # The table spans the time axes' width (one grid column): x = t / t_end is the boundary.
         xb = bounds[k] / t_end
         ax.plot([xb, xb, x], [4.6, 4.25, 3.75], color="#990000", lw=0.7, clip_on=False)
-        ax.text(x, 3.45, f"k={k}  {skill.times[k]:.1f} s", ha="center", va="center", fontsize=8.5,
-                gid=f"state-{k}")
+        ax.text(
+            x,
+            3.45,
+            f"k={k}  {skill.times[k]:.1f} s",
+            ha="center",
+            va="center",
+            fontsize=8.5,
+            gid=f"state-{k}",
+        )
         for v, y in rows.items():
             value = state.value(v)
             changed = prev is not None and prev.value(v) != value
-            ax.add_patch(Rectangle((x - width / 2, y - 0.45), width, 0.9,
-                                   fc=_STATE_COLOURS[value], ec="#999999", lw=0.6))
-            ax.text(x, y, value if value is not None else "_", ha="center", va="center",
-                    fontsize=8.5, fontweight="bold" if changed else "normal", gid=f"state-{k}-{v}")
+            ax.add_patch(
+                Rectangle(
+                    (x - width / 2, y - 0.45),
+                    width,
+                    0.9,
+                    fc=_STATE_COLOURS[value],
+                    ec="#999999",
+                    lw=0.6,
+                )
+            )
+            ax.text(
+                x,
+                y,
+                value if value is not None else "_",
+                ha="center",
+                va="center",
+                fontsize=8.5,
+                fontweight="bold" if changed else "normal",
+                gid=f"state-{k}-{v}",
+            )
     for v, y in rows.items():
-        ax.text(cols[0] - width / 2 - 0.008, y, v, ha="right", va="center", fontsize=10,
-                fontweight="bold")
+        ax.text(
+            cols[0] - width / 2 - 0.008,
+            y,
+            v,
+            ha="right",
+            va="center",
+            fontsize=10,
+            fontweight="bold",
+        )
     # The actions between the boundaries: action a goes from state a−1 to state a.
     for action in skill.actions:
         left, right = cols[action.index - 1], cols[action.index]
-        ax.annotate("", xy=(right, -0.5), xytext=(left, -0.5),
-                    arrowprops={"arrowstyle": "-|>", "color": "#990000", "lw": 0.8,
-                                "shrinkA": 4, "shrinkB": 4})
-        ax.text((left + right) / 2, -0.5, f"{action.index} {action.label}",
-                ha="center", va="center", fontsize=ACTION_PT, gid=f"action-name-{action.index}",
-                bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none"})
+        ax.annotate(
+            "",
+            xy=(right, -0.5),
+            xytext=(left, -0.5),
+            arrowprops={
+                "arrowstyle": "-|>",
+                "color": "#990000",
+                "lw": 0.8,
+                "shrinkA": 4,
+                "shrinkB": 4,
+            },
+        )
+        ax.text(
+            (left + right) / 2,
+            -0.5,
+            f"{action.index} {action.label}",
+            ha="center",
+            va="center",
+            fontsize=ACTION_PT,
+            gid=f"action-name-{action.index}",
+            bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none"},
+        )
 
 
 # --- the behaviour tree -------------------------------------------------------------------------
@@ -289,8 +400,10 @@ def node_kind(node: py_trees.behaviour.Behaviour) -> str:
     if isinstance(node, py_trees.decorators.Decorator):
         return "decorator"
     if isinstance(node, py_trees.composites.Composite):
-        raise FigureError(f"node {node.name!r}: no drawing convention for a "
-                          f"{type(node).__name__} composite (Sequence, Selector, Parallel)")
+        raise FigureError(
+            f"node {node.name!r}: no drawing convention for a "
+            f"{type(node).__name__} composite (Sequence, Selector, Parallel)"
+        )
     return "condition" if isinstance(node, CONDITION_TYPES) else "action"
 
 
@@ -333,6 +446,7 @@ def tidy_layout(g: nx.DiGraph, root: int = 0) -> dict[int, tuple[float, float]]:
     their order from left to right and are centred under their parent, and each subtree is packed
     against its left neighbours as tightly as its contour at every layer allows — no two nodes of
     one layer closer than the gap, so subtrees never overlap."""
+
     def place(n: int) -> tuple[dict[int, float], dict[int, list[float]]]:
         # x of every node of n's subtree relative to n, and its contour: layer -> [left, right].
         half = g.nodes[n]["width"] / 2
@@ -347,8 +461,10 @@ def tidy_layout(g: nx.DiGraph, root: int = 0) -> dict[int, tuple[float, float]]:
             cx, cc = place(c)
             shift = 0.0
             if contour:
-                shift = max((contour[d][1] + GAP_IN - lr[0] for d, lr in cc.items() if d in contour),
-                            default=0.0)
+                shift = max(
+                    (contour[d][1] + GAP_IN - lr[0] for d, lr in cc.items() if d in contour),
+                    default=0.0,
+                )
             offsets.append(shift)
             for m, x in cx.items():
                 xs[m] = x + shift
@@ -370,8 +486,9 @@ def tidy_layout(g: nx.DiGraph, root: int = 0) -> dict[int, tuple[float, float]]:
     return {n: (x - left + MARGIN_IN, -g.nodes[n]["depth"] * LAYER_IN) for n, x in xs.items()}
 
 
-def tree_figure(root: py_trees.behaviour.Behaviour, path: str | Path,
-                title: str | None = None) -> TreeFigure:
+def tree_figure(
+    root: py_trees.behaviour.Behaviour, path: str | Path, title: str | None = None
+) -> TreeFigure:
     """Draw the tree under ``root`` into ``path`` (.png or .svg), top-down, one layer per depth.
 
     Sequences, selectors and parallels are boxes marked →, ? and ⇉; conditions ellipses; actions
@@ -390,16 +507,27 @@ def tree_figure(root: py_trees.behaviour.Behaviour, path: str | Path,
     fig = plt.figure(figsize=(width, height))
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
     ax.set_xlim(0.0, width)
-    ax.set_ylim(-depth * LAYER_IN - NODE_H_IN / 2 - MARGIN_IN,
-                NODE_H_IN / 2 + MARGIN_IN + title_in)
+    ax.set_ylim(-depth * LAYER_IN - NODE_H_IN / 2 - MARGIN_IN, NODE_H_IN / 2 + MARGIN_IN + title_in)
     ax.axis("off")
     if title:
-        ax.text(MARGIN_IN, NODE_H_IN / 2 + MARGIN_IN + title_in / 2, title, fontsize=FONT_PT + 3,
-                va="center", ha="left")
+        ax.text(
+            MARGIN_IN,
+            NODE_H_IN / 2 + MARGIN_IN + title_in / 2,
+            title,
+            fontsize=FONT_PT + 3,
+            va="center",
+            ha="left",
+        )
     for a, b in g.edges:
         (xa, ya), (xb, yb) = pos[a], pos[b]
-        ax.plot([xa, xb], [ya - NODE_H_IN / 2, yb + NODE_H_IN / 2], color="#555555", lw=0.8,
-                zorder=1, solid_capstyle="butt")
+        ax.plot(
+            [xa, xb],
+            [ya - NODE_H_IN / 2, yb + NODE_H_IN / 2],
+            color="#555555",
+            lw=0.8,
+            zorder=1,
+            solid_capstyle="butt",
+        )
     for n, attrs in g.nodes(data=True):
         _draw_node(ax, n, attrs, pos[n])
     dpi = min(PNG_DPI, MAX_PNG_PIXELS / max(width, height))
@@ -407,9 +535,18 @@ def tree_figure(root: py_trees.behaviour.Behaviour, path: str | Path,
     counts = {k: 0 for k in NODE_KINDS}
     for _, kind in g.nodes(data="kind"):
         counts[kind] += 1
-    return TreeFigure(out, counts["sequence"], counts["selector"], counts["parallel"],
-                      counts["decorator"], counts["condition"], counts["action"], depth,
-                      round(float(width), 3), round(float(height), 3))
+    return TreeFigure(
+        out,
+        counts["sequence"],
+        counts["selector"],
+        counts["parallel"],
+        counts["decorator"],
+        counts["condition"],
+        counts["action"],
+        depth,
+        round(float(width), 3),
+        round(float(height), 3),
+    )
 
 
 def _draw_node(ax, n: int, attrs: dict, centre: tuple[float, float]) -> None:
@@ -421,13 +558,33 @@ def _draw_node(ax, n: int, attrs: dict, centre: tuple[float, float]) -> None:
         patch = Ellipse((x, y), w, h, fc="#fff2cc", ec="#bf9000", lw=0.9, zorder=2, gid=gid)
         weight, colour = "normal", "black"
     elif kind == "action":
-        patch = Rectangle((x - w / 2, y - h / 2), w, h, fc="#3d85c6", ec="#1c4587", lw=0.9,
-                          zorder=2, gid=gid)
+        patch = Rectangle(
+            (x - w / 2, y - h / 2), w, h, fc="#3d85c6", ec="#1c4587", lw=0.9, zorder=2, gid=gid
+        )
         weight, colour = "bold", "white"
     else:
-        patch = FancyBboxPatch((x - w / 2, y - h / 2), w, h, boxstyle="round,pad=0,rounding_size=0.04",
-                               fc="#f3f3f3", ec="#333333", lw=1.1, zorder=2, gid=gid)
+        patch = FancyBboxPatch(
+            (x - w / 2, y - h / 2),
+            w,
+            h,
+            boxstyle="round,pad=0,rounding_size=0.04",
+            fc="#f3f3f3",
+            ec="#333333",
+            lw=1.1,
+            zorder=2,
+            gid=gid,
+        )
         weight, colour = "normal", "black"
     ax.add_patch(patch)
-    ax.text(x, y, attrs["label"], ha="center", va="center", fontsize=FONT_PT, fontweight=weight,
-            color=colour, zorder=3, gid=f"{gid}-label")
+    ax.text(
+        x,
+        y,
+        attrs["label"],
+        ha="center",
+        va="center",
+        fontsize=FONT_PT,
+        fontweight=weight,
+        color=colour,
+        zorder=3,
+        gid=f"{gid}-label",
+    )

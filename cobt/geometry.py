@@ -71,7 +71,9 @@ class Pose:
 
     @staticmethod
     def of(position, quaternion=(1.0, 0.0, 0.0, 0.0)) -> Pose:
-        return Pose(np.asarray(position, float).copy(), quat_normalize(np.asarray(quaternion, float)))
+        return Pose(
+            np.asarray(position, float).copy(), quat_normalize(np.asarray(quaternion, float))
+        )
 
     def compose(self, other: Pose) -> Pose:
         """self ∘ other: ``other`` expressed in self's frame, returned in self's parent frame."""

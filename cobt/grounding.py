@@ -68,23 +68,30 @@ class Grounder:
         """The target's goal position (3,) m for the goal object at ``goal_pose``."""
         return self.goal_positions(goal_pose.position[None], goal_pose.quaternion[None])[0]
 
-    def goal_positions(self, goal_positions: np.ndarray, goal_quaternions: np.ndarray) -> np.ndarray:
+    def goal_positions(
+        self, goal_positions: np.ndarray, goal_quaternions: np.ndarray
+    ) -> np.ndarray:
         """The target's goal positions (N, 3) m for the goal object at (N, 3) positions and
         (N, 4) wxyz quaternions: goal pose ∘ goal offset, for all at once."""
         w, x, y, z = (goal_quaternions[:, i] for i in range(4))
-        rot = np.stack([
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ], 1)
+        rot = np.stack(
+            [
+                np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+            ],
+            1,
+        )
         return goal_positions + rot @ self.goal_offset.position
 
-    def target_goal_distance(self, target_positions: np.ndarray, goal_positions: np.ndarray,
-                             goal_quaternions: np.ndarray) -> np.ndarray:
+    def target_goal_distance(
+        self, target_positions: np.ndarray, goal_positions: np.ndarray, goal_quaternions: np.ndarray
+    ) -> np.ndarray:
         """(N,) metres from the target at (N, 3) positions to its goal position: the one
         target–goal distance of grounding, explanations, the executor and the success checks."""
-        return np.linalg.norm(target_positions - self.goal_positions(goal_positions, goal_quaternions),
-                              axis=-1)
+        return np.linalg.norm(
+            target_positions - self.goal_positions(goal_positions, goal_quaternions), axis=-1
+        )
 
     def ground(
         self,
@@ -96,15 +103,22 @@ class Grounder:
     ) -> GroundedState:
         """One grounded state. ``start_distance``: the target's distance to its goal position at the
         start (design §4: ``near`` means at least the threshold closer than that)."""
-        d = float(self.target_goal_distance(target_position[None], goal_pose.position[None],
-                                            goal_pose.quaternion[None])[0])
+        d = float(
+            self.target_goal_distance(
+                target_position[None], goal_pose.position[None], goal_pose.quaternion[None]
+            )[0]
+        )
         if d <= self.threshold:
             o = "on_goal"
         elif d <= start_distance - self.threshold:
             o = "near"
         else:
             o = None
-        e = "near" if np.linalg.norm(ee_position - target_position) <= self.threshold else "not_near"
+        e = (
+            "near"
+            if np.linalg.norm(ee_position - target_position) <= self.threshold
+            else "not_near"
+        )
         return GroundedState(g, o, e)
 
     def gripper_value(self, closedness: float) -> str:
@@ -150,9 +164,9 @@ class Measurements:
         )
 
 
-
-def assign_roles(demo: Demonstration, events: GripperEvents, target: str | None = None,
-                 goal: str | None = None) -> Roles:
+def assign_roles(
+    demo: Demonstration, events: GripperEvents, target: str | None = None, goal: str | None = None
+) -> Roles:
     """Design §2: the target is the object displaced most while the gripper is closed or the end
     effector is near it; the goal is the other object the target ends up nearest to."""
     names = demo.object_names
@@ -176,10 +190,14 @@ def assign_roles(demo: Demonstration, events: GripperEvents, target: str | None 
             if score > best_d:
                 best, best_d = o.name, score
         if best is None:
-            raise GroundingError(f"{demo.source}: no object to carry; the objects are {', '.join(names)}")
+            raise GroundingError(
+                f"{demo.source}: no object to carry; the objects are {', '.join(names)}"
+            )
         target = best
     if len(names) < 2 and goal is None:
-        raise GroundingError(f"{demo.source}: only one object ({target}); no goal object to relate it to")
+        raise GroundingError(
+            f"{demo.source}: only one object ({target}); no goal object to relate it to"
+        )
     if goal is None:
         final = demo.object(target).positions[-1]
         others = [o for o in demo.objects if o.name != target]
@@ -189,23 +207,27 @@ def assign_roles(demo: Demonstration, events: GripperEvents, target: str | None 
     return Roles(target, goal)
 
 
-def make_grounder(demo: Demonstration, roles: Roles, events: GripperEvents,
-                  threshold: float = NEAR_THRESHOLD_M) -> Grounder:
+def make_grounder(
+    demo: Demonstration, roles: Roles, events: GripperEvents, threshold: float = NEAR_THRESHOLD_M
+) -> Grounder:
     tgt, goal = demo.object(roles.target), demo.object(roles.goal)
     final_target = Pose(tgt.positions[-1], tgt.quaternions[-1])
     final_goal = Pose(goal.positions[-1], goal.quaternions[-1])
     return Grounder(roles, final_target.relative_to(final_goal), threshold, events.threshold_)
 
 
-def ground_samples(demo: Demonstration, grounder: Grounder, events: GripperEvents,
-                   indices) -> list[GroundedState]:
+def ground_samples(
+    demo: Demonstration, grounder: Grounder, events: GripperEvents, indices
+) -> list[GroundedState]:
     """Grounded states at the given sample indices of the demonstration (vectorised over samples)."""
     idx = np.asarray(indices, int)
     if idx.size == 0:
         return []
     tgt, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
     start_d = _start_distance(demo, grounder)
-    d = grounder.target_goal_distance(tgt.positions[idx], goal.positions[idx], goal.quaternions[idx])
+    d = grounder.target_goal_distance(
+        tgt.positions[idx], goal.positions[idx], goal.quaternions[idx]
+    )
     ee_d = np.linalg.norm(demo.ee_positions[idx] - tgt.positions[idx], axis=1)
     th = grounder.threshold
     out = []
@@ -219,19 +241,24 @@ def ground_samples(demo: Demonstration, grounder: Grounder, events: GripperEvent
 def _start_distance(demo: Demonstration, grounder: Grounder) -> float:
     """The target's distance to its goal position at the first sample (m)."""
     tgt, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
-    return float(grounder.target_goal_distance(tgt.positions[:1], goal.positions[:1],
-                                               goal.quaternions[:1])[0])
+    return float(
+        grounder.target_goal_distance(tgt.positions[:1], goal.positions[:1], goal.quaternions[:1])[
+            0
+        ]
+    )
 
 
-def measure(demo: Demonstration, grounder: Grounder, events: GripperEvents,
-            boundaries) -> Measurements:
+def measure(
+    demo: Demonstration, grounder: Grounder, events: GripperEvents, boundaries
+) -> Measurements:
     """The distances and gripper levels behind the grounded states at ``boundaries`` (sample
     indices of ``demo``), as :meth:`Grounder.ground` measures them."""
     target, goal = demo.object(grounder.roles.target), demo.object(grounder.roles.goal)
     idx = np.asarray(boundaries, int)
     ee_target = np.linalg.norm(demo.ee_positions[idx] - target.positions[idx], axis=1)
-    target_goal = grounder.target_goal_distance(target.positions[idx], goal.positions[idx],
-                                                goal.quaternions[idx])
+    target_goal = grounder.target_goal_distance(
+        target.positions[idx], goal.positions[idx], goal.quaternions[idx]
+    )
     t0 = float(demo.t[0])
     return Measurements(
         ee_target=tuple(_rounded(d) for d in ee_target),
@@ -281,14 +308,21 @@ class Grounding:
         measurements taken again at them; ``inside`` is left as it was (the repair merged it)."""
         boundaries = tuple(self.boundaries[k] for k in positions)
         return dataclasses.replace(
-            self, boundaries=boundaries, times=tuple(self.times[k] for k in positions),
+            self,
+            boundaries=boundaries,
+            times=tuple(self.times[k] for k in positions),
             states=tuple(self.states[k] for k in positions),
             measurements=measure(demo, self.grounder, self.events, boundaries),
         )
 
 
-def ground(demo: Demonstration, segmentation: Segmentation, target: str | None = None,
-           goal: str | None = None, threshold: float = NEAR_THRESHOLD_M) -> Grounding:
+def ground(
+    demo: Demonstration,
+    segmentation: Segmentation,
+    target: str | None = None,
+    goal: str | None = None,
+    threshold: float = NEAR_THRESHOLD_M,
+) -> Grounding:
     """Ground the segmented demonstration: the roles, the state at every candidate boundary, the
     boundaries kept (those across which a state changes, design §3), the states inside each
     segment, the measurements behind the kept states and the closed-gripper mask.
@@ -316,8 +350,17 @@ def ground(demo: Demonstration, segmentation: Segmentation, target: str | None =
         for a, b in zip(boundaries[:-1], boundaries[1:], strict=True)
     )
     times = tuple(float(demo.t[b] - demo.t[0]) for b in boundaries)
-    return Grounding(roles, grounder, events, boundaries, times, states, inside,
-                     measure(demo, grounder, events, boundaries), closed_mask(demo, events))
+    return Grounding(
+        roles,
+        grounder,
+        events,
+        boundaries,
+        times,
+        states,
+        inside,
+        measure(demo, grounder, events, boundaries),
+        closed_mask(demo, events),
+    )
 
 
 def closed_mask(demo: Demonstration, events: GripperEvents) -> np.ndarray:

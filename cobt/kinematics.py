@@ -39,8 +39,18 @@ def fk_matrices(joints: np.ndarray, tcp_offset: float | Pose = TCP_OFFSET) -> np
         ca, sa = np.cos(UR5E_ALPHA[i]), np.sin(UR5E_ALPHA[i])
         link = np.zeros((n, 4, 4))
         # Rz(q) Tz(d) Tx(a) Rx(alpha), written out.
-        link[:, 0, 0], link[:, 0, 1], link[:, 0, 2], link[:, 0, 3] = c, -s * ca, s * sa, UR5E_A[i] * c
-        link[:, 1, 0], link[:, 1, 1], link[:, 1, 2], link[:, 1, 3] = s, c * ca, -c * sa, UR5E_A[i] * s
+        link[:, 0, 0], link[:, 0, 1], link[:, 0, 2], link[:, 0, 3] = (
+            c,
+            -s * ca,
+            s * sa,
+            UR5E_A[i] * c,
+        )
+        link[:, 1, 0], link[:, 1, 1], link[:, 1, 2], link[:, 1, 3] = (
+            s,
+            c * ca,
+            -c * sa,
+            UR5E_A[i] * s,
+        )
         link[:, 2, 1], link[:, 2, 2], link[:, 2, 3] = sa, ca, UR5E_D[i]
         link[:, 3, 3] = 1.0
         out = out @ link
@@ -69,10 +79,37 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     # Four candidate formulas; each is exact, the largest denominator is the well-conditioned one.
     cands = np.stack(
         [
-            np.stack([1 + tr, r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], 1),
-            np.stack([r[:, 2, 1] - r[:, 1, 2], 1 + 2 * r[:, 0, 0] - tr, r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0]], 1),
-            np.stack([r[:, 0, 2] - r[:, 2, 0], r[:, 0, 1] + r[:, 1, 0], 1 + 2 * r[:, 1, 1] - tr, r[:, 1, 2] + r[:, 2, 1]], 1),
-            np.stack([r[:, 1, 0] - r[:, 0, 1], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1], 1 + 2 * r[:, 2, 2] - tr], 1),
+            np.stack(
+                [1 + tr, r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]],
+                1,
+            ),
+            np.stack(
+                [
+                    r[:, 2, 1] - r[:, 1, 2],
+                    1 + 2 * r[:, 0, 0] - tr,
+                    r[:, 0, 1] + r[:, 1, 0],
+                    r[:, 0, 2] + r[:, 2, 0],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    r[:, 0, 2] - r[:, 2, 0],
+                    r[:, 0, 1] + r[:, 1, 0],
+                    1 + 2 * r[:, 1, 1] - tr,
+                    r[:, 1, 2] + r[:, 2, 1],
+                ],
+                1,
+            ),
+            np.stack(
+                [
+                    r[:, 1, 0] - r[:, 0, 1],
+                    r[:, 0, 2] + r[:, 2, 0],
+                    r[:, 1, 2] + r[:, 2, 1],
+                    1 + 2 * r[:, 2, 2] - tr,
+                ],
+                1,
+            ),
         ],
         axis=1,
     )

@@ -144,9 +144,18 @@ class VersionRecord:
     problem: str = ""
 
     def as_dict(self) -> dict[str, Any]:
-        return {"version": self.version, "number": self.number, "created": self.created,
-                "learned": self.learned, "source": self.source, "sha256": self.sha256, "n_actions": self.n_actions,
-                "current": self.current, "path": str(self.path), "problem": self.problem}
+        return {
+            "version": self.version,
+            "number": self.number,
+            "created": self.created,
+            "learned": self.learned,
+            "source": self.source,
+            "sha256": self.sha256,
+            "n_actions": self.n_actions,
+            "current": self.current,
+            "path": str(self.path),
+            "problem": self.problem,
+        }
 
 
 class KnowledgeBase:
@@ -285,16 +294,35 @@ class KnowledgeBase:
             try:
                 if kind == SKILL:
                     r = self._skill_record(name, d)
-                    source, sha256, n = r.get("source", ""), r.get("source_sha256", ""), len(r.get("actions", ()))
+                    source, sha256, n = (
+                        r.get("source", ""),
+                        r.get("source_sha256", ""),
+                        len(r.get("actions", ())),
+                    )
                 else:
                     r = self._composite_record(name, d)
                     source, sha256 = r.get("scene_source", ""), ""
                     n = sum(len(k.get("actions", ())) for k in r.get("components", ()))
             except (KnowledgeBaseError, TypeError, AttributeError) as exc:
-                out.append(VersionRecord(vid, number, saved, "", "", 0, vid == current, d, problem=str(exc)))
+                out.append(
+                    VersionRecord(
+                        vid, number, saved, "", "", 0, vid == current, d, problem=str(exc)
+                    )
+                )
                 continue
-            out.append(VersionRecord(vid, number, saved, str(source), str(sha256), n, vid == current, d,
-                                     learned=str(r.get("created", ""))))
+            out.append(
+                VersionRecord(
+                    vid,
+                    number,
+                    saved,
+                    str(source),
+                    str(sha256),
+                    n,
+                    vid == current,
+                    d,
+                    learned=str(r.get("created", "")),
+                )
+            )
         return out
 
     # -- composite skills ------------------------------------------------------------------------
@@ -311,7 +339,10 @@ class KnowledgeBase:
         """Store a composite's ``composite.json`` record and the ASP ``facts.lp`` it was composed
         from as a new current version; the folder written."""
         check_name(name)
-        files = {COMPOSITE_FILE: (json.dumps(record, indent=2) + "\n").encode(), FACTS_FILE: facts.encode()}
+        files = {
+            COMPOSITE_FILE: (json.dumps(record, indent=2) + "\n").encode(),
+            FACTS_FILE: facts.encode(),
+        }
         return self._commit(COMPOSITE, name, files)
 
     def load_composite(self, name: str, version: str | None = None) -> tuple[dict, str]:
@@ -371,7 +402,9 @@ class KnowledgeBase:
             )
         known = self._names(kind)
         if kind == SKILL:
-            hint = f"; stored skills: {', '.join(known)}" if known else "; the knowledge base is empty"
+            hint = (
+                f"; stored skills: {', '.join(known)}" if known else "; the knowledge base is empty"
+            )
             return SkillNotFoundError(f"no skill {name!r} in {self.root}{hint}")
         hint = f"; stored composites: {', '.join(known)}" if known else "; none is stored"
         return SkillNotFoundError(f"no composite skill {name!r} in {self.root}{hint}")
@@ -386,8 +419,10 @@ class KnowledgeBase:
         except OSError as exc:
             raise KnowledgeBaseError(f"{kind} {name!r}: {pointer} is unreadable ({exc})") from None
         if not VERSION_RE.fullmatch(vid):
-            raise KnowledgeBaseError(f"{kind} {name!r} is corrupt: {pointer} holds {vid[:80]!r}, "
-                                     "not a version id like v0001-20261216T174501-1a2b3c4d")
+            raise KnowledgeBaseError(
+                f"{kind} {name!r} is corrupt: {pointer} holds {vid[:80]!r}, "
+                "not a version id like v0001-20261216T174501-1a2b3c4d"
+            )
         return vid
 
     def _version_dir(self, kind: str, name: str, version: str | None) -> Path:
@@ -396,8 +431,10 @@ class KnowledgeBase:
             if not self._exists(kind, name):
                 raise self._not_found(kind, name)
             if not isinstance(version, str) or not VERSION_RE.fullmatch(version):
-                raise KnowledgeBaseError(f"version {version!r} of {kind} {name!r} is not a version id "
-                                         "like v0001-20261216T174501-1a2b3c4d (see its history)")
+                raise KnowledgeBaseError(
+                    f"version {version!r} of {kind} {name!r} is not a version id "
+                    "like v0001-20261216T174501-1a2b3c4d (see its history)"
+                )
         d = self._kind_path(kind) / name / vid
         if not self._real_dir(d):
             raise KnowledgeBaseError(f"{kind} {name!r} has no version {vid!r} (no folder {d})")
@@ -420,7 +457,9 @@ class KnowledgeBase:
         try:
             meta = json.loads(_read_text(d / SKILL_FILE))
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise KnowledgeBaseError(f"skill {name!r} in {d} is corrupt: skill.json unreadable ({exc})") from None
+            raise KnowledgeBaseError(
+                f"skill {name!r} in {d} is corrupt: skill.json unreadable ({exc})"
+            ) from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise KnowledgeBaseError(f"skill {name!r} in {d} is corrupt: not a {FORMAT} record")
         version = meta.get("version")
@@ -437,7 +476,9 @@ class KnowledgeBase:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise KnowledgeBaseError(f"composite {name!r} in {d} is corrupt: {exc}") from None
         if not isinstance(record, dict) or record.get("format") != COMPOSITE_FORMAT:
-            raise KnowledgeBaseError(f"composite {name!r} in {d} is corrupt: not a {COMPOSITE_FORMAT} record")
+            raise KnowledgeBaseError(
+                f"composite {name!r} in {d} is corrupt: not a {COMPOSITE_FORMAT} record"
+            )
         version = record.get("version")
         if not isinstance(version, int) or version > COMPOSITE_VERSION:
             raise KnowledgeBaseError(
@@ -462,12 +503,16 @@ class KnowledgeBase:
             fd = None
             try:
                 self.root.mkdir(parents=True, exist_ok=True)
-                fd = os.open(self.root / LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+                fd = os.open(
+                    self.root / LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644
+                )
             except OSError as exc:
                 if exc.errno == errno.ELOOP:
                     raise _link_error(self.root / LOCK) from None
                 if required or exc.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
-                    raise KnowledgeBaseError(f"cannot write to the knowledge base {self.root}: {exc}") from None
+                    raise KnowledgeBaseError(
+                        f"cannot write to the knowledge base {self.root}: {exc}"
+                    ) from None
             if fd is None:
                 yield False
                 return
@@ -609,10 +654,16 @@ class KnowledgeBase:
     def _legacy_present(self) -> bool:
         comps = self.root / COMPOSITES
         st = _lstat(comps)
-        legacy_comps = (st is not None and stat.S_ISDIR(st.st_mode)
-                        and (_lstat(comps / LEGACY_STORE) is not None or bool(self._legacy_links(comps))))
-        return (bool(self._legacy_links(self.root)) or legacy_comps
-                or _lstat(self.root / LEGACY_COMPOSITES) is not None)
+        legacy_comps = (
+            st is not None
+            and stat.S_ISDIR(st.st_mode)
+            and (_lstat(comps / LEGACY_STORE) is not None or bool(self._legacy_links(comps)))
+        )
+        return (
+            bool(self._legacy_links(self.root))
+            or legacy_comps
+            or _lstat(self.root / LEGACY_COMPOSITES) is not None
+        )
 
     def _migrate(self) -> None:
         """Move a first-layout knowledge base into this one, losing nothing; resumable."""
@@ -620,8 +671,12 @@ class KnowledgeBase:
             return
         comps, parked = self.root / COMPOSITES, self.root / LEGACY_COMPOSITES
         st = _lstat(comps)
-        if (st is not None and stat.S_ISDIR(st.st_mode) and _lstat(parked) is None
-                and (_lstat(comps / LEGACY_STORE) is not None or self._legacy_links(comps))):
+        if (
+            st is not None
+            and stat.S_ISDIR(st.st_mode)
+            and _lstat(parked) is None
+            and (_lstat(comps / LEGACY_STORE) is not None or self._legacy_links(comps))
+        ):
             # The old composites folder is where the new one goes: park it first.
             os.rename(comps, parked)
             _fsync_dir(self.root)
@@ -651,10 +706,16 @@ class KnowledgeBase:
             for e in store_entries:
                 m = LEGACY_VERSION_RE.fullmatch(e)
                 st = _lstat(store / e)
-                if st is not None and stat.S_ISDIR(st.st_mode) and (e == linked[name] or (m and m.group(1) == name)):
+                if (
+                    st is not None
+                    and stat.S_ISDIR(st.st_mode)
+                    and (e == linked[name] or (m and m.group(1) == name))
+                ):
                     versions.append(e)
             # Oldest first, the linked (current) one last.
-            versions = sorted((e for e in versions if e != linked[name]), key=_legacy_stamp) + [linked[name]]
+            versions = sorted((e for e in versions if e != linked[name]), key=_legacy_stamp) + [
+                linked[name]
+            ]
             self._import_versions(kind, name, store, versions, linked[name])
             os.unlink(links / name)
             _fsync_dir(links)
@@ -677,9 +738,13 @@ class KnowledgeBase:
         """Whether ``name`` has a version of that first-layout stamp and tag."""
         if not _valid(name) or not self._real_dir(self._kind_path(kind)):
             return False
-        return any(_version_match(v).group(2, 3) == stamp_tag for v, _ in self._versions(kind, name))
+        return any(
+            _version_match(v).group(2, 3) == stamp_tag for v, _ in self._versions(kind, name)
+        )
 
-    def _import_versions(self, kind: str, name: str, store: Path, entries: list[str], current: str) -> None:
+    def _import_versions(
+        self, kind: str, name: str, store: Path, entries: list[str], current: str
+    ) -> None:
         """Copy first-layout version folders ``entries`` (oldest first) of ``name`` in as versions;
         ``current`` becomes current. Entries already imported (same stamp and tag) are skipped."""
         kdir = self._kind_path(kind)
@@ -703,7 +768,9 @@ class KnowledgeBase:
                 files = {}
                 for f in sorted(os.listdir(store / e)):
                     st = _lstat(store / e / f)
-                    if st is not None and stat.S_ISREG(st.st_mode):  # only files; links are not copied
+                    if st is not None and stat.S_ISREG(
+                        st.st_mode
+                    ):  # only files; links are not copied
                         data = _read_bytes(store / e / f)
                         files[f] = self._migrated(kind, f, data)
                 tmp = build / f"{TMP}{uuid.uuid4().hex}"
@@ -731,7 +798,11 @@ class KnowledgeBase:
             return data  # copied as it is; loading it reports the corruption
         changed = False
         for k in record.get("components", ()) if isinstance(record, dict) else ():
-            m = LEGACY_VERSION_RE.fullmatch(str(k.get("skill_version", ""))) if isinstance(k, dict) else None
+            m = (
+                LEGACY_VERSION_RE.fullmatch(str(k.get("skill_version", "")))
+                if isinstance(k, dict)
+                else None
+            )
             if m and _valid(m.group(1)) and self._real_dir(self._kind_path(SKILL) / m.group(1)):
                 for vid, _ in self._versions(SKILL, m.group(1)):
                     if _version_match(vid).group(2, 3) == m.group(2, 3):
@@ -843,8 +914,10 @@ def _r(x: float, digits: int) -> float:
 
 def _pose(p: Pose) -> dict[str, list[float]]:
     """A pose as ``{"position": [x, y, z] m, "quaternion": [w, x, y, z]}``."""
-    return {"position": [_r(x, POSITION_DIGITS) for x in p.position],
-            "quaternion": [_r(q, QUATERNION_DIGITS) for q in p.quaternion]}
+    return {
+        "position": [_r(x, POSITION_DIGITS) for x in p.position],
+        "quaternion": [_r(q, QUATERNION_DIGITS) for q in p.quaternion],
+    }
 
 
 def _pose_of(value: Any) -> Pose:
@@ -926,8 +999,12 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
 def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> Skill:
     """The skill of a ``skill.json`` record (format version 1 or 2), its weights and facts."""
     g = meta["grounding"]
-    grounder = Grounder(Roles(meta["target"], meta["goal"]), _pose_of(g["goal_offset"]),
-                        float(g["threshold_m"]), float(g["gripper_threshold"]))
+    grounder = Grounder(
+        Roles(meta["target"], meta["goal"]),
+        _pose_of(g["goal_offset"]),
+        float(g["threshold_m"]),
+        float(g["gripper_threshold"]),
+    )
     actions = []
     for a in meta["actions"]:
         p = a["primitive"]
@@ -943,11 +1020,22 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
             gripper_after=float(p["gripper_after"]),
             switch_fraction=float(p["switch_fraction"]),
         )
-        actions.append(LearnedAction(int(a["index"]), int(a["start"]), int(a["end"]),
-                                     float(a["t_start"]), float(a["t_end"]), dict(a["pre"]),
-                                     dict(a["eff"]), prim))
+        actions.append(
+            LearnedAction(
+                int(a["index"]),
+                int(a["start"]),
+                int(a["end"]),
+                float(a["t_start"]),
+                float(a["t_end"]),
+                dict(a["pre"]),
+                dict(a["eff"]),
+                prim,
+            )
+        )
     conflicts = tuple(
-        Conflict(c["kind"], tuple(c["actions"]), tuple(c["variables"]), tuple(c["times"]), c["message"])
+        Conflict(
+            c["kind"], tuple(c["actions"]), tuple(c["variables"]), tuple(c["times"]), c["message"]
+        )
         for c in meta["conflicts"]
     )
     return Skill(
@@ -967,7 +1055,9 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
         timing_s=dict(meta.get("timing_s", {})),
         source_sha256=meta.get("source_sha256", ""),
         created=meta.get("created", ""),
-        measurements=Measurements.from_dict(meta["measurements"]) if meta.get("measurements") else None,
+        measurements=Measurements.from_dict(meta["measurements"])
+        if meta.get("measurements")
+        else None,
         repairs=tuple(AppliedRepair.from_dict(r) for r in meta.get("repairs", ())),
         **_domain(meta, facts),
         tree=TreeSpec.from_dict(meta["tree"]) if meta.get("tree") else None,

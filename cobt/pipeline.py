@@ -56,8 +56,11 @@ def learn(
         times = list(grounded.times)
         cset = conditions.derive_conditions(grounded.states, times, grounded.inside)
         repairs: tuple[AppliedRepair, ...] = ()
-        fixes = conditions.propose_repairs(grounded.states, times, grounded.inside) \
-            if repair and cset.conflicts else ()
+        fixes = (
+            conditions.propose_repairs(grounded.states, times, grounded.inside)
+            if repair and cset.conflicts
+            else ()
+        )
         if fixes:
             repairs = (AppliedRepair.of(fixes[0], grounded.boundaries, times, cset.conflicts),)
             grounded = grounded.kept(demo, fixes[0].boundaries)
@@ -67,8 +70,18 @@ def learn(
         for ac in cset.actions:
             s, e = grounded.boundaries[ac.index - 1], grounded.boundaries[ac.index]
             prim = primitives.learn_primitive(demo, ac.index, s, e, grounded.closed)
-            actions.append(LearnedAction(ac.index, s, e, grounded.times[ac.index - 1],
-                                         grounded.times[ac.index], dict(ac.pre), dict(ac.eff), prim))
+            actions.append(
+                LearnedAction(
+                    ac.index,
+                    s,
+                    e,
+                    grounded.times[ac.index - 1],
+                    grounded.times[ac.index],
+                    dict(ac.pre),
+                    dict(ac.eff),
+                    prim,
+                )
+            )
     skill = Skill(
         name=name,
         target=grounded.roles.target,
@@ -94,9 +107,16 @@ def learn(
     return skill
 
 
-def learn_file(path: str | Path, name: str, kb: KnowledgeBase, target: str | None = None,
-               goal: str | None = None, threshold: float = grounding.NEAR_THRESHOLD_M,
-               store: bool = True, repair: bool = False) -> Skill:
+def learn_file(
+    path: str | Path,
+    name: str,
+    kb: KnowledgeBase,
+    target: str | None = None,
+    goal: str | None = None,
+    threshold: float = grounding.NEAR_THRESHOLD_M,
+    store: bool = True,
+    repair: bool = False,
+) -> Skill:
     """Read, validate, learn and store a demonstration CSV; returns the stored skill with timings."""
     timer = _Timer()
     t0 = time.perf_counter()

@@ -55,8 +55,10 @@ def held_object(demo: Demonstration, index: int, gripper_closed: np.ndarray) -> 
     nearest the end effector if it lies within grounding.NEAR_THRESHOLD_M of it; else None."""
     if not gripper_closed[index] or not demo.objects:
         return None
-    gaps = {o.name: float(np.linalg.norm(demo.ee_positions[index] - o.positions[index]))
-            for o in demo.objects}
+    gaps = {
+        o.name: float(np.linalg.norm(demo.ee_positions[index] - o.positions[index]))
+        for o in demo.objects
+    }
     nearest = min(gaps, key=gaps.__getitem__)
     return nearest if gaps[nearest] <= NEAR_THRESHOLD_M else None
 
@@ -69,23 +71,29 @@ def relative_object(demo: Demonstration, start: int, end: int, held: str | None 
     release relative to the held piece carried it up to 2.5 cm off its place before the fingers
     opened)."""
     ee = demo.ee_positions
-    dist = {o.name: np.linalg.norm(ee[start:end + 1] - o.positions[start:end + 1], axis=1)
-            for o in demo.objects if o.name != held or len(demo.objects) == 1}
-    approached = [n for n, d in dist.items() if d[0] - d.min() >= DECREASE_M and d[-1] < d[0] - DECREASE_M]
+    dist = {
+        o.name: np.linalg.norm(ee[start : end + 1] - o.positions[start : end + 1], axis=1)
+        for o in demo.objects
+        if o.name != held or len(demo.objects) == 1
+    }
+    approached = [
+        n for n, d in dist.items() if d[0] - d.min() >= DECREASE_M and d[-1] < d[0] - DECREASE_M
+    ]
     pool = approached or list(dist)
     return min(pool, key=lambda n: dist[n][-1])
 
 
-def learn_primitive(demo: Demonstration, action: int, start: int, end: int,
-                    gripper_closed: np.ndarray) -> Primitive:
+def learn_primitive(
+    demo: Demonstration, action: int, start: int, end: int, gripper_closed: np.ndarray
+) -> Primitive:
     """Fit the DMP of action ``action`` over samples ``start..end``; ``gripper_closed`` (N,) bool."""
     t0, t1 = demo.t[start], demo.t[end]
     duration = max(float(t1 - t0), 4 * FIT_DT)
     grid = np.linspace(0.0, duration, max(int(round(duration / FIT_DT)), 4) + 1)
-    ts = demo.t[start:end + 1] - t0
+    ts = demo.t[start : end + 1] - t0
     ts, uniq = np.unique(ts, return_index=True)
-    pos = demo.ee_positions[start:end + 1][uniq]
-    quat = demo.ee_quaternions[start:end + 1][uniq]
+    pos = demo.ee_positions[start : end + 1][uniq]
+    quat = demo.ee_quaternions[start : end + 1][uniq]
     if ts.shape[0] < 2:
         ts = np.array([0.0, duration])
         pos = np.vstack([pos[0], pos[0]])
@@ -97,8 +105,12 @@ def learn_primitive(demo: Demonstration, action: int, start: int, end: int,
     p_task = (p - p[0]) @ _rot_z(heading)  # row vectors: R(-heading) applied to each
     from movement_primitives.dmp import CartesianDMP  # with scipy, ~1 s: only where DMPs are used
 
-    dmp = CartesianDMP(execution_time=float(grid[-1]), dt=float(grid[1]), n_weights_per_dim=N_WEIGHTS,
-                       int_dt=float(grid[1]))
+    dmp = CartesianDMP(
+        execution_time=float(grid[-1]),
+        dt=float(grid[1]),
+        n_weights_per_dim=N_WEIGHTS,
+        int_dt=float(grid[1]),
+    )
     dmp.imitate(grid, np.hstack([p_task, q]), regularization_coefficient=1e-6)
 
     rel = relative_object(demo, start, end, held_object(demo, start, gripper_closed))
@@ -106,14 +118,24 @@ def learn_primitive(demo: Demonstration, action: int, start: int, end: int,
     ee_end = Pose(demo.ee_positions[end], demo.ee_quaternions[end])
     offset = ee_end.relative_to(Pose(obj.positions[end], obj.quaternions[end]))
 
-    closed = gripper_closed[start:end + 1]
+    closed = gripper_closed[start : end + 1]
     before, after = float(closed[0]), float(closed[-1])
     switch = 0.0
     if before != after:
-        switch = _command_index(demo.gripper[start:end + 1], int(np.argmax(closed != closed[0])))
+        switch = _command_index(demo.gripper[start : end + 1], int(np.argmax(closed != closed[0])))
         switch /= max(len(closed) - 1, 1)
-    return Primitive(action, rel, offset, float(grid[-1]), heading, dmp.get_weights().copy(),
-                     N_WEIGHTS, before, after, switch)
+    return Primitive(
+        action,
+        rel,
+        offset,
+        float(grid[-1]),
+        heading,
+        dmp.get_weights().copy(),
+        N_WEIGHTS,
+        before,
+        after,
+        switch,
+    )
 
 
 class PrimitiveRunner:
@@ -127,13 +149,20 @@ class PrimitiveRunner:
         self.primitive = primitive
         self.start = start
         travel = goal.position - start.position
-        self.heading_ = (_heading(travel) if np.linalg.norm(travel[:2]) >= MIN_HEADING_TRAVEL_M
-                         else primitive.heading)
+        self.heading_ = (
+            _heading(travel)
+            if np.linalg.norm(travel[:2]) >= MIN_HEADING_TRAVEL_M
+            else primitive.heading
+        )
         self._rot = _rot_z(self.heading_)
         from movement_primitives.dmp import CartesianDMP
 
-        self._dmp = CartesianDMP(execution_time=primitive.duration, dt=DMP_DT,
-                                 n_weights_per_dim=primitive.n_weights, int_dt=DMP_DT)
+        self._dmp = CartesianDMP(
+            execution_time=primitive.duration,
+            dt=DMP_DT,
+            n_weights_per_dim=primitive.n_weights,
+            int_dt=DMP_DT,
+        )
         self._dmp.set_weights(primitive.weights)
         self._y = np.concatenate([np.zeros(3), start.quaternion])
         self._yd = np.zeros(6)

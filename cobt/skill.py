@@ -131,9 +131,14 @@ class TreeSpec:
         kind = str(d["kind"])
         if kind not in TREE_KINDS:
             raise ValueError(f"tree node kind {kind!r} is not one of {', '.join(TREE_KINDS)}")
-        return cls(kind, str(d.get("name", "")),
-                   tuple(cls.from_dict(c) for c in d.get("children", ())),
-                   str(d.get("variable", "")), str(d.get("value", "")), int(d.get("action", 0)))
+        return cls(
+            kind,
+            str(d.get("name", "")),
+            tuple(cls.from_dict(c) for c in d.get("children", ())),
+            str(d.get("variable", "")),
+            str(d.get("value", "")),
+            int(d.get("action", 0)),
+        )
 
 
 @dataclass(frozen=True)
@@ -215,8 +220,9 @@ def skill_summary(skill: Skill) -> dict[str, Any]:
 
 def _conflicts(records) -> tuple[Conflict, ...]:
     return tuple(
-        Conflict(c["kind"], tuple(c["actions"]), tuple(c["variables"]), tuple(c["times"]),
-                 c["message"])
+        Conflict(
+            c["kind"], tuple(c["actions"]), tuple(c["variables"]), tuple(c["times"]), c["message"]
+        )
         for c in records
     )
 

@@ -53,8 +53,9 @@ class Condition(py_trees.behaviour.Behaviour):
     ``accepted`` the values under which it holds (the logic's ``entails/3``:
     :meth:`cobt.skill.Skill.accepted_values`)."""
 
-    def __init__(self, skill: str, variable: str, value: str,
-                 accepted: frozenset[str] | None = None):
+    def __init__(
+        self, skill: str, variable: str, value: str, accepted: frozenset[str] | None = None
+    ):
         super().__init__(name=f"{variable}={value}?")
         self.skill, self.variable, self.value = skill, variable, value
         self.accepted = frozenset({value}) if accepted is None else accepted
@@ -142,8 +143,12 @@ class Action(py_trees.behaviour.Behaviour):
             self.runner = None
 
 
-def atomic_tree(skill: Skill, action: LearnedAction, previous: py_trees.behaviour.Behaviour | None,
-                memory: TreeMemory) -> py_trees.behaviour.Behaviour:
+def atomic_tree(
+    skill: Skill,
+    action: LearnedAction,
+    previous: py_trees.behaviour.Behaviour | None,
+    memory: TreeMemory,
+) -> py_trees.behaviour.Behaviour:
     """The atomic tree of one action, wrapping the tree of the actions before it."""
     checks: list[py_trees.behaviour.Behaviour] = [
         Condition(skill.name, v, x, skill.accepted_values(v, x))
@@ -151,11 +156,14 @@ def atomic_tree(skill: Skill, action: LearnedAction, previous: py_trees.behaviou
     ]
     checks.append(Completed(skill.name, action.index, memory))
     done = py_trees.composites.Parallel(
-        name=f"effects of {action.index} hold", policy=ParallelPolicy.SuccessOnAll(), children=checks
+        name=f"effects of {action.index} hold",
+        policy=ParallelPolicy.SuccessOnAll(),
+        children=checks,
     )
     act = Action(skill.name, action, memory)
     run = py_trees.composites.Sequence(
-        name=f"achieve {action.index}", memory=False,
+        name=f"achieve {action.index}",
+        memory=False,
         children=[previous, act] if previous is not None else [act],
     )
     return py_trees.composites.Selector(
@@ -243,35 +251,45 @@ class FinishSkill(py_trees.behaviour.Behaviour):
         return Status.SUCCESS
 
 
-def skill_subtree(position: int, skill: Skill, memory: CompositeMemory) -> py_trees.behaviour.Behaviour:
+def skill_subtree(
+    position: int, skill: Skill, memory: CompositeMemory
+) -> py_trees.behaviour.Behaviour:
     """One skill of a composite: skipped while its target is on its goal and it has completed,
     else its chained tree runs."""
     variable, value = skill.task_goal
     goal = Condition(skill.name, variable, value, skill.accepted_values(variable, value))
     done = py_trees.composites.Parallel(
-        name=f"{skill.name} done", policy=ParallelPolicy.SuccessOnAll(),
+        name=f"{skill.name} done",
+        policy=ParallelPolicy.SuccessOnAll(),
         children=[goal, SkillCompleted(skill.name, memory)],
     )
     run = py_trees.composites.Sequence(
-        name=f"run {skill.name}", memory=False,
-        children=[StartSkill(skill.name, memory), build_tree(skill, memory),
-                  FinishSkill(skill.name, memory)],
+        name=f"run {skill.name}",
+        memory=False,
+        children=[
+            StartSkill(skill.name, memory),
+            build_tree(skill, memory),
+            FinishSkill(skill.name, memory),
+        ],
     )
     return py_trees.composites.Selector(
-        name=f"{position}. {skill.name}: {skill.target} -> {skill.goal}", memory=False,
+        name=f"{position}. {skill.name}: {skill.target} -> {skill.goal}",
+        memory=False,
         children=[done, run],
     )
 
 
-def build_composite_tree(name: str, skills: Sequence[Skill],
-                         memory: CompositeMemory | None = None) -> py_trees.behaviour.Behaviour:
+def build_composite_tree(
+    name: str, skills: Sequence[Skill], memory: CompositeMemory | None = None
+) -> py_trees.behaviour.Behaviour:
     """The composite tree of goal-adapted ``skills`` in execution order (connect it to a robot's
     view with :func:`connect` to run it)."""
     if not skills:
         raise ExecutionError(f"composite {name!r} has no skills")
     memory = memory if memory is not None else CompositeMemory()
     return py_trees.composites.Sequence(
-        name=f"composite {name}", memory=False,
+        name=f"composite {name}",
+        memory=False,
         children=[skill_subtree(i, s, memory) for i, s in enumerate(skills, start=1)],
     )
 
@@ -293,8 +311,9 @@ def build_stored(skill: Skill, spec: TreeSpec, memory: TreeMemory) -> py_trees.b
         elif spec.kind == "sequence":
             node = py_trees.composites.Sequence(name="sequence", memory=False, children=children)
         else:
-            node = py_trees.composites.Parallel(name="parallel", policy=ParallelPolicy.SuccessOnAll(),
-                                                children=children)
+            node = py_trees.composites.Parallel(
+                name="parallel", policy=ParallelPolicy.SuccessOnAll(), children=children
+            )
     if spec.name:
         node.name = spec.name
     return node

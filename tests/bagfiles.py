@@ -42,32 +42,61 @@ def write_bag(path: Path, rec, kind: str, every: int = 1) -> Path:
     if "tf2_msgs/msg/TFMessage" not in ts.types:  # the noetic store lacks tf2_msgs
         from rosbags.typesys import get_types_from_msg
 
-        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+        ts.register(
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
+        )
     T = ts.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    Vec, Quat, Point = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Point"]
+    Vec, Quat, Point = (
+        T["geometry_msgs/msg/Vector3"],
+        T["geometry_msgs/msg/Quaternion"],
+        T["geometry_msgs/msg/Point"],
+    )
     Tr, TrS = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/TransformStamped"]
     PoseM, PoseS = T["geometry_msgs/msg/Pose"], T["geometry_msgs/msg/PoseStamped"]
-    TF, JS, F64 = T["tf2_msgs/msg/TFMessage"], T["sensor_msgs/msg/JointState"], T["std_msgs/msg/Float64"]
+    TF, JS, F64 = (
+        T["tf2_msgs/msg/TFMessage"],
+        T["sensor_msgs/msg/JointState"],
+        T["std_msgs/msg/Float64"],
+    )
 
     def header(ns: int, frame: str):
         stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-        return Header(seq=0, stamp=stamp, frame_id=frame) if ros1 else Header(stamp=stamp, frame_id=frame)
+        return (
+            Header(seq=0, stamp=stamp, frame_id=frame)
+            if ros1
+            else Header(stamp=stamp, frame_id=frame)
+        )
 
     def transform(ns, parent, child, a):
-        return TrS(header=header(ns, parent), child_frame_id=child,
-                   transform=Tr(translation=Vec(x=a[0], y=a[1], z=a[2]),
-                                rotation=Quat(x=a[4], y=a[5], z=a[6], w=a[3])))
+        return TrS(
+            header=header(ns, parent),
+            child_frame_id=child,
+            transform=Tr(
+                translation=Vec(x=a[0], y=a[1], z=a[2]),
+                rotation=Quat(x=a[4], y=a[5], z=a[6], w=a[3]),
+            ),
+        )
 
     def pose(ns, frame, a):
-        return PoseS(header=header(ns, frame), pose=PoseM(position=Point(x=a[0], y=a[1], z=a[2]),
-                                                          orientation=Quat(x=a[4], y=a[5], z=a[6], w=a[3])))
+        return PoseS(
+            header=header(ns, frame),
+            pose=PoseM(
+                position=Point(x=a[0], y=a[1], z=a[2]),
+                orientation=Quat(x=a[4], y=a[5], z=a[6], w=a[3]),
+            ),
+        )
 
     idx = np.arange(0, len(rec.t), every)
     n = len(idx)
     ee_pose = rec.ee[idx]
     tool0_inv = invert((FLANGE_TOOL0.position[None], FLANGE_TOOL0.quaternion[None]))
-    fl = compose((ee_pose[:, :3], ee_pose[:, 3:]), (np.repeat(tool0_inv[0], n, 0), np.repeat(tool0_inv[1], n, 0)))
+    fl = compose(
+        (ee_pose[:, :3], ee_pose[:, 3:]),
+        (np.repeat(tool0_inv[0], n, 0), np.repeat(tool0_inv[1], n, 0)),
+    )
     flange = np.hstack(fl)
     objects = {name: in_tracker(arr[idx]) for name, arr in rec.objects.items()}
     stamps = BAG_START_NS + 5_000_000 + np.round(rec.t[idx] * 1e9).astype(np.int64)
@@ -97,7 +126,11 @@ def write_bag(path: Path, rec, kind: str, every: int = 1) -> Path:
         # A marker message at the bag's start, so that the bag clock starts at BAG_START_NS.
         put("/start", F64(data=0.0), BAG_START_NS)
         static = FLANGE_TOOL0.as_array()
-        put("/tf_static", TF(transforms=[transform(BAG_START_NS, "flange", "tool0", static)]), BAG_START_NS)
+        put(
+            "/tf_static",
+            TF(transforms=[transform(BAG_START_NS, "flange", "tool0", static)]),
+            BAG_START_NS,
+        )
         names = list(UR_JOINT_NAMES) + ["finger_joint"]
         order = np.argsort(names)
         for k in range(n):
@@ -108,9 +141,17 @@ def write_bag(path: Path, rec, kind: str, every: int = 1) -> Path:
             joints = rec.joints[idx[k]]
             g = float(rec.gripper[idx[k]])
             # Alphabetical, as the UR driver publishes them.
-            put("/joint_states", JS(header=header(ns, ""), name=[names[i] for i in order],
-                                    position=np.append(joints, g)[order], velocity=np.zeros(0),
-                                    effort=np.zeros(0)), recv)
+            put(
+                "/joint_states",
+                JS(
+                    header=header(ns, ""),
+                    name=[names[i] for i in order],
+                    position=np.append(joints, g)[order],
+                    velocity=np.zeros(0),
+                    effort=np.zeros(0),
+                ),
+                recv,
+            )
             put("/gripper", F64(data=g), recv)
             for name, arr in objects.items():
                 put(f"/tracker/{name}", pose(ns, "tracker", arr[k]), recv + 100_000)

@@ -37,8 +37,13 @@ def _min_jerk(n: int) -> np.ndarray:
     return 10 * s**3 - 15 * s**4 + 6 * s**5
 
 
-def pick_place(seed: int = 0, realistic: bool = True, cube=(0.45, -0.2), tray=(0.5, 0.2),
-               extra_pause_in_transport: bool = False) -> Demonstration:
+def pick_place(
+    seed: int = 0,
+    realistic: bool = True,
+    cube=(0.45, -0.2),
+    tray=(0.5, 0.2),
+    extra_pause_in_transport: bool = False,
+) -> Demonstration:
     """A pick-and-place demonstration: idle, reach, grasp (pause, gripper closes), transport,
     release (pause, gripper opens), retreat, idle. 500 Hz nominal."""
     rng = np.random.default_rng(seed)
@@ -100,8 +105,10 @@ def pick_place(seed: int = 0, realistic: bool = True, cube=(0.45, -0.2), tray=(0
         t = np.maximum.accumulate(t)
         tremor = np.cumsum(rng.normal(0, 1e-4, (n, 3)), axis=0)
         tremor -= np.convolve(tremor[:, 0], np.ones(250) / 250, "same")[:, None] * 0
-        tremor = tremor - np.array([np.convolve(tremor[:, i], np.ones(500) / 500, "same")
-                                    for i in range(3)]).T
+        tremor = (
+            tremor
+            - np.array([np.convolve(tremor[:, i], np.ones(500) / 500, "same") for i in range(3)]).T
+        )
         ee = ee + np.clip(tremor, -0.002, 0.002)
         cube_p = cube_p + rng.normal(0, 5e-4, cube_p.shape)
     quat = np.repeat(DOWN[None], n, axis=0)
@@ -109,5 +116,10 @@ def pick_place(seed: int = 0, realistic: bool = True, cube=(0.45, -0.2), tray=(0
     tray_arr = np.hstack([np.repeat(tray_pos[None], n, axis=0), cube_q])
     if realistic:
         tray_arr[:, :3] += rng.normal(0, 5e-4, (n, 3))
-    return from_arrays(t, np.hstack([ee, quat]), grip, {"cube": np.hstack([cube_p, cube_q]),
-                                                         "tray": tray_arr}, source=f"synthetic:{seed}")
+    return from_arrays(
+        t,
+        np.hstack([ee, quat]),
+        grip,
+        {"cube": np.hstack([cube_p, cube_q]), "tray": tray_arr},
+        source=f"synthetic:{seed}",
+    )

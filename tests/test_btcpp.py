@@ -48,11 +48,16 @@ def xml(skill):
 
 # -- export ----------------------------------------------------------------------------------------
 
+
 def test_export_declares_its_custom_node_types_and_ports_in_a_tree_nodes_model(xml):
     model = ET.fromstring(xml).find("TreeNodesModel")
     assert model is not None
     run = model.find("SubTree[@ID='RunPrimitive']")
-    assert [p.get("name") for p in run.findall("input_port")] == ["skill", "action", "relative_object"]
+    assert [p.get("name") for p in run.findall("input_port")] == [
+        "skill",
+        "action",
+        "relative_object",
+    ]
     assert model.find("Action[@ID='PrimitiveStep']") is not None
     # Every attribute on a RunPrimitive in the tree is a declared port.
     ports = {p.get("name") for p in run.findall("input_port")} | {"ID", "name"}
@@ -83,8 +88,10 @@ def test_the_exported_tree_of_a_six_action_skill_loads_in_btcpp(tmp_path_factory
 
 @needs_btcpp
 def test_btcpp_refuses_the_export_it_was_given_before_ports_were_declared():
-    old = ('<root BTCPP_format="4"><BehaviorTree ID="T"><Condition ID="StateIs" variable="g" '
-           'value="close"/></BehaviorTree></root>')
+    old = (
+        '<root BTCPP_format="4"><BehaviorTree ID="T"><Condition ID="StateIs" variable="g" '
+        'value="close"/></BehaviorTree></root>'
+    )
     with pytest.raises(BtcppError, match="refused"):
         load(old)
 
@@ -111,6 +118,7 @@ def test_cli_show_writes_the_btcpp_xml(recorded, tmp_path, capsys):
 
 # -- running in BT.CPP -----------------------------------------------------------------------------
 
+
 @needs_btcpp
 @pytest.mark.parametrize("seed,reverse", [(100, False), (101, True)])
 def test_btcpp_runs_a_trial_tick_for_tick_as_py_trees_does(skill, seed, reverse):
@@ -131,6 +139,7 @@ def test_btcpp_reachieves_what_moving_the_objects_undid(skill):
 
 
 # -- import ----------------------------------------------------------------------------------------
+
 
 def _edit(xml: str, change) -> str:
     """The XML after ``change(main tree root element)``, rewritten as an editor would."""
@@ -169,16 +178,22 @@ def drop_an_action(root):
     seq.remove(_find(seq, "1 reach"))
 
 
-@pytest.mark.parametrize("change,check", [
-    (remove_a_condition, lambda t, t0: t.count("e=near?") == t0.count("e=near?") - 1),
-    (reorder_a_fallback, lambda t, t0: t.index("achieve 5") < t.index("effects of 5 hold")),
-    (drop_an_action, lambda t, t0: "Action 1 reach" in t0 and "Action 1 reach" not in t),
-])
+@pytest.mark.parametrize(
+    "change,check",
+    [
+        (remove_a_condition, lambda t, t0: t.count("e=near?") == t0.count("e=near?") - 1),
+        (reorder_a_fallback, lambda t, t0: t.index("achieve 5") < t.index("effects of 5 hold")),
+        (drop_an_action, lambda t, t0: "Action 1 reach" in t0 and "Action 1 reach" not in t),
+    ],
+)
 def test_an_edited_tree_is_imported_stored_and_runs(recorded, tmp_path, change, check):
     skill, kb = recorded
     path = tmp_path / "edited.xml"
     path.write_text(_edit(to_xml(build_tree(skill), skill.name), change))
-    assert main(["tree", "import", skill.name, str(path), "--name", "edited", "--kb", str(kb.root)]) == 0
+    assert (
+        main(["tree", "import", skill.name, str(path), "--name", "edited", "--kb", str(kb.root)])
+        == 0
+    )
     new = kb.load("edited")
     assert new.tree is not None
     assert check(render_text(build_tree(new)), render_text(build_tree(skill)))
@@ -200,10 +215,15 @@ def test_a_reach_tried_before_its_check_restarts_forever(skill, engine):
     from cobt.sim.robot import SimRobot
     from cobt.sim.tasks import sample_placements
 
-    edited = _edit(to_xml(build_tree(skill), skill.name), lambda root: _swap(_find(root, "1 reach")))
+    edited = _edit(
+        to_xml(build_tree(skill), skill.name), lambda root: _swap(_find(root, "1 reach"))
+    )
     looping = imported_skill(skill, import_tree(skill, edited), "looping", "edited.xml")
-    robot = SimRobot(task="pick_place", placements=sample_placements(
-        "pick_place", np.random.default_rng(100)), seed=100)
+    robot = SimRobot(
+        task="pick_place",
+        placements=sample_placements("pick_place", np.random.default_rng(100)),
+        seed=100,
+    )
     status, ticks, tip = execute(robot, [looping], max_time_s=6.0, engine=engine)
     assert (str(status), tip) == ("Status.RUNNING", "Action 1 reach")
     assert robot.gripper() < 0.1  # never grasped
@@ -213,14 +233,21 @@ def _line_of(text: str, needle: str) -> int:
     return next(i for i, line in enumerate(text.splitlines(), 1) if needle in line)
 
 
-@pytest.mark.parametrize("old,new,reason", [
-    ("code=\"g == 'close'\"", "code=\"g == 'closed'\"", "g=closed is not a condition of the domain"),
-    ("code=\"o == 'on_goal'\"", "code=\"o == 'near'\"", "o=on_goal entails o=near"),
-    ('action="2"', 'action="9"', "action='9' is not an action of 'cube_to_tray'"),
-    ("<ScriptCondition name=\"g=close?\"", "<StateIs name=\"g=close?\"", "node type 'StateIs'"),
-    ('success_count="-1"', 'success_count="1"', "only success on all children"),
-    ('action="3" relative_object="tray"', 'action="3" relative_object="cube"', "must stay"),
-])
+@pytest.mark.parametrize(
+    "old,new,reason",
+    [
+        (
+            "code=\"g == 'close'\"",
+            "code=\"g == 'closed'\"",
+            "g=closed is not a condition of the domain",
+        ),
+        ("code=\"o == 'on_goal'\"", "code=\"o == 'near'\"", "o=on_goal entails o=near"),
+        ('action="2"', 'action="9"', "action='9' is not an action of 'cube_to_tray'"),
+        ('<ScriptCondition name="g=close?"', '<StateIs name="g=close?"', "node type 'StateIs'"),
+        ('success_count="-1"', 'success_count="1"', "only success on all children"),
+        ('action="3" relative_object="tray"', 'action="3" relative_object="cube"', "must stay"),
+    ],
+)
 def test_a_broken_tree_is_refused_naming_its_line_and_the_reason(skill, xml, old, new, reason):
     broken = xml.replace(old, new, 1)
     assert broken != xml

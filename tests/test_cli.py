@@ -16,8 +16,17 @@ def demo_csv(tmp_path_factory):
 def test_learn_json_on_recorder_like_data_gives_the_five_action_table(demo_csv, tmp_path, capsys):
     assert main(["learn", str(demo_csv), "--name", "p", "--kb", str(tmp_path), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) >= {"skill", "target", "goal", "n_samples", "boundaries", "states", "actions",
-                        "conflicts", "timing_s"}
+    assert set(out) >= {
+        "skill",
+        "target",
+        "goal",
+        "n_samples",
+        "boundaries",
+        "states",
+        "actions",
+        "conflicts",
+        "timing_s",
+    }
     assert (out["target"], out["goal"]) == ("cube", "tray")
     assert [(a["pre"], a["eff"]) for a in out["actions"]] == [
         ({"e": "not_near"}, {"e": "near"}),
@@ -57,7 +66,9 @@ def test_unknown_skill_and_bad_flags(tmp_path, capsys):
     assert "must be at least 1" in capsys.readouterr().err
 
 
-def test_skills_history_rollback_and_delete_say_what_they_changed_and_where(synthetic_skill, tmp_path, capsys):
+def test_skills_history_rollback_and_delete_say_what_they_changed_and_where(
+    synthetic_skill, tmp_path, capsys
+):
     import dataclasses
 
     from cobt.knowledge_base import KnowledgeBase
@@ -73,7 +84,13 @@ def test_skills_history_rollback_and_delete_say_what_they_changed_and_where(synt
     assert f"now {first.name} (was {second.name}) -> {first}" in out
     assert kb.load("cube_to_tray").source == "first demo"
     assert main(["skills", "--rollback", "cube_to_tray", "v0009", "--kb", str(tmp_path)]) == 2
-    assert f"no version 'v0009'; stored versions: {first.name}, {second.name}" in capsys.readouterr().err
+    assert (
+        f"no version 'v0009'; stored versions: {first.name}, {second.name}"
+        in capsys.readouterr().err
+    )
     assert main(["skills", "--delete", "cube_to_tray", "--kb", str(tmp_path)]) == 0
-    assert f"2 stored version(s): removed {tmp_path / 'skills' / 'cube_to_tray'}" in capsys.readouterr().out
+    assert (
+        f"2 stored version(s): removed {tmp_path / 'skills' / 'cube_to_tray'}"
+        in capsys.readouterr().out
+    )
     assert kb.names() == []

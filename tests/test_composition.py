@@ -29,10 +29,15 @@ from cobt.tree import build_composite_tree
 
 
 def _doc(**objects) -> dict:
-    return {"format": "cobt-scene", "version": 1, "objects": objects or {
-        "cube": {"position": [0.4, 0.1, 0.03], "quaternion": [1, 0, 0, 0]},
-        "tray": {"position": [0.4, 0.0, 0.01], "quaternion": [1, 0, 0, 0]},
-    }}
+    return {
+        "format": "cobt-scene",
+        "version": 1,
+        "objects": objects
+        or {
+            "cube": {"position": [0.4, 0.1, 0.03], "quaternion": [1, 0, 0, 0]},
+            "tray": {"position": [0.4, 0.0, 0.01], "quaternion": [1, 0, 0, 0]},
+        },
+    }
 
 
 def test_a_valid_goal_scene_round_trips_through_its_json_document():
@@ -51,12 +56,30 @@ def test_a_valid_goal_scene_round_trips_through_its_json_document():
         (lambda d: d.update(version="1"), ['"version" is', "integer"]),
         (lambda d: d.update(objects={}), ['"objects" must be a non-empty']),
         (lambda d: d.update(colour="red"), ["unknown key", "'colour'"]),
-        (lambda d: d["objects"].update({"9lives": d["objects"]["cube"]}), ["'9lives' is not valid"]),
-        (lambda d: d["objects"]["cube"].pop("quaternion"), ["object 'cube'", '"quaternion" is missing']),
-        (lambda d: d["objects"]["cube"].update(position=[0.4, 0.1]), ["'cube'", "list of 3 numbers"]),
-        (lambda d: d["objects"]["cube"].update(position=[0.4, "a", 0.0]), ["element 1", "not a number"]),
-        (lambda d: d["objects"]["cube"].update(quaternion=[1, 1, 0, 0]), ["norm 1.4142", "unit quaternion"]),
-        (lambda d: d["objects"]["tray"].update(role="goal"), ["'tray'", "valid roles: place, reference"]),
+        (
+            lambda d: d["objects"].update({"9lives": d["objects"]["cube"]}),
+            ["'9lives' is not valid"],
+        ),
+        (
+            lambda d: d["objects"]["cube"].pop("quaternion"),
+            ["object 'cube'", '"quaternion" is missing'],
+        ),
+        (
+            lambda d: d["objects"]["cube"].update(position=[0.4, 0.1]),
+            ["'cube'", "list of 3 numbers"],
+        ),
+        (
+            lambda d: d["objects"]["cube"].update(position=[0.4, "a", 0.0]),
+            ["element 1", "not a number"],
+        ),
+        (
+            lambda d: d["objects"]["cube"].update(quaternion=[1, 1, 0, 0]),
+            ["norm 1.4142", "unit quaternion"],
+        ),
+        (
+            lambda d: d["objects"]["tray"].update(role="goal"),
+            ["'tray'", "valid roles: place, reference"],
+        ),
         (lambda d: d["objects"]["tray"].update(mass=1.0), ["'tray'", "unknown key", "'mass'"]),
     ],
 )
@@ -94,20 +117,34 @@ def _skill(name, target, goal, others=(), relative=None) -> SkillSummary:
 
 def _scene(*objects) -> GoalScene:
     """Objects as (name, x, y, z[, role]), upright."""
-    return GoalScene(tuple(SceneObject(o[0], Pose.of(o[1:4]), o[4] if len(o) > 4 else None)
-                           for o in objects), "test scene")
+    return GoalScene(
+        tuple(SceneObject(o[0], Pose.of(o[1:4]), o[4] if len(o) > 4 else None) for o in objects),
+        "test scene",
+    )
 
 
-KIT = [_skill("kit_cube", "cube", "kit_tray"), _skill("kit_cylinder", "cylinder", "kit_tray"),
-       _skill("kit_block", "block", "kit_tray")]
-KIT_SCENE = _scene(("kit_tray", 0.45, 0.0, 0.01), ("block", 0.45, 0.09, 0.025),
-                   ("cube", 0.45, 0.0, 0.03), ("cylinder", 0.45, -0.09, 0.035))
-DRAWER = _skill("open_drawer", "drawer", "cabinet", relative=((1, "drawer"), (2, "drawer"),
-                                                              (3, "cabinet"), (4, "drawer")))
+KIT = [
+    _skill("kit_cube", "cube", "kit_tray"),
+    _skill("kit_cylinder", "cylinder", "kit_tray"),
+    _skill("kit_block", "block", "kit_tray"),
+]
+KIT_SCENE = _scene(
+    ("kit_tray", 0.45, 0.0, 0.01),
+    ("block", 0.45, 0.09, 0.025),
+    ("cube", 0.45, 0.0, 0.03),
+    ("cylinder", 0.45, -0.09, 0.035),
+)
+DRAWER = _skill(
+    "open_drawer",
+    "drawer",
+    "cabinet",
+    relative=((1, "drawer"), (2, "drawer"), (3, "cabinet"), (4, "drawer")),
+)
 PICK_PLACE = _skill("cube_to_tray", "cube", "tray")
 # The cube inside the opened drawer: 3 cm from the drawer's frame, 17 cm from the cabinet's.
-DRAWER_SCENE = _scene(("cube", 0.45, 0.0, 0.12), ("cabinet", 0.62, 0.0, 0.15),
-                      ("drawer", 0.45, 0.0, 0.09))
+DRAWER_SCENE = _scene(
+    ("cube", 0.45, 0.0, 0.12), ("cabinet", 0.62, 0.0, 0.15), ("drawer", 0.45, 0.0, 0.09)
+)
 
 
 def test_kit_pieces_go_relative_to_their_memorised_tray_in_the_order_the_scene_lists_them():
@@ -135,12 +172,15 @@ def test_without_its_tray_the_cube_goes_relative_to_the_drawer_and_the_drawer_op
 def test_the_papers_rule_runs_first_the_skill_whose_memorised_goal_is_the_borrowed_reference():
     # The cube's nearest object is the cabinet (the drawer is far): the drawer skill, whose
     # memorised goal is the cabinet, sets the cabinet up first.
-    scene = _scene(("cube", 0.45, 0.0, 0.12), ("cabinet", 0.47, 0.0, 0.15),
-                   ("drawer", 0.62, 0.0, 0.09))
+    scene = _scene(
+        ("cube", 0.45, 0.0, 0.12), ("cabinet", 0.47, 0.0, 0.15), ("drawer", 0.62, 0.0, 0.09)
+    )
     p = plan(scene, [PICK_PLACE, DRAWER])
     assert [s.skill for s in p.steps] == ["open_drawer", "cube_to_tray"]
     assert (p.steps[1].reference, p.steps[1].after) == (
-        "cabinet", (comp.Dependency("open_drawer", "goal_is_reference", "cabinet"),))
+        "cabinet",
+        (comp.Dependency("open_drawer", "goal_is_reference", "cabinet"),),
+    )
 
 
 def test_a_skill_whose_memorised_goal_is_in_the_scene_is_preferred_for_an_object():
@@ -153,12 +193,19 @@ def test_a_skill_whose_memorised_goal_is_in_the_scene_is_preferred_for_an_object
 def test_a_chain_of_references_orders_by_depth():
     # b on a, c on b: a, b, c whatever the scene's listing order.
     skills = [_skill("sa", "a", "table"), _skill("sb", "b", "ga"), _skill("sc", "c", "gb")]
-    scene = _scene(("c", 0.4, 0.0, 0.10), ("b", 0.4, 0.0, 0.06), ("a", 0.4, 0.0, 0.02),
-                   ("table", 0.4, 0.3, 0.0))
+    scene = _scene(
+        ("c", 0.4, 0.0, 0.10),
+        ("b", 0.4, 0.0, 0.06),
+        ("a", 0.4, 0.0, 0.02),
+        ("table", 0.4, 0.3, 0.0),
+    )
     p = plan(scene, skills)
     assert p.conflicts == ()
     assert [(s.skill, s.reference, s.depth) for s in p.steps] == [
-        ("sa", "table", 0), ("sb", "a", 1), ("sc", "b", 2)]
+        ("sa", "table", 0),
+        ("sb", "a", 1),
+        ("sc", "b", 2),
+    ]
 
 
 def _kinds(p) -> dict[str, tuple[str, ...]]:
@@ -166,12 +213,16 @@ def _kinds(p) -> dict[str, tuple[str, ...]]:
 
 
 def test_an_object_no_skill_knows_is_an_unknown_object_unless_it_is_a_reference():
-    scene = _scene(*[(o.name, *o.pose.position) for o in KIT_SCENE.objects], ("banana", 0.3, 0.3, 0.02))
+    scene = _scene(
+        *[(o.name, *o.pose.position) for o in KIT_SCENE.objects], ("banana", 0.3, 0.3, 0.02)
+    )
     p = plan(scene, KIT)
     assert _kinds(p) == {"unknown_object": ("banana",)}
     assert "'banana' is in no skill's demonstration" in p.conflicts[0].message
-    marked = _scene(*[(o.name, *o.pose.position) for o in KIT_SCENE.objects],
-                    ("banana", 0.3, 0.3, 0.02, "reference"))
+    marked = _scene(
+        *[(o.name, *o.pose.position) for o in KIT_SCENE.objects],
+        ("banana", 0.3, 0.3, 0.02, "reference"),
+    )
     assert plan(marked, KIT).conflicts == ()
 
 
@@ -183,8 +234,9 @@ def test_an_object_to_place_without_a_skill_is_no_skill_and_lists_what_the_skill
 
 
 def test_goals_closer_than_the_collision_distance_collide():
-    scene = _scene(("kit_tray", 0.45, 0.0, 0.01), ("cube", 0.45, 0.0, 0.03),
-                   ("cylinder", 0.45, 0.02, 0.03))
+    scene = _scene(
+        ("kit_tray", 0.45, 0.0, 0.01), ("cube", 0.45, 0.0, 0.03), ("cylinder", 0.45, 0.02, 0.03)
+    )
     p = plan(scene, KIT)
     assert _kinds(p) == {"collision": ("cube", "cylinder")}
     assert "20 mm apart, closer than 30 mm" in p.conflicts[0].message
@@ -206,8 +258,13 @@ def test_a_goal_with_nothing_to_be_expressed_in_has_no_reference():
 
 
 def test_an_action_relative_to_an_object_the_scene_lacks_is_a_missing_object():
-    skill = _skill("wipe", "duster", "board", others=("marker",),
-                   relative=((1, "duster"), (2, "marker"), (3, "board")))
+    skill = _skill(
+        "wipe",
+        "duster",
+        "board",
+        others=("marker",),
+        relative=((1, "duster"), (2, "marker"), (3, "board")),
+    )
     p = plan(_scene(("duster", 0.4, 0.0, 0.02), ("board", 0.5, 0.0, 0.01)), [skill])
     assert _kinds(p) == {"missing_object": ("marker",)}
     assert "action 2 of skill 'wipe' moves relative to 'marker'" in p.conflicts[0].message
@@ -233,18 +290,22 @@ def test_composition_of_a_20_object_scene_against_200_skills_gives_one_step_per_
 
 
 def _tray_scene(skill, cube_in_tray: Pose, tray: Pose) -> GoalScene:
-    return GoalScene((SceneObject("tray", tray), SceneObject("cube", tray.compose(cube_in_tray))),
-                     "tray scene")
+    return GoalScene(
+        (SceneObject("tray", tray), SceneObject("cube", tray.compose(cube_in_tray))), "tray scene"
+    )
 
 
-def test_an_adapted_action_keeps_the_hand_where_it_was_relative_to_the_placed_target(synthetic_skill):
+def test_an_adapted_action_keeps_the_hand_where_it_was_relative_to_the_placed_target(
+    synthetic_skill,
+):
     skill = synthetic_skill
     tray = Pose.of([0.5, -0.1, 0.01], quat_from_yaw(0.4))
     cube_in_tray = Pose.of([0.05, -0.03, 0.02], quat_from_yaw(-0.2))
     offset, actions = comp.adapt(skill, "tray", _tray_scene(skill, cube_in_tray, tray))
     assert np.allclose(offset.position, cube_in_tray.position, atol=1e-9)
-    assert [a.index for a in actions] == [a.index for a in skill.actions
-                                          if a.primitive.relative_object == "tray"]
+    assert [a.index for a in actions] == [
+        a.index for a in skill.actions if a.primitive.relative_object == "tray"
+    ]
     old = skill.grounder.goal_offset
     for adapted in actions:
         before = skill.actions[adapted.index - 1].primitive.goal_offset
@@ -270,7 +331,9 @@ def _scene_file(tmp_path, doc, name="scene.json"):
     return path
 
 
-def test_compose_stores_a_composite_that_show_explain_and_load_read_back(kb_with_skill, tmp_path, capsys):
+def test_compose_stores_a_composite_that_show_explain_and_load_read_back(
+    kb_with_skill, tmp_path, capsys
+):
     path = _scene_file(tmp_path, _doc())
     assert main(["compose", str(path), "--name", "tidy", "--kb", str(kb_with_skill.root)]) == 0
     out = capsys.readouterr().out
@@ -290,22 +353,31 @@ def test_compose_stores_a_composite_that_show_explain_and_load_read_back(kb_with
 @pytest.mark.parametrize(
     ("doc", "words"),
     [
-        ({"format": "cobt-scene", "version": 1, "objects": {"cube": {"position": [0, 0, 0]}}},
-         '"quaternion" is missing'),
-        (_doc(banana={"position": [0.3, 0.3, 0.0], "quaternion": [1, 0, 0, 0]},
-              **_doc()["objects"]), "unknown_object"),
+        (
+            {"format": "cobt-scene", "version": 1, "objects": {"cube": {"position": [0, 0, 0]}}},
+            '"quaternion" is missing',
+        ),
+        (
+            _doc(
+                banana={"position": [0.3, 0.3, 0.0], "quaternion": [1, 0, 0, 0]},
+                **_doc()["objects"],
+            ),
+            "unknown_object",
+        ),
         (_doc(tray=_doc()["objects"]["tray"]), "nothing_placed"),
     ],
 )
-def test_a_bad_goal_scene_is_a_specific_error_and_nothing_is_stored(kb_with_skill, tmp_path, capsys,
-                                                                     doc, words):
+def test_a_bad_goal_scene_is_a_specific_error_and_nothing_is_stored(
+    kb_with_skill, tmp_path, capsys, doc, words
+):
     path = _scene_file(tmp_path, doc)
     assert main(["compose", str(path), "--name", "tidy", "--kb", str(kb_with_skill.root)]) == 2
     err = capsys.readouterr().err
     assert words in err
     assert kb_with_skill.composite_names() == []
     assert not (kb_with_skill.root / "composites").exists() or not any(
-        (kb_with_skill.root / "composites").iterdir())
+        (kb_with_skill.root / "composites").iterdir()
+    )
 
 
 def test_compose_refuses_a_name_of_a_skill_and_an_empty_knowledge_base(kb_with_skill, tmp_path):
@@ -316,7 +388,9 @@ def test_compose_refuses_a_name_of_a_skill_and_an_empty_knowledge_base(kb_with_s
         comp.compose_from_kb(scene, "tidy", KnowledgeBase(tmp_path / "empty"))
 
 
-def test_a_composite_whose_skill_was_relearned_must_be_composed_again(kb_with_skill, synthetic_skill):
+def test_a_composite_whose_skill_was_relearned_must_be_composed_again(
+    kb_with_skill, synthetic_skill
+):
     composite = comp.compose_from_kb(scene_from_dict(_doc()), "tidy", kb_with_skill)
     comp.save_composite(kb_with_skill, composite)
     relearned = dataclasses.replace(synthetic_skill, name="cube_to_tray", source="another demo")

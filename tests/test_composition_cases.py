@@ -29,7 +29,9 @@ def scene(*objects: str, gaps: dict[tuple[str, str], int] | None = None, default
     for a in objects:
         for b in objects:
             if a != b:
-                atoms.append(f"scene_distance({a},{b},{gaps.get((a, b), gaps.get((b, a), default_gap))}).")
+                atoms.append(
+                    f"scene_distance({a},{b},{gaps.get((a, b), gaps.get((b, a), default_gap))})."
+                )
     return " ".join(atoms + ["collision_distance(30)."])
 
 
@@ -52,15 +54,21 @@ CASES = [
     Case(
         "the_memorised_goal_in_the_scene_is_the_reference",
         PICK + scene("cube", "tray"),
-        _all("match(cube_to_tray,cube)", "reference(cube_to_tray,tray,memorised_goal)",
-             "position(cube_to_tray,1)"),
+        _all(
+            "match(cube_to_tray,cube)",
+            "reference(cube_to_tray,tray,memorised_goal)",
+            "position(cube_to_tray,1)",
+        ),
     ),
     Case(
         "without_its_tray_the_cube_goes_in_the_drawer_after_the_drawer_opens",
         PICK + " " + DRAWER + scene("cabinet", "cube", "drawer", gaps={("cube", "drawer"): 135}),
-        _all("reference(cube_to_tray,drawer,nearest(135))",
-             "before(open_drawer,cube_to_tray,reference_is_target(drawer))",
-             "position(open_drawer,1)", "position(cube_to_tray,2)"),
+        _all(
+            "reference(cube_to_tray,drawer,nearest(135))",
+            "before(open_drawer,cube_to_tray,reference_is_target(drawer))",
+            "position(open_drawer,1)",
+            "position(cube_to_tray,2)",
+        ),
     ),
     Case(
         "an_object_in_no_demonstration_is_unknown",
@@ -74,13 +82,16 @@ CASES = [
     ),
     Case(
         "goals_closer_than_the_collision_distance_collide",
-        PICK + " " + skill("peg_to_tray", "peg", "tray", relative=((3, "tray"),))
+        PICK
+        + " "
+        + skill("peg_to_tray", "peg", "tray", relative=((3, "tray"),))
         + scene("cube", "peg", "tray", gaps={("cube", "peg"): 10}),
         Contains("collision(cube,peg,10)"),
     ),
     Case(
         "an_action_relative_to_an_absent_object_is_missing",
-        skill("wipe", "duster", "board", relative=((3, "board"), (4, "stand"))) + scene("duster", "board"),
+        skill("wipe", "duster", "board", relative=((3, "board"), (4, "stand")))
+        + scene("duster", "board"),
         Contains("missing_object(wipe,4,stand)"),
     ),
     Case(
@@ -91,8 +102,12 @@ CASES = [
     Case(
         "a_clean_scene_has_no_conflict",
         PICK + scene("cube", "tray"),
-        AllOf(*(Not(Contains(a)) for a in ("nothing_placed", "unknown_object(tray)",
-                                           "unknown_object(cube)"))),
+        AllOf(
+            *(
+                Not(Contains(a))
+                for a in ("nothing_placed", "unknown_object(tray)", "unknown_object(cube)")
+            )
+        ),
     ),
 ]
 

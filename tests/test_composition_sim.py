@@ -23,11 +23,18 @@ from cobt.sim.trial import trial_verdict
 
 
 def _pick_place_shaped(name, target, goal):
-    return SkillSummary(name, target, goal, (target, goal),
-                        ((1, target), (2, target), (3, goal), (4, target), (5, target)))
+    return SkillSummary(
+        name,
+        target,
+        goal,
+        (target, goal),
+        ((1, target), (2, target), (3, goal), (4, target), (5, target)),
+    )
 
 
-def test_the_captured_kit_has_each_piece_on_its_place_and_composes_one_skill_per_piece(tmp_path, capsys):
+def test_the_captured_kit_has_each_piece_on_its_place_and_composes_one_skill_per_piece(
+    tmp_path, capsys
+):
     path = tmp_path / "kit.json"
     assert main(["scene", "capture", "kitting", "-o", str(path), "--seed", "3"]) == 0
     assert "captured the goal arrangement of kitting" in capsys.readouterr().out
@@ -39,14 +46,19 @@ def test_the_captured_kit_has_each_piece_on_its_place_and_composes_one_skill_per
     p = plan(scene, skills)
     assert p.conflicts == ()
     assert [(s.target, s.reference, s.reference_why) for s in p.steps] == [
-        (piece, "kit_tray", "memorised_goal") for piece in kitting.PIECES]
+        (piece, "kit_tray", "memorised_goal") for piece in kitting.PIECES
+    ]
 
 
 def test_in_the_captured_drawer_scene_the_cube_goes_relative_to_the_drawer_opened_first():
     scene = capture_scene("drawer_pick_place", seed=1)
-    drawer_skill = SkillSummary("open_drawer", "drawer", "cabinet", ("cabinet", "drawer"),
-                                ((1, "drawer"), (2, "drawer"), (3, "cabinet"), (4, "drawer"),
-                                 (5, "drawer")))
+    drawer_skill = SkillSummary(
+        "open_drawer",
+        "drawer",
+        "cabinet",
+        ("cabinet", "drawer"),
+        ((1, "drawer"), (2, "drawer"), (3, "cabinet"), (4, "drawer"), (5, "drawer")),
+    )
     p = plan(scene, [_pick_place_shaped("cube_to_tray", "cube", "tray"), drawer_skill])
     assert p.conflicts == ()
     assert [s.skill for s in p.steps] == ["open_drawer", "cube_to_tray"]
@@ -62,8 +74,8 @@ def test_the_arranged_scenes_pass_their_tasks_success_checks_once_the_hand_is_aw
         for name in robot.free_objects:
             joint = m.body_jntadr[m.body(name).id]
             adr = m.jnt_qposadr[joint]
-            d.qpos[adr:adr + 3] = poses[name].position
-            d.qpos[adr + 3:adr + 7] = poses[name].quaternion
+            d.qpos[adr : adr + 3] = poses[name].position
+            d.qpos[adr + 3 : adr + 7] = poses[name].quaternion
         if task == "drawer_pick_place":
             local = poses["drawer"].relative_to(poses["cabinet"]).position
             d.qpos[m.jnt_qposadr[m.joint("drawer").id]] = dpp.dr.DRAWER_TRAVEL - local[0]
@@ -96,7 +108,9 @@ def test_a_piece_inside_the_tray_outline_breaks_the_layout_rule():
 
 
 def test_a_task_without_a_goal_arrangement_is_a_specific_error():
-    with pytest.raises(SimulationError, match="'insert' has no goal arrangement; tasks with one:.*kitting"):
+    with pytest.raises(
+        SimulationError, match="'insert' has no goal arrangement; tasks with one:.*kitting"
+    ):
         tasks.goal_arrangement("insert", np.random.default_rng(0))
     with pytest.raises(SimulationError, match="unknown task 'nowhere'"):
         capture_scene("nowhere")
@@ -113,8 +127,8 @@ def _drawer_scene_robot(cube_shift=(0.0, 0.0)):
     shift = poses["drawer"].compose(Pose.of([*cube_shift, 0.0])).position - poses["drawer"].position
     for name in robot.free_objects:
         adr = m.jnt_qposadr[m.body_jntadr[m.body(name).id]]
-        d.qpos[adr:adr + 3] = poses[name].position + (shift if name == "cube" else 0.0)
-        d.qpos[adr + 3:adr + 7] = poses[name].quaternion
+        d.qpos[adr : adr + 3] = poses[name].position + (shift if name == "cube" else 0.0)
+        d.qpos[adr + 3 : adr + 7] = poses[name].quaternion
     robot.step(200)
     return robot, poses
 

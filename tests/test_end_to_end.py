@@ -45,16 +45,25 @@ def test_recorder_like_corruption_keeps_the_table(recorded):
         o.name: np.hstack([o.positions + rng.normal(0, 1e-3, o.positions.shape), o.quaternions])
         for o in demo.objects
     }
-    noisy = from_arrays(t, np.hstack([demo.ee_positions, demo.ee_quaternions]), demo.gripper * 0.8 + 0.1,
-                        objects, source="noisy")
-    naive = np.linalg.norm(np.diff(noisy.ee_positions, axis=0), axis=1) / np.maximum(np.diff(noisy.t), 1e-6)
+    noisy = from_arrays(
+        t,
+        np.hstack([demo.ee_positions, demo.ee_quaternions]),
+        demo.gripper * 0.8 + 0.1,
+        objects,
+        source="noisy",
+    )
+    naive = np.linalg.norm(np.diff(noisy.ee_positions, axis=0), axis=1) / np.maximum(
+        np.diff(noisy.t), 1e-6
+    )
     assert naive.max() > 10  # speed spikes of design §2 under naive differencing
     assert _table(pipeline.learn(noisy, "p")) == PICK_PLACE_TABLE
 
 
 def test_record_learn_run_succeeds_from_new_start_poses(recorded, tmp_path, capsys):
     assert main(["learn", str(recorded), "--name", "cube_to_tray", "--kb", str(tmp_path)]) == 0
-    assert main(["run", "cube_to_tray", "--kb", str(tmp_path), "--trials", "2", "--seed", "40"]) == 0
+    assert (
+        main(["run", "cube_to_tray", "--kb", str(tmp_path), "--trials", "2", "--seed", "40"]) == 0
+    )
     out = capsys.readouterr().out
     assert "2/2 succeeded" in out
     from cobt.knowledge_base import KnowledgeBase

@@ -35,7 +35,9 @@ def six():
 @pytest.fixture(scope="module")
 def kit(synthetic_skill):
     """A composite of three renamed copies of the pick-and-place skill."""
-    skills = [renamed(synthetic_skill, f"piece{i}_to_tray", {"cube": f"piece{i}"}) for i in (1, 2, 3)]
+    skills = [
+        renamed(synthetic_skill, f"piece{i}_to_tray", {"cube": f"piece{i}"}) for i in (1, 2, 3)
+    ]
     return build_composite_tree("kit", skills)
 
 
@@ -75,7 +77,8 @@ def _expected_kinds(root) -> Counter:
 
 @pytest.mark.parametrize("case", ["five", "six"])
 def test_segmentation_svg_has_a_line_per_change_point_and_boundary_and_a_label_per_action(
-        case, request, tmp_path):
+    case, request, tmp_path
+):
     demo, skill = request.getfixturevalue(case)
     drawn = figures.segmentation_figure(demo, skill, tmp_path / "seg.svg")
     svg = drawn.path.read_text()
@@ -92,15 +95,22 @@ def test_segmentation_svg_has_a_line_per_change_point_and_boundary_and_a_label_p
     assert names == labels
     over = re.findall(r'id="action-label-\d+">.*?<!-- (.*?) -->', svg, flags=re.S)
     assert [o in (label, label.split()[0]) for o, label in zip(over, labels, strict=True)] == [
-        True] * len(labels)
+        True
+    ] * len(labels)
     assert over[0] == labels[0]  # a reach is long enough for its name
     assert len(_ids(svg, "gripper")) == 1 and drawn.gripper_events == 2
 
 
 def test_the_six_action_figure_names_the_place_action_and_its_o_near_boundary(six, tmp_path):
     demo, skill = six
-    assert [a.label for a in skill.actions] == ["reach", "grasp", "transport", "place", "release",
-                                                "retreat"]
+    assert [a.label for a in skill.actions] == [
+        "reach",
+        "grasp",
+        "transport",
+        "place",
+        "release",
+        "retreat",
+    ]
     svg = figures.segmentation_figure(demo, skill, tmp_path / "seg.svg").path.read_text()
     assert re.search(r'id="state-3-o">\s*<!-- near -->', svg)
     assert re.search(r'id="state-4-o">\s*<!-- on_goal -->', svg)
@@ -153,14 +163,16 @@ def test_tree_shapes_follow_the_py_trees_and_groot_conventions(five, tmp_path):
     for kind, curved in (("condition", True), ("action", False)):
         for body in re.findall(rf'<g id="node-{kind}-\d+">\s*<path d="([^"]*)"', svg):
             assert (" C " in body.replace("\n", " ")) == curved
-    fills = re.findall(r'<g id="node-action-\d+">\s*<path [^>]*?style="fill: (#[0-9a-f]+)', svg,
-                       flags=re.S)
+    fills = re.findall(
+        r'<g id="node-action-\d+">\s*<path [^>]*?style="fill: (#[0-9a-f]+)', svg, flags=re.S
+    )
     assert fills and set(fills) == {"#3d85c6"}
 
 
 @pytest.mark.parametrize("case", ["six", "kit"])
 def test_layout_keeps_children_in_order_under_their_parent_and_never_overlaps_a_layer(
-        case, request):
+    case, request
+):
     value = request.getfixturevalue(case)
     root = value if case == "kit" else build_tree(value[1])
     g = figures.tree_graph(root)
@@ -186,7 +198,8 @@ def test_a_composite_figure_is_sized_to_its_layout_at_a_readable_text_size(five,
     assert composite.depth == single.depth + 3  # sequence, selector and run-sequence above it
     # Text is set at FONT_PT in a figure measured in inches: the layout, not the page, decides.
     assert single.height_in == pytest.approx(
-        single.depth * figures.LAYER_IN + figures.NODE_H_IN + 2 * figures.MARGIN_IN)
+        single.depth * figures.LAYER_IN + figures.NODE_H_IN + 2 * figures.MARGIN_IN
+    )
 
 
 def test_a_tree_png_has_the_size_of_its_layout_and_another_suffix_is_refused(five, tmp_path):
@@ -219,8 +232,12 @@ def learned(tmp_path_factory):
     csv = d / "demo.csv"
     pick_place(seed=0).write_csv(csv)
     kb = d / "kb"
-    return csv, kb, main(["learn", str(csv), "--name", "p", "--kb", str(kb), "--plot",
-                          str(d / "learned.png")]), d
+    return (
+        csv,
+        kb,
+        main(["learn", str(csv), "--name", "p", "--kb", str(kb), "--plot", str(d / "learned.png")]),
+        d,
+    )
 
 
 def test_learn_plot_draws_the_demonstration_it_learned(learned):
@@ -231,8 +248,21 @@ def test_learn_plot_draws_the_demonstration_it_learned(learned):
 
 def test_show_tree_and_plot_draw_the_stored_skill(learned, tmp_path, capsys):
     csv, kb, _, _ = learned
-    assert main(["show", "p", "--kb", str(kb), "--tree", str(tmp_path / "t.svg"),
-                 "--plot", str(tmp_path / "s.svg")]) == 0
+    assert (
+        main(
+            [
+                "show",
+                "p",
+                "--kb",
+                str(kb),
+                "--tree",
+                str(tmp_path / "t.svg"),
+                "--plot",
+                str(tmp_path / "s.svg"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert f"tree -> {tmp_path / 't.svg'}" in out and f"segmentation -> {tmp_path / 's.svg'}" in out
     skill = KnowledgeBase(kb).load("p")
@@ -260,8 +290,21 @@ def test_show_plot_names_the_demonstration_when_it_changed_or_is_gone(tmp_path, 
 def test_learn_plot_with_a_wrong_suffix_stores_nothing(tmp_path, capsys):
     csv = tmp_path / "demo.csv"
     pick_place(seed=0).write_csv(csv)
-    assert main(["learn", str(csv), "--name", "p", "--kb", str(tmp_path / "kb"),
-                 "--plot", str(tmp_path / "s.jpg")]) == 2
+    assert (
+        main(
+            [
+                "learn",
+                str(csv),
+                "--name",
+                "p",
+                "--kb",
+                str(tmp_path / "kb"),
+                "--plot",
+                str(tmp_path / "s.jpg"),
+            ]
+        )
+        == 2
+    )
     assert ".jpg" in capsys.readouterr().err
     assert not (tmp_path / "kb" / "p").exists()
 
@@ -270,9 +313,18 @@ def test_show_tree_draws_a_composite_and_refuses_to_plot_it(synthetic_skill, tmp
     kb = KnowledgeBase(tmp_path / "kb")
     kb.save(dataclasses.replace(synthetic_skill, name="cube_to_tray"))
     scene = tmp_path / "scene.json"
-    scene.write_text(json.dumps({"format": "cobt-scene", "version": 1, "objects": {
-        "cube": {"position": [0.4, 0.1, 0.03], "quaternion": [1, 0, 0, 0]},
-        "tray": {"position": [0.4, 0.0, 0.01], "quaternion": [1, 0, 0, 0]}}}))
+    scene.write_text(
+        json.dumps(
+            {
+                "format": "cobt-scene",
+                "version": 1,
+                "objects": {
+                    "cube": {"position": [0.4, 0.1, 0.03], "quaternion": [1, 0, 0, 0]},
+                    "tray": {"position": [0.4, 0.0, 0.01], "quaternion": [1, 0, 0, 0]},
+                },
+            }
+        )
+    )
     assert main(["compose", str(scene), "--name", "tidy", "--kb", str(kb.root)]) == 0
     capsys.readouterr()
     assert main(["show", "tidy", "--kb", str(kb.root), "--tree", str(tmp_path / "c.svg")]) == 0

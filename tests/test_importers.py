@@ -75,7 +75,13 @@ def test_every_bag_format_imports_the_tf_chain_gripper_and_objects(rec, bags, ki
     assert demo.n_samples == len(sub(rec, rec.t))
     assert np.allclose(demo.t, sub(rec, rec.t) + 0.005, atol=1e-9)  # the bag starts 5 ms earlier
     assert np.abs(demo.ee_positions - sub(rec, rec.ee)[:, :3]).max() < 1e-9
-    assert max(quat_angle(a, b) for a, b in zip(demo.ee_quaternions[::97], sub(rec, rec.ee)[::97, 3:], strict=True)) < 1e-6
+    assert (
+        max(
+            quat_angle(a, b)
+            for a, b in zip(demo.ee_quaternions[::97], sub(rec, rec.ee)[::97, 3:], strict=True)
+        )
+        < 1e-6
+    )
     assert np.array_equal(demo.gripper, sub(rec, rec.gripper))
     for o in demo.objects:
         assert np.abs(o.positions - sub(rec, rec.objects[o.name])[:, :3]).max() < 1e-9
@@ -124,7 +130,9 @@ def test_held_calibration_refuses_an_object_that_does_not_move_with_the_hand(rec
     cube = in_tracker(rec.objects["cube"])
     wobble = 0.03 * np.sin(2 * np.pi * 3.0 * rec.t)  # a 3 cm, 3 Hz sway the hand does not make
     cube[:, 0] += wobble
-    demo = from_arrays(rec.t, rec.ee, rec.gripper, {"cube": cube, "tray": in_tracker(rec.objects["tray"])})
+    demo = from_arrays(
+        rec.t, rec.ee, rec.gripper, {"cube": cube, "tray": in_tracker(rec.objects["tray"])}
+    )
     with pytest.raises(CalibrationError, match=r"mm RMS \(limit 10 mm\)"):
         calibration.calibrate_held(demo)
 
@@ -145,7 +153,10 @@ def test_a_missing_topic_is_reported_with_the_bags_topics_and_types(bags):
         read(bags, "sqlite3", ee="/tool_pose")
     msg = str(err.value)
     assert "no topic '/tool_pose'" in msg
-    assert "/tcp_pose (geometry_msgs/msg/PoseStamped" in msg and "/joint_states (sensor_msgs/msg/JointState" in msg
+    assert (
+        "/tcp_pose (geometry_msgs/msg/PoseStamped" in msg
+        and "/joint_states (sensor_msgs/msg/JointState" in msg
+    )
 
 
 def test_a_missing_frame_is_reported_with_the_bags_tf_links(bags):
@@ -170,12 +181,16 @@ def test_a_missing_gripper_field_is_reported_with_the_numeric_fields_and_joints(
 def test_a_gripper_signal_can_be_any_numeric_field_by_its_dotted_path(rec, bags):
     demo = read(bags, "ros1", gripper="/tcp_pose:pose.position.z", gripper_interpolation="nearest")
     assert np.allclose(demo.gripper, demo.ee_positions[:, 2])
-    demo = read(bags, "ros1", gripper="/joint_states:position[1]")  # finger_joint, alphabetically second
+    demo = read(
+        bags, "ros1", gripper="/joint_states:position[1]"
+    )  # finger_joint, alphabetically second
     assert np.array_equal(demo.gripper, sub(rec, rec.gripper))
 
 
 def test_a_pose_topic_of_another_type_is_refused_naming_the_valid_types(bags):
-    with pytest.raises(RecordingError, match="has type std_msgs/msg/Float64; a pose topic must be one of"):
+    with pytest.raises(
+        RecordingError, match="has type std_msgs/msg/Float64; a pose topic must be one of"
+    ):
         read(bags, "mcap", ee="/gripper")
 
 
@@ -198,11 +213,15 @@ def test_a_path_that_is_not_a_bag_is_refused(tmp_path):
 
 def test_a_tracker_to_base_pose_is_read_from_text_json_and_yaml(tmp_path):
     text = ",".join(str(v) for v in TRACKER.as_array())
-    (tmp_path / "x.json").write_text(json.dumps({"position": list(TRACKER.position), "quaternion": list(TRACKER.quaternion)}))
+    (tmp_path / "x.json").write_text(
+        json.dumps({"position": list(TRACKER.position), "quaternion": list(TRACKER.quaternion)})
+    )
     w, x, y, z = TRACKER.quaternion
     px, py, pz = TRACKER.position
-    (tmp_path / "x.yaml").write_text(f"transform:\n  translation: {{x: {px}, y: {py}, z: {pz}}}\n"
-                                     f"  rotation: {{x: {x}, y: {y}, z: {z}, w: {w}}}\n")
+    (tmp_path / "x.yaml").write_text(
+        f"transform:\n  translation: {{x: {px}, y: {py}, z: {pz}}}\n"
+        f"  rotation: {{x: {x}, y: {y}, z: {z}, w: {w}}}\n"
+    )
     for source in (text, str(tmp_path / "x.json"), str(tmp_path / "x.yaml")):
         assert np.allclose(calibration.parse_pose(source).as_array(), TRACKER.as_array())
     with pytest.raises(CalibrationError, match="norm 2.0000"):
@@ -222,21 +241,35 @@ def memory(rec, layout: str) -> dict:
         dataset = np.hstack([rec.t[:, None], rec.ee, rec.gripper[:, None], rec.joints])
         target = np.hstack([t_tracker[:, None], cube[::4]])
     else:
-        dataset = {"t": rec.t, "position": rec.ee[:, :3], "quaternion": rec.ee[:, 3:],
-                   "gripper": rec.gripper, "joints": rec.joints}
+        dataset = {
+            "t": rec.t,
+            "position": rec.ee[:, :3],
+            "quaternion": rec.ee[:, 3:],
+            "gripper": rec.gripper,
+            "joints": rec.joints,
+        }
         target = {"t": t_tracker, "position": cube[::4, :3], "quaternion": cube[::4, 3:]}
-    return {"Dataset": dataset, "Target_Object_dataset": target, "Goal_Object_dataset": tray,
-            "Post_conditions": {"g": "open", "o": "on_goal", "score": np.float64(1.0)}}
+    return {
+        "Dataset": dataset,
+        "Target_Object_dataset": target,
+        "Goal_Object_dataset": tray,
+        "Post_conditions": {"g": "open", "o": "on_goal", "score": np.float64(1.0)},
+    }
 
 
 @pytest.mark.parametrize("layout", ["array", "dict"])
-def test_a_cobt_pickle_calibrates_held_and_learns_the_same_table_as_the_csv(rec, csv_table, tmp_path, layout):
+def test_a_cobt_pickle_calibrates_held_and_learns_the_same_table_as_the_csv(
+    rec, csv_table, tmp_path, layout
+):
     path = tmp_path / "demo.pkl"
     path.write_bytes(pickle.dumps(memory(rec, layout), protocol=4 if layout == "array" else 2))
     demo = read_cobt_memory(path, names={"target": "cube", "goal": "tray"})
     cal = calibration.calibrate_held(demo)
     assert cal.residual_mm < 2.0
-    assert table(pipeline.learn(calibration.apply(demo, cal.tracker_to_base), "cube_to_tray")) == csv_table
+    assert (
+        table(pipeline.learn(calibration.apply(demo, cal.tracker_to_base), "cube_to_tray"))
+        == csv_table
+    )
     assert np.allclose(memory_joints(path), rec.joints)
     assert load_memory(path)["Post_conditions"]["o"] == "on_goal"
 
@@ -270,9 +303,25 @@ def test_a_pickle_without_the_expected_keys_lists_its_keys(tmp_path):
 
 def test_cobt_import_bag_writes_the_csv_and_says_what_it_read(bags, tmp_path, capsys):
     out = tmp_path / "demo.csv"
-    rc = main(["import", "bag", str(bags["ros1"]), "-o", str(out), "--ee", "tf:base:tool0",
-               "--gripper", "/joint_states:finger_joint", "--object", "cube=/tracker/cube",
-               "--object", "tray=/tracker/tray", "--calibrate", "held"])
+    rc = main(
+        [
+            "import",
+            "bag",
+            str(bags["ros1"]),
+            "-o",
+            str(out),
+            "--ee",
+            "tf:base:tool0",
+            "--gripper",
+            "/joint_states:finger_joint",
+            "--object",
+            "cube=/tracker/cube",
+            "--object",
+            "tray=/tracker/tray",
+            "--calibrate",
+            "held",
+        ]
+    )
     text = capsys.readouterr().out
     assert rc == 0
     assert "samples" in text and "250 Hz" in text and "calibration held on cube: residual" in text
@@ -281,9 +330,26 @@ def test_cobt_import_bag_writes_the_csv_and_says_what_it_read(bags, tmp_path, ca
 
 def test_cobt_learn_accepts_a_bag_with_the_same_options(bags, csv_table, tmp_path, capsys):
     pose = ",".join(f"{v:.12f}" for v in TRACKER.as_array())
-    rc = main(["learn", str(bags["mcap"]), "--name", "from_bag", "--kb", str(tmp_path / "kb"),
-               "--ee", "tf:base:tool0", "--gripper", "/gripper", "--object", "cube=/tracker/cube",
-               "--object", "tray=/tracker/tray", "--tracker-to-base", pose])
+    rc = main(
+        [
+            "learn",
+            str(bags["mcap"]),
+            "--name",
+            "from_bag",
+            "--kb",
+            str(tmp_path / "kb"),
+            "--ee",
+            "tf:base:tool0",
+            "--gripper",
+            "/gripper",
+            "--object",
+            "cube=/tracker/cube",
+            "--object",
+            "tray=/tracker/tray",
+            "--tracker-to-base",
+            pose,
+        ]
+    )
     assert rc == 0
     assert "learned 'from_bag'" in capsys.readouterr().out
     from cobt.knowledge_base import KnowledgeBase
@@ -292,15 +358,30 @@ def test_cobt_learn_accepts_a_bag_with_the_same_options(bags, csv_table, tmp_pat
 
 
 def test_cobt_import_reports_a_missing_topic_as_an_error(bags, tmp_path, capsys):
-    rc = main(["import", "bag", str(bags["ros1"]), "-o", str(tmp_path / "x.csv"), "--ee", "/nope",
-               "--gripper", "/gripper", "--object", "cube=/tracker/cube"])
+    rc = main(
+        [
+            "import",
+            "bag",
+            str(bags["ros1"]),
+            "-o",
+            str(tmp_path / "x.csv"),
+            "--ee",
+            "/nope",
+            "--gripper",
+            "/gripper",
+            "--object",
+            "cube=/tracker/cube",
+        ]
+    )
     assert rc == 2
     assert "no topic '/nope'" in capsys.readouterr().err
 
 
 def test_tracker_pose_of_the_test_bags_is_a_y_up_frame():
     # The tracker's y axis is the base's z axis (90° about x), the objects' frames untouched.
-    assert np.allclose(Pose.of([0, 0, 0], TRACKER.quaternion).compose(Pose.of([0, 1, 0])).position, [0, 0, 1])
+    assert np.allclose(
+        Pose.of([0, 0, 0], TRACKER.quaternion).compose(Pose.of([0, 1, 0])).position, [0, 0, 1]
+    )
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
@@ -309,8 +390,12 @@ def test_the_fast_decoders_agree_with_rosbags(bags, kind):
     from cobt.importers.bag import _Bag
 
     with _Bag(bags[kind]) as bag:
-        for topic, decoder in [("/tf", wire.decode_tf), ("/tcp_pose", wire.decode_pose),
-                               ("/joint_states", wire.decode_joint_state), ("/gripper", wire.decode_float64)]:
+        for topic, decoder in [
+            ("/tf", wire.decode_tf),
+            ("/tcp_pose", wire.decode_pose),
+            ("/joint_states", wire.decode_joint_state),
+            ("/gripper", wire.decode_float64),
+        ]:
             fast = bag._fast(topic, decoder)[:40]
             slow = list(itertools.islice(bag._messages(topic), 40))
             for (t_fast, f), (t_slow, m) in zip(fast, slow, strict=True):
@@ -318,8 +403,12 @@ def test_the_fast_decoders_agree_with_rosbags(bags, kind):
                 if topic == "/tf":
                     tr = m.transforms[0]
                     assert f[0][:2] == (tr.header.frame_id, tr.child_frame_id)
-                    assert f[0][4] == (tr.transform.rotation.w, tr.transform.rotation.x,
-                                       tr.transform.rotation.y, tr.transform.rotation.z)
+                    assert f[0][4] == (
+                        tr.transform.rotation.w,
+                        tr.transform.rotation.x,
+                        tr.transform.rotation.y,
+                        tr.transform.rotation.z,
+                    )
                 elif topic == "/tcp_pose":
                     assert f[1] == (m.pose.position.x, m.pose.position.y, m.pose.position.z)
                     assert f[0] == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
@@ -345,8 +434,21 @@ def test_cobt_import_cobt_memory_and_learn_a_pickle(rec, csv_table, tmp_path, ca
     assert main(["import", "cobt-memory", str(path), "-o", str(out), "--calibrate", "held"]) == 0
     assert "calibration held on target: residual" in capsys.readouterr().out
     assert read_csv(out).object_names == ("target", "goal")
-    assert main(["learn", str(path), "--name", "from_pickle", "--kb", str(tmp_path / "kb"),
-                 "--calibrate", "held"]) == 0
+    assert (
+        main(
+            [
+                "learn",
+                str(path),
+                "--name",
+                "from_pickle",
+                "--kb",
+                str(tmp_path / "kb"),
+                "--calibrate",
+                "held",
+            ]
+        )
+        == 0
+    )
     from cobt.knowledge_base import KnowledgeBase
 
     learned = table(KnowledgeBase(tmp_path / "kb").load("from_pickle"))

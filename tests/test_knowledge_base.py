@@ -23,19 +23,34 @@ from cobt.tree import build_tree, render_text
 
 def composite_record(name: str, skill_version: str = "") -> dict:
     """The smallest record the store accepts as a composite (the store checks only the format)."""
-    return {"format": COMPOSITE_FORMAT, "version": 1, "composite": name, "created": "",
-            "scene_source": "scene.json",
-            "components": [{"skill": "cube_to_tray", "skill_version": skill_version, "actions": [{}, {}]}]}
+    return {
+        "format": COMPOSITE_FORMAT,
+        "version": 1,
+        "composite": name,
+        "created": "",
+        "scene_source": "scene.json",
+        "components": [
+            {"skill": "cube_to_tray", "skill_version": skill_version, "actions": [{}, {}]}
+        ],
+    }
 
 
 def leftovers(root: Path) -> list[str]:
-    return sorted(str(Path(d, n).relative_to(root)) for d, dirs, files in os.walk(root)
-                  for n in dirs + files if n.startswith(".tmp-"))
+    return sorted(
+        str(Path(d, n).relative_to(root))
+        for d, dirs, files in os.walk(root)
+        for n in dirs + files
+        if n.startswith(".tmp-")
+    )
 
 
 def links(root: Path) -> list[str]:
-    return sorted(str(Path(d, n).relative_to(root)) for d, dirs, files in os.walk(root)
-                  for n in dirs + files if Path(d, n).is_symlink())
+    return sorted(
+        str(Path(d, n).relative_to(root))
+        for d, dirs, files in os.walk(root)
+        for n in dirs + files
+        if Path(d, n).is_symlink()
+    )
 
 
 @pytest.fixture
@@ -51,7 +66,12 @@ def test_saved_skill_loads_back_identical(synthetic_skill, tmp_path):
     kb = KnowledgeBase(tmp_path / "kb")
     path = kb.save(synthetic_skill)
     assert path == tmp_path / "kb" / "skills" / "cube_to_tray" / kb.version("cube_to_tray")
-    assert sorted(p.name for p in path.iterdir()) == ["derived.lp", "facts.lp", "primitives.npz", "skill.json"]
+    assert sorted(p.name for p in path.iterdir()) == [
+        "derived.lp",
+        "facts.lp",
+        "primitives.npz",
+        "skill.json",
+    ]
     back = kb.load("cube_to_tray")
     assert back.states == synthetic_skill.states
     assert [a.pre for a in back.actions] == [a.pre for a in synthetic_skill.actions]
@@ -71,17 +91,29 @@ def test_the_loaded_skill_behaves_like_the_saved_one(synthetic_skill, tmp_path):
     assert derived_facts(back) == derived_facts(synthetic_skill)
     assert render_text(build_tree(back)) == render_text(build_tree(synthetic_skill))
     for a, b in zip(back.actions, synthetic_skill.actions, strict=True):
-        assert np.allclose(a.primitive.goal_offset.position, b.primitive.goal_offset.position, rtol=0, atol=1e-9)
-        assert np.allclose(a.primitive.goal_offset.quaternion, b.primitive.goal_offset.quaternion,
-                           rtol=0, atol=1e-11)
+        assert np.allclose(
+            a.primitive.goal_offset.position, b.primitive.goal_offset.position, rtol=0, atol=1e-9
+        )
+        assert np.allclose(
+            a.primitive.goal_offset.quaternion,
+            b.primitive.goal_offset.quaternion,
+            rtol=0,
+            atol=1e-11,
+        )
         assert abs(a.primitive.duration - b.primitive.duration) <= 1e-6
         assert abs(a.t_end - b.t_end) <= 1e-6
-    assert np.allclose(back.grounder.goal_offset.position, synthetic_skill.grounder.goal_offset.position,
-                       rtol=0, atol=1e-9)
+    assert np.allclose(
+        back.grounder.goal_offset.position,
+        synthetic_skill.grounder.goal_offset.position,
+        rtol=0,
+        atol=1e-9,
+    )
     assert back.grounder.threshold == synthetic_skill.grounder.threshold
 
 
-def test_skill_json_labels_poses_and_keeps_a_readable_precision(synthetic_skill, tmp_path, monkeypatch):
+def test_skill_json_labels_poses_and_keeps_a_readable_precision(
+    synthetic_skill, tmp_path, monkeypatch
+):
     (tmp_path / "demo.csv").write_text("t\n")
     monkeypatch.chdir(tmp_path)
     kb = KnowledgeBase("kb")
@@ -115,18 +147,26 @@ def test_a_version_1_skill_json_with_7_number_poses_still_loads(synthetic_skill,
         a["primitive"]["goal_offset"] = flat(a["primitive"]["goal_offset"])
     (path / "skill.json").write_text(json.dumps(meta))
     back = kb.load("cube_to_tray")
-    assert np.allclose(back.actions[-1].primitive.goal_offset.as_array(),
-                       synthetic_skill.actions[-1].primitive.goal_offset.as_array(), rtol=0, atol=1e-9)
+    assert np.allclose(
+        back.actions[-1].primitive.goal_offset.as_array(),
+        synthetic_skill.actions[-1].primitive.goal_offset.as_array(),
+        rtol=0,
+        atol=1e-9,
+    )
 
 
-def test_saving_again_keeps_the_history_and_rollback_makes_an_old_version_current(synthetic_skill, tmp_path):
+def test_saving_again_keeps_the_history_and_rollback_makes_an_old_version_current(
+    synthetic_skill, tmp_path
+):
     kb = KnowledgeBase(tmp_path)
     first = kb.save(dataclasses.replace(synthetic_skill, source="first demo", source_sha256="aa"))
     second = kb.save(dataclasses.replace(synthetic_skill, source="second demo", source_sha256="bb"))
     assert first != second and first.is_dir()
     history = kb.history("cube_to_tray")
     assert [(v.version, v.number, v.source, v.sha256, v.current) for v in history] == [
-        (first.name, 1, "first demo", "aa", False), (second.name, 2, "second demo", "bb", True)]
+        (first.name, 1, "first demo", "aa", False),
+        (second.name, 2, "second demo", "bb", True),
+    ]
     assert history[0].n_actions == len(synthetic_skill.actions) and history[0].problem == ""
     assert kb.load("cube_to_tray").source == "second demo"
     assert kb.rollback("cube_to_tray", first.name) == first
@@ -141,7 +181,9 @@ def test_saving_again_keeps_the_history_and_rollback_makes_an_old_version_curren
     assert third.name.startswith("v0003-") and kb.version("cube_to_tray") == third.name
 
 
-def test_a_corrupt_version_is_shown_in_the_history_and_cannot_be_rolled_back_to(synthetic_skill, tmp_path):
+def test_a_corrupt_version_is_shown_in_the_history_and_cannot_be_rolled_back_to(
+    synthetic_skill, tmp_path
+):
     kb = KnowledgeBase(tmp_path)
     first = kb.save(synthetic_skill)
     kb.save(synthetic_skill)
@@ -169,8 +211,9 @@ def test_a_copied_or_zipped_knowledge_base_still_loads(synthetic_skill, tmp_path
         assert len(other.history("cube_to_tray")) == 1
 
 
-def test_a_link_planted_as_a_skill_folder_is_never_followed_nor_deleted_through(synthetic_skill, tmp_path,
-                                                                                  outside):
+def test_a_link_planted_as_a_skill_folder_is_never_followed_nor_deleted_through(
+    synthetic_skill, tmp_path, outside
+):
     kb = KnowledgeBase(tmp_path / "kb")
     real = kb.save(synthetic_skill)
     # The outside folder looks like a complete skill folder: following the link would load it.
@@ -192,8 +235,9 @@ def test_a_link_planted_as_a_skill_folder_is_never_followed_nor_deleted_through(
     assert (tmp_path / "kb" / "skills" / "planted").is_symlink()
 
 
-def test_a_link_planted_as_a_version_folder_is_never_loaded_nor_deleted_through(synthetic_skill, tmp_path,
-                                                                                  outside):
+def test_a_link_planted_as_a_version_folder_is_never_loaded_nor_deleted_through(
+    synthetic_skill, tmp_path, outside
+):
     kb = KnowledgeBase(tmp_path / "kb")
     real = kb.save(synthetic_skill)
     shutil.copytree(real, outside / "version")
@@ -211,7 +255,9 @@ def test_a_link_planted_as_a_version_folder_is_never_loaded_nor_deleted_through(
     with pytest.raises(KnowledgeBaseError, match="symbolic link"):
         kb.load("cube_to_tray", real.name)
     again = kb.save(synthetic_skill)
-    assert kb.load("cube_to_tray").states == synthetic_skill.states and again.name.startswith("v0002-")
+    assert kb.load("cube_to_tray").states == synthetic_skill.states and again.name.startswith(
+        "v0002-"
+    )
     # A pointer planted as a link is not read: the name is not a skill, yet its folder can be deleted.
     (real.parent / "current").unlink()
     (real.parent / "current").symlink_to(outside / "canary.txt")
@@ -251,18 +297,26 @@ def test_a_name_with_a_trailing_newline_or_a_reserved_name_is_refused(synthetic_
     assert not (tmp_path / "skills").exists()
 
 
-def test_a_name_is_either_a_skill_or_a_composite_and_refusing_loses_neither(synthetic_skill, tmp_path):
+def test_a_name_is_either_a_skill_or_a_composite_and_refusing_loses_neither(
+    synthetic_skill, tmp_path
+):
     kb = KnowledgeBase(tmp_path)
     kb.save(synthetic_skill)
     with pytest.raises(KnowledgeBaseError, match="'composites' is not valid"):
         kb.save_composite("composites", composite_record("composites"), "")
-    with pytest.raises(KnowledgeBaseError, match="'cube_to_tray' is a skill.*either a skill or a composite"):
+    with pytest.raises(
+        KnowledgeBaseError, match="'cube_to_tray' is a skill.*either a skill or a composite"
+    ):
         kb.save_composite("cube_to_tray", composite_record("cube_to_tray"), "")
     kb.save_composite("tidy", composite_record("tidy"), "facts.\n")
     with pytest.raises(KnowledgeBaseError, match="'tidy' is a composite"):
         kb.save(dataclasses.replace(synthetic_skill, name="tidy"))
     assert kb.names() == ["cube_to_tray"] and kb.composite_names() == ["tidy"]
-    assert kb.kind("tidy") == "composite" and kb.kind("cube_to_tray") == "skill" and kb.kind("nope") is None
+    assert (
+        kb.kind("tidy") == "composite"
+        and kb.kind("cube_to_tray") == "skill"
+        and kb.kind("nope") is None
+    )
     assert kb.load("cube_to_tray").states == synthetic_skill.states
     assert kb.load_composite("tidy") == (composite_record("tidy"), "facts.\n")
     with pytest.raises(SkillNotFoundError, match="'tidy' .* is a composite, not a skill"):
@@ -289,7 +343,9 @@ def test_leftovers_of_interrupted_writes_are_removed_on_open(synthetic_skill, tm
     assert (outside / "canary.txt").read_text() == "alive"
 
 
-def test_an_interrupted_pointer_swap_leaves_the_old_version_current(synthetic_skill, tmp_path, monkeypatch):
+def test_an_interrupted_pointer_swap_leaves_the_old_version_current(
+    synthetic_skill, tmp_path, monkeypatch
+):
     kb = KnowledgeBase(tmp_path)
     first = kb.save(synthetic_skill)
     real_replace = os.replace
@@ -322,7 +378,9 @@ def test_a_save_killed_at_any_moment_leaves_every_skill_readable(synthetic_skill
             try:
                 child = KnowledgeBase(root)
                 for i in range(10_000):
-                    child.save(dataclasses.replace(synthetic_skill, name="ab"[i % 2], source=f"{kill}.{i}"))
+                    child.save(
+                        dataclasses.replace(synthetic_skill, name="ab"[i % 2], source=f"{kill}.{i}")
+                    )
                     child.rollback("a", first_a)
                     child.save_composite("tidy", composite_record("tidy"), f"% {i}\n")
             finally:
@@ -351,10 +409,14 @@ def _legacy_kb(synthetic_skill, tmp_path) -> tuple[Path, str]:
     root = tmp_path / "legacy"
     (root / ".store").mkdir(parents=True)
     current = "cube_to_tray.20261213T014501.1a2b3c4d"
-    for entry, skill in ((current, synthetic_skill),
-                         ("cube_to_tray.20261212T000000.00000000",
-                          dataclasses.replace(synthetic_skill, source="older demo")),
-                         ("other.20261213T020000.2b3c4d5e", dataclasses.replace(synthetic_skill, name="other"))):
+    for entry, skill in (
+        (current, synthetic_skill),
+        (
+            "cube_to_tray.20261212T000000.00000000",
+            dataclasses.replace(synthetic_skill, source="older demo"),
+        ),
+        ("other.20261213T020000.2b3c4d5e", dataclasses.replace(synthetic_skill, name="other")),
+    ):
         version = scratch.save(skill)
         shutil.copytree(version, root / ".store" / entry)
         meta = json.loads((root / ".store" / entry / "skill.json").read_text())
@@ -372,7 +434,9 @@ def _legacy_kb(synthetic_skill, tmp_path) -> tuple[Path, str]:
     return root, current
 
 
-def test_a_first_layout_knowledge_base_is_migrated_on_open_losing_nothing(synthetic_skill, tmp_path):
+def test_a_first_layout_knowledge_base_is_migrated_on_open_losing_nothing(
+    synthetic_skill, tmp_path
+):
     root, _ = _legacy_kb(synthetic_skill, tmp_path)
     kb = KnowledgeBase(root)
     assert links(root) == [] and leftovers(root) == []
@@ -382,7 +446,8 @@ def test_a_first_layout_knowledge_base_is_migrated_on_open_losing_nothing(synthe
     history = kb.history("cube_to_tray")
     assert [(v.version, v.source, v.current) for v in history] == [
         ("v0001-20261212T000000-00000000", "older demo", False),
-        ("v0002-20261213T014501-1a2b3c4d", synthetic_skill.source, True)]
+        ("v0002-20261213T014501-1a2b3c4d", synthetic_skill.source, True),
+    ]
     assert kb.load("cube_to_tray").states == synthetic_skill.states
     assert kb.load("other").name == "other"
     record, facts = kb.load_composite("tidy")
@@ -394,7 +459,9 @@ def test_a_first_layout_knowledge_base_is_migrated_on_open_losing_nothing(synthe
 
 
 @pytest.mark.parametrize("where", ["unlink:other", "rmtree:other.", "unlink:tidy", "rmtree:tidy."])
-def test_an_interrupted_migration_is_finished_on_the_next_open(synthetic_skill, tmp_path, monkeypatch, where):
+def test_an_interrupted_migration_is_finished_on_the_next_open(
+    synthetic_skill, tmp_path, monkeypatch, where
+):
     root, _ = _legacy_kb(synthetic_skill, tmp_path)
     call, _, marker = where.partition(":")
     module = os if call == "unlink" else shutil
@@ -415,7 +482,9 @@ def test_an_interrupted_migration_is_finished_on_the_next_open(synthetic_skill, 
     assert kb.names() == ["cube_to_tray", "other"] and kb.composite_names() == ["tidy"]
     assert [v.number for v in kb.history("other")] == [1]
     assert len(kb.history("cube_to_tray")) == 2 and len(kb.history("tidy")) == 1
-    assert kb.load_composite("tidy")[0]["components"][0]["skill_version"] == kb.version("cube_to_tray")
+    assert kb.load_composite("tidy")[0]["components"][0]["skill_version"] == kb.version(
+        "cube_to_tray"
+    )
 
 
 def test_corrupt_and_newer_skills_get_clear_errors(synthetic_skill, tmp_path):
@@ -434,7 +503,9 @@ def test_corrupt_and_newer_skills_get_clear_errors(synthetic_skill, tmp_path):
         kb.load("cube_to_tray")
 
 
-def test_unknown_skill_lists_the_stored_ones_and_delete_removes_the_history(synthetic_skill, tmp_path):
+def test_unknown_skill_lists_the_stored_ones_and_delete_removes_the_history(
+    synthetic_skill, tmp_path
+):
     kb = KnowledgeBase(tmp_path)
     kb.save(synthetic_skill)
     kb.save(synthetic_skill)

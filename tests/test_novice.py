@@ -16,6 +16,8 @@ PICK_PLACE = (
     "(_,_,not_near) (_,_,near) (close,_,near) (close,on_goal,near) (open,on_goal,near)"
     " (open,on_goal,not_near)"
 )
+
+
 def _inside(action: int, samples: str) -> list[list]:
     inside = [[] for _ in range(5)]
     inside[action - 1] = parse_states(samples, at_least=0)

@@ -65,7 +65,9 @@ def test_reverse_motion_mirrors_nothing_and_still_lifts(demo):
 def test_goal_moving_during_the_run_is_followed(demo):
     (r0, r1), _, _ = _segments(demo)
     prim = learn_primitive(demo, 1, r0, r1, demo.gripper > 0.25)
-    runner = PrimitiveRunner(prim, Pose.of([0.35, 0.0, 0.3], DOWN), Pose.of([0.45, -0.2, 0.02], DOWN))
+    runner = PrimitiveRunner(
+        prim, Pose.of([0.35, 0.0, 0.3], DOWN), Pose.of([0.45, -0.2, 0.02], DOWN)
+    )
     for k in range(int(prim.duration / 0.01) + 1):
         if k == 50:
             runner.set_goal(Pose.of([0.55, -0.1, 0.02], DOWN))

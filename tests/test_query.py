@@ -43,8 +43,12 @@ def test_an_atom_pattern_answers_with_the_bindings_of_its_variables(kb) -> None:
 def test_which_actions_move_relative_to_the_tray(kb) -> None:
     answers = query(kb, 'relative_object(S,A,tray), label(S,A,L), S != "Cube-2"')
     # The release too: the cube is in the hand, so its goal is where the tray is (primitives).
-    assert rows(answers) == [("cube_to_tray", 3, "transport"), ("cube_to_tray", 4, "release"),
-                             ("other", 3, "transport"), ("other", 4, "release")]
+    assert rows(answers) == [
+        ("cube_to_tray", 3, "transport"),
+        ("cube_to_tray", 4, "release"),
+        ("other", 3, "transport"),
+        ("other", 4, "release"),
+    ]
 
 
 def test_a_program_answers_with_the_predicates_it_shows(kb) -> None:

@@ -130,5 +130,7 @@ def test_unknown_tasks_are_refused():
 
 
 def test_a_novice_is_refused_for_a_task_whose_script_makes_no_mistakes():
-    with pytest.raises(SimulationError, match="no novice demonstrator for task 'insert'.*drawer, pick_place"):
+    with pytest.raises(
+        SimulationError, match="no novice demonstrator for task 'insert'.*drawer, pick_place"
+    ):
         record("insert", seed=0, novice=True)

@@ -32,8 +32,13 @@ for r in recorders:
 
 def test_a_trial_is_drawn_as_a_key_frame_sheet_and_a_video(tmp_path):
     png, mp4 = tmp_path / "sheet.png", tmp_path / "trial.mp4"
-    done = subprocess.run([sys.executable, "-c", SCRIPT, str(png), str(mp4)],
-                          capture_output=True, text=True, cwd=Path(__file__).parent.parent, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(png), str(mp4)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parent.parent,
+        timeout=300,
+    )
     if done.returncode == 3:
         pytest.skip(f"no offscreen GL here: {done.stdout.strip()}")
     assert done.returncode == 0, done.stderr

@@ -16,7 +16,9 @@ def _step_signal(levels, seconds, hz=500.0, seed=0):
     x = np.cumsum(speeds) / hz
     pos = np.column_stack([0.3 + x, np.zeros(n), np.full(n, 0.2)]) + rng.normal(0, 2e-4, (n, 3))
     quat = np.tile([0.0, 1.0, 0.0, 0.0], (n, 1))
-    obj = np.hstack([np.column_stack([0.3 + x, np.zeros(n), np.full(n, 0.2)]), np.tile([1.0, 0, 0, 0], (n, 1))])
+    obj = np.hstack(
+        [np.column_stack([0.3 + x, np.zeros(n), np.full(n, 0.2)]), np.tile([1.0, 0, 0, 0], (n, 1))]
+    )
     return from_arrays(t, np.hstack([pos, quat]), np.zeros(n), {"box": obj})
 
 
@@ -32,7 +34,9 @@ def test_motion_onsets_and_offsets_are_found_at_known_change_points():
 
 def test_speed_ignores_timestamp_jitter_spikes():
     demo = pick_place(seed=2, realistic=True)
-    naive = np.linalg.norm(np.diff(demo.ee_positions, axis=0), axis=1) / np.maximum(np.diff(demo.t), 1e-6)
+    naive = np.linalg.norm(np.diff(demo.ee_positions, axis=0), axis=1) / np.maximum(
+        np.diff(demo.t), 1e-6
+    )
     prof = speed_profile(demo)
     assert naive.max() > 5.0  # the recorder-like data has the spikes of design §2
     assert prof.speed.max() < 1.0
@@ -45,14 +49,21 @@ def test_pick_place_gives_five_motion_segments():
 
 
 def test_pause_inside_motion_is_not_an_action():
-    cands = tuple(Candidate(i * 10, float(i), k) for i, k in enumerate(["onset", "offset", "onset", "offset"]))
+    cands = tuple(
+        Candidate(i * 10, float(i), k) for i, k in enumerate(["onset", "offset", "onset", "offset"])
+    )
     same = ["a", "a", "a", "b"]
     assert select_boundaries(cands, same) == [0, 3]
 
 
 def test_boundary_sits_at_the_motion_stop_not_a_mid_motion_state_change():
-    cands = (Candidate(0, 0.0, "onset"), Candidate(5, 0.5, "state"), Candidate(9, 0.9, "offset"),
-             Candidate(20, 2.0, "onset"), Candidate(30, 3.0, "offset"))
+    cands = (
+        Candidate(0, 0.0, "onset"),
+        Candidate(5, 0.5, "state"),
+        Candidate(9, 0.9, "offset"),
+        Candidate(20, 2.0, "onset"),
+        Candidate(30, 3.0, "offset"),
+    )
     states = ["s0", "s1", "s1", "s2", "s3"]
     assert select_boundaries(cands, states) == [0, 2, 3, 4]
 

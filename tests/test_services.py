@@ -65,14 +65,41 @@ def net(services):
     ep = free_endpoint()
     kb = services.tmp / "kb"
     planner = services("planner", "planner", "--kb", str(kb), "--listen", ep)
-    r1 = services("r1", "robot", "--id", "r1", "--task", "pick_place", "--mode", "peer",
-                  "--connect", ep, "--speed", "0")
-    r2 = services("r2", "robot", "--id", "r2", "--task", "pick_place", "--mode", "peer",
-                  "--connect", ep, "--speed", "0")
+    r1 = services(
+        "r1",
+        "robot",
+        "--id",
+        "r1",
+        "--task",
+        "pick_place",
+        "--mode",
+        "peer",
+        "--connect",
+        ep,
+        "--speed",
+        "0",
+    )
+    r2 = services(
+        "r2",
+        "robot",
+        "--id",
+        "r2",
+        "--task",
+        "pick_place",
+        "--mode",
+        "peer",
+        "--connect",
+        ep,
+        "--speed",
+        "0",
+    )
     client = Client(connect=[ep], mode="peer")
     wait_ready(client, robots=("r1", "r2"), procs=(planner, r1, r2))
-    yield type("Net", (), {"endpoint": ep, "kb": kb, "planner": planner, "r1": r1, "r2": r2,
-                           "client": client})
+    yield type(
+        "Net",
+        (),
+        {"endpoint": ep, "kb": kb, "planner": planner, "r1": r1, "r2": r2, "client": client},
+    )
     client.close()
 
 
@@ -101,7 +128,16 @@ def test_learn_answers_the_summary_of_cobt_learn_json(net, demo_csv, stored):
     local = pipeline.learn(demonstration.parse_csv(demo_csv, "synthetic seed 0"), "cube_to_tray")
     expected = learn_summary(local)
     assert set(stored) == set(expected) | {"stored"}
-    for key in ("skill", "target", "goal", "n_samples", "boundaries", "states", "actions", "conflicts"):
+    for key in (
+        "skill",
+        "target",
+        "goal",
+        "n_samples",
+        "boundaries",
+        "states",
+        "actions",
+        "conflicts",
+    ):
         assert stored[key] == expected[key], key
     assert {"read", "segmentation", "conditions", "store", "total"} <= set(stored["timing_s"])
     assert stored["stored"] is True
@@ -139,13 +175,22 @@ def test_learn_refuses_to_replace_when_asked_not_to(net, demo_csv, stored):
 
 
 def test_conditions_reproduce_the_design_table(net):
-    states = [{"g": None, "o": None, "e": "not_near"}, {"g": None, "o": None, "e": "near"},
-              {"g": "close", "o": None, "e": "near"}, {"g": "close", "o": "on_goal", "e": "near"},
-              {"g": "open", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal", "e": "not_near"}]
+    states = [
+        {"g": None, "o": None, "e": "not_near"},
+        {"g": None, "o": None, "e": "near"},
+        {"g": "close", "o": None, "e": "near"},
+        {"g": "close", "o": "on_goal", "e": "near"},
+        {"g": "open", "o": "on_goal", "e": "near"},
+        {"g": "open", "o": "on_goal", "e": "not_near"},
+    ]
     r = net.client.conditions(states)
     assert [a["eff"] for a in r["actions"]] == [
-        {"e": "near"}, {"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"},
-        {"g": "open", "o": "on_goal"}, {"o": "on_goal", "e": "not_near"}]
+        {"e": "near"},
+        {"g": "close", "e": "near"},
+        {"o": "on_goal", "e": "near"},
+        {"g": "open", "o": "on_goal"},
+        {"o": "on_goal", "e": "not_near"},
+    ]
     assert r["conflicts"] == []
 
 
@@ -181,7 +226,9 @@ def test_compose_answers_the_composite_and_its_explanation_without_storing_it(ne
     assert err.value.code == p.BAD_REQUEST and "objects" in err.value.message
     with pytest.raises(p.RemoteError) as err:
         net.client.compose({**SCENE, "objects": {"unicorn": SCENE["objects"]["cube"]}}, "kit")
-    assert err.value.code in (p.COMPOSITION_FAILED, p.BAD_REQUEST) and "unicorn" in err.value.message
+    assert (
+        err.value.code in (p.COMPOSITION_FAILED, p.BAD_REQUEST) and "unicorn" in err.value.message
+    )
 
 
 def test_ping_and_round_trip(net):
@@ -189,8 +236,10 @@ def test_ping_and_round_trip(net):
     assert r["service"] == "planner" and r["protocol"] == p.VERSION
     stats = net.client.round_trip(200)
     assert 0 < stats["median_ms"] <= stats["p99_ms"] <= stats["max_ms"]
-    print(f"\nround trip over {stats['n']} pings: median {stats['median_ms']} ms, "
-          f"p99 {stats['p99_ms']} ms")
+    print(
+        f"\nround trip over {stats['n']} pings: median {stats['median_ms']} ms, "
+        f"p99 {stats['p99_ms']} ms"
+    )
 
 
 def test_robots_answer_under_their_own_ids(net):
@@ -203,8 +252,18 @@ def test_robots_answer_under_their_own_ids(net):
 
 
 def test_a_second_robot_with_a_taken_id_refuses_to_start(services, net):
-    dup = services("dup", "robot", "--id", "r1", "--task", "pick_place", "--mode", "peer",
-                   "--connect", net.endpoint)
+    dup = services(
+        "dup",
+        "robot",
+        "--id",
+        "r1",
+        "--task",
+        "pick_place",
+        "--mode",
+        "peer",
+        "--connect",
+        net.endpoint,
+    )
     assert dup.proc.wait(READY_S) != 0
     assert "already serving" in dup.output()
     assert net.client.ping("r1")["robot"] == "r1"
@@ -212,8 +271,9 @@ def test_a_second_robot_with_a_taken_id_refuses_to_start(services, net):
 
 def test_execute_fetches_the_skill_and_streams_status_and_tree(net, stored):
     statuses, trees = [], []
-    r = net.client.execute("cube_to_tray", "r1", seed=0, on_status=statuses.append,
-                           on_tree=trees.append, timeout=120)
+    r = net.client.execute(
+        "cube_to_tray", "r1", seed=0, on_status=statuses.append, on_tree=trees.append, timeout=120
+    )
     assert r["outcome"] == "success" and r["success"] is True, r
     assert r["robot"] == "r1" and r["skill"] == "cube_to_tray" and r["ticks"] > 100
     running = [m for m in statuses if m["state"] == "running"]
@@ -236,8 +296,11 @@ def test_stop_ends_an_execution_and_a_busy_robot_refuses_another(net, stored):
             first.set()
 
     result = {}
-    t = threading.Thread(target=lambda: result.update(net.client.execute(
-        "cube_to_tray", "r2", seed=5, on_status=on_status, timeout=120)))
+    t = threading.Thread(
+        target=lambda: result.update(
+            net.client.execute("cube_to_tray", "r2", seed=5, on_status=on_status, timeout=120)
+        )
+    )
     t.start()
     assert first.wait(30)
     with pytest.raises(p.RemoteError) as err:
@@ -277,8 +340,16 @@ def test_hostile_requests_each_get_one_error_reply_and_the_services_stay_up(net,
     report = send_hostile(net.client.session, requests)
     assert not report.problems, report.problems[:5]
     assert sum(report.codes.values()) == len(requests)
-    assert {p.NOT_UTF8, p.INVALID_JSON, p.TOO_LARGE, p.BAD_REQUEST, p.UNKNOWN_METHOD,
-            p.NOT_FOUND, p.INVALID_DEMONSTRATION, p.UNSUPPORTED_VERSION} <= set(report.codes)
+    assert {
+        p.NOT_UTF8,
+        p.INVALID_JSON,
+        p.TOO_LARGE,
+        p.BAD_REQUEST,
+        p.UNKNOWN_METHOD,
+        p.NOT_FOUND,
+        p.INVALID_DEMONSTRATION,
+        p.UNSUPPORTED_VERSION,
+    } <= set(report.codes)
     assert net.planner.alive() and net.r1.alive()
     assert net.client.ping()["service"] == "planner" and net.client.ping("r1")["robot"] == "r1"
     names = {s["skill"] for s in net.client.skills()}
@@ -289,8 +360,20 @@ def test_hostile_requests_each_get_one_error_reply_and_the_services_stay_up(net,
 
 
 def test_a_client_waiting_on_a_killed_robot_fails_within_two_seconds(services, net, stored):
-    r3 = services("r3", "robot", "--id", "r3", "--task", "pick_place", "--mode", "peer",
-                  "--connect", net.endpoint, "--speed", "1")
+    r3 = services(
+        "r3",
+        "robot",
+        "--id",
+        "r3",
+        "--task",
+        "pick_place",
+        "--mode",
+        "peer",
+        "--connect",
+        net.endpoint,
+        "--speed",
+        "1",
+    )
     wait_ready(net.client, planner=False, robots=("r3",), procs=(r3,))
     running = threading.Event()
     outcome: dict = {}
@@ -301,8 +384,9 @@ def test_a_client_waiting_on_a_killed_robot_fails_within_two_seconds(services, n
 
     def execute():
         try:
-            outcome["result"] = net.client.execute("cube_to_tray", "r3", on_status=on_status,
-                                                   timeout=120)
+            outcome["result"] = net.client.execute(
+                "cube_to_tray", "r3", on_status=on_status, timeout=120
+            )
         except p.ServiceError as exc:
             outcome["error"] = exc
         outcome["at"] = time.monotonic()
@@ -321,17 +405,46 @@ def test_a_client_waiting_on_a_killed_robot_fails_within_two_seconds(services, n
 
 
 def test_cobt_call_execute_exits_nonzero_when_its_robot_is_killed(services, net, stored):
-    r4 = services("r4", "robot", "--id", "r4", "--task", "pick_place", "--mode", "peer",
-                  "--connect", net.endpoint, "--speed", "1")
+    r4 = services(
+        "r4",
+        "robot",
+        "--id",
+        "r4",
+        "--task",
+        "pick_place",
+        "--mode",
+        "peer",
+        "--connect",
+        net.endpoint,
+        "--speed",
+        "1",
+    )
     wait_ready(net.client, planner=False, robots=("r4",), procs=(r4,))
     running = threading.Event()
     sub = net.client.subscribe(
         "r4", p.STATUS, lambda m: running.set() if m["state"] == "running" else None
     )
     call = subprocess.Popen(
-        [sys.executable, "-m", "cobt.cli", "call", "execute", "cube_to_tray", "--robot", "r4",
-         "--watch", "--mode", "peer", "--connect", net.endpoint],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "cobt.cli",
+            "call",
+            "execute",
+            "cube_to_tray",
+            "--robot",
+            "r4",
+            "--watch",
+            "--mode",
+            "peer",
+            "--connect",
+            net.endpoint,
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert running.wait(READY_S), "r4 never ran the skill"
         r4.proc.kill()
@@ -354,8 +467,9 @@ def test_through_a_router_a_restarted_planner_keeps_its_skills(services, demo_cs
     router = services("router", "router", "--listen", router_ep)
     wait_listening(router_ep, (router,))
     planner = services("planner-a", "planner", "--kb", str(kb), "--connect", router_ep)
-    robot = services("rr", "robot", "--id", "rr", "--task", "pick_place", "--connect", router_ep,
-                     "--speed", "0")
+    robot = services(
+        "rr", "robot", "--id", "rr", "--task", "pick_place", "--connect", router_ep, "--speed", "0"
+    )
     with Client(connect=[router_ep]) as c:
         wait_ready(c, robots=("rr",), procs=(router, planner, robot))
         c.learn("kept", csv=demo_csv)
@@ -380,9 +494,23 @@ def test_through_a_router_a_restarted_planner_keeps_its_skills(services, demo_cs
 
 def cobt_call(net, *argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "cobt.cli", "call", *argv, "--mode", "peer", "--connect", net.endpoint],
-        cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True,
-        timeout=timeout)
+        [
+            sys.executable,
+            "-m",
+            "cobt.cli",
+            "call",
+            *argv,
+            "--mode",
+            "peer",
+            "--connect",
+            net.endpoint,
+        ],
+        cwd=REPO,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def test_cobt_call_mirrors_the_rpcs_with_exit_codes(net, demo_csv, stored, tmp_path):

@@ -66,8 +66,12 @@ USED_INDIRECTLY = {
     "daqp": "the QP solver mink.solve_ik is told to use by name (cobt/sim/robot.py)",
     "imageio-ffmpeg": "imageio's MP4 writer (cobt/sim/render.py, --render FILE.mp4)",
 }
-IMPORT_NAMES = {"eclipse-zenoh": "zenoh", "py-trees": "py_trees", "ruamel.yaml": "ruamel",
-                "movement-primitives": "movement_primitives"}
+IMPORT_NAMES = {
+    "eclipse-zenoh": "zenoh",
+    "py-trees": "py_trees",
+    "ruamel.yaml": "ruamel",
+    "movement-primitives": "movement_primitives",
+}
 
 
 def test_every_declared_dependency_is_used_and_every_import_is_declared():

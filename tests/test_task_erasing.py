@@ -78,7 +78,9 @@ def test_the_same_stroke_without_contact_wipes_nothing():
 def test_half_a_stroke_wipes_half_the_strip_and_fails_the_check():
     robot = SimRobot("erasing")
     middle = sum(erasing.STRIP_X) / 2
-    fraction = _stroke(robot, erasing.STRIP_X[0] + erasing.FELT_HALF[0], middle - erasing.FELT_HALF[0], -0.001)
+    fraction = _stroke(
+        robot, erasing.STRIP_X[0] + erasing.FELT_HALF[0], middle - erasing.FELT_HALF[0], -0.001
+    )
     assert 0.45 <= fraction <= 0.55
     ok, why = success(robot, "erasing")
     assert not ok and "of the marked strip wiped" in why

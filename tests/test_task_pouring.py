@@ -20,7 +20,10 @@ SEED = 0  # the recorder seed of the demonstration used here
 def balls(robot: SimRobot) -> np.ndarray:
     """(N_BALLS, 3) world positions of the cup's balls."""
     return np.array(
-        [robot.data.xpos[robot.model.body(scene.ball_body("cup", k)).id] for k in range(scene.N_BALLS)]
+        [
+            robot.data.xpos[robot.model.body(scene.ball_body("cup", k)).id]
+            for k in range(scene.N_BALLS)
+        ]
     )
 
 
@@ -30,8 +33,10 @@ def in_cup(robot: SimRobot) -> np.ndarray:
     local = (balls(robot) - cup.position) @ quat_to_matrix(cup.quaternion)
     inner = scene.CUP_HALF - scene.CUP_WALL
     rim = scene.CUP_HEIGHT - scene.GRASP_HEIGHT
-    return (np.abs(local[:, :2]).max(axis=1) < inner) & (local[:, 2] > -scene.GRASP_HEIGHT) & (
-        local[:, 2] < rim
+    return (
+        (np.abs(local[:, :2]).max(axis=1) < inner)
+        & (local[:, 2] > -scene.GRASP_HEIGHT)
+        & (local[:, 2] < rim)
     )
 
 
@@ -61,7 +66,11 @@ def test_success_counts_the_balls_inside_the_bowl():
     for k in range(scene.N_BALLS):
         body = robot.model.body(scene.ball_body("cup", k))
         adr = robot.model.jnt_qposadr[body.jntadr[0]]
-        robot.data.qpos[adr : adr + 3] = centre + [0.01 * (k % 5) - 0.02, 0.01 * (k // 5) - 0.02, 0.02]
+        robot.data.qpos[adr : adr + 3] = centre + [
+            0.01 * (k % 5) - 0.02,
+            0.01 * (k // 5) - 0.02,
+            0.02,
+        ]
     robot.step(300)
     ok, why = success(robot, "pouring")
     assert ok, why
@@ -78,7 +87,9 @@ def test_success_counts_the_balls_inside_the_bowl():
 
 
 def test_a_move_tilts_about_its_horizontal_axis_within_its_span_and_plans_without_tilt_have_none():
-    move = Move(1.0, 2.0, np.zeros((4, 3)), tilt=2.0, tilt_axis=(0.0, 1.0, 0.0), tilt_span=(0.25, 0.75))
+    move = Move(
+        1.0, 2.0, np.zeros((4, 3)), tilt=2.0, tilt_axis=(0.0, 1.0, 0.0), tilt_span=(0.25, 0.75)
+    )
     t = np.array([1.0, 1.5, 2.0, 2.5, 3.0])
     tilt = move.tilted(t)
     assert np.allclose(tilt[:2], 0.0) and np.allclose(tilt[3:], [0.0, 2.0, 0.0])
@@ -94,11 +105,21 @@ def test_a_move_tilts_about_its_horizontal_axis_within_its_span_and_plans_withou
 def test_a_recorded_pour_gives_the_six_action_table_and_tilts_the_cup(skill):
     states = [str(s) for s in skill.states]
     assert states == [
-        "(_,_,not_near)", "(_,_,near)", "(close,_,near)", "(close,near,near)",
-        "(close,on_goal,near)", "(open,on_goal,near)", "(open,on_goal,not_near)",
+        "(_,_,not_near)",
+        "(_,_,near)",
+        "(close,_,near)",
+        "(close,near,near)",
+        "(close,on_goal,near)",
+        "(open,on_goal,near)",
+        "(open,on_goal,not_near)",
     ]
     assert [a.label for a in skill.actions] == [
-        "reach", "grasp", "transport", "place", "release", "retreat",
+        "reach",
+        "grasp",
+        "transport",
+        "place",
+        "release",
+        "retreat",
     ]
     assert not skill.conflicts
     pour = skill.actions[3]

@@ -18,7 +18,9 @@ def test_chain_nests_one_atomic_tree_per_action_with_the_last_at_the_root(synthe
         action = synthetic_skill.actions[-1 - depth]
         checks = {(c.variable, c.value) for c in done.children if isinstance(c, Condition)}
         assert checks == set(action.eff.items())
-        assert isinstance(run.children[-1], Action) and run.children[-1].action.index == action.index
+        assert (
+            isinstance(run.children[-1], Action) and run.children[-1].action.index == action.index
+        )
         node = run.children[0] if len(run.children) == 2 else None
         depth += 1
     assert depth == len(synthetic_skill.actions) == 5

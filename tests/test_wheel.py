@@ -25,7 +25,9 @@ REPO = Path(__file__).resolve().parent.parent
 
 def _run(argv, cwd, timeout=300, **kw) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "COBT_KB")}
-    done = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw)
+    done = subprocess.run(
+        argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
+    )
     assert done.returncode == 0, f"{' '.join(map(str, argv))} failed:\n{done.stdout}\n{done.stderr}"
     return done
 
@@ -36,14 +38,30 @@ def installed(tmp_path_factory):
     the checkout."""
     root = tmp_path_factory.mktemp("wheel")
     dist = root / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
-          "-w", str(dist), str(REPO)], cwd=root)
+    _run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(dist),
+            str(REPO),
+        ],
+        cwd=root,
+    )
     (wheel,) = dist.glob("cobt-*.whl")
     venv = root / "venv"
     _run([sys.executable, "-m", "venv", str(venv)], cwd=root)
     py = venv / "bin" / "python"
-    site = Path(_run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                     cwd=root).stdout.strip())
+    site = Path(
+        _run(
+            [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], cwd=root
+        ).stdout.strip()
+    )
     # The test environment's dependencies, not its (editable) cobt: .pth files of that
     # directory are not processed, so the editable finder is never installed.
     (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
@@ -86,13 +104,22 @@ def test_serve_and_call_from_the_installed_wheel(installed):
     (work / "kb").mkdir(exist_ok=True)
     ep = free_endpoint()
     log = open(work / "planner.log", "w")
-    planner = subprocess.Popen([cobt, "serve", "planner", "--kb", "kb", "--listen", ep], cwd=work,
-                               stdout=log, stderr=subprocess.STDOUT)
+    planner = subprocess.Popen(
+        [cobt, "serve", "planner", "--kb", "kb", "--listen", ep],
+        cwd=work,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     try:
         deadline = time.monotonic() + 60
         while True:
-            done = subprocess.run([cobt, "call", "--connect", ep, "ping"], cwd=work,
-                                  capture_output=True, text=True, timeout=60)
+            done = subprocess.run(
+                [cobt, "call", "--connect", ep, "ping"],
+                cwd=work,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
             if done.returncode == 0 or time.monotonic() > deadline or planner.poll() is not None:
                 break
             time.sleep(0.5)

@@ -586,4 +586,3 @@ def solve_why_not(asked: Ask, texts: Sequence[str]) -> tuple[WhyNot, ...]:
     symbols = solve(WHY_NOT_PROGRAMS, [asked], texts=texts)
     # unify() is typed as returning Predicate facts; with [WhyNot] every fact is a WhyNot.
     return tuple(sorted(cast("Iterable[WhyNot]", unify([WhyNot], symbols))))
-

@@ -27,7 +27,9 @@ def _scoped(name: str, doc: str, **fields) -> type[Predicate]:
     return type(f"Kb{title}", (Predicate,), namespace)
 
 
-_WHY = combine_fields([WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field])
+_WHY = combine_fields(
+    [WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field]
+)
 
 KbSkill = _scoped("skill", "skill(S): S is a skill in the knowledge base.")
 KbTarget = _scoped("target", "target(S,O): skill S carries object O.", o=NameField)
@@ -41,53 +43,78 @@ KbLabel = _scoped(
     label=ConstantField,
 )
 KbStart = _scoped(
-    "start", "start(S,A,K): action A of skill S runs from boundary K to boundary A.",
-    a=IntegerField, k=IntegerField,
+    "start",
+    "start(S,A,K): action A of skill S runs from boundary K to boundary A.",
+    a=IntegerField,
+    k=IntegerField,
 )
 KbPre = _scoped(
-    "pre", "pre(S,A,V,X): precondition V = X of action A of skill S.",
-    a=IntegerField, v=ConstantField, x=ConstantField,
+    "pre",
+    "pre(S,A,V,X): precondition V = X of action A of skill S.",
+    a=IntegerField,
+    v=ConstantField,
+    x=ConstantField,
 )
 KbEff = _scoped(
-    "eff", "eff(S,A,V,X): effect condition V = X of action A of skill S.",
-    a=IntegerField, v=ConstantField, x=ConstantField,
+    "eff",
+    "eff(S,A,V,X): effect condition V = X of action A of skill S.",
+    a=IntegerField,
+    v=ConstantField,
+    x=ConstantField,
 )
 KbRelativeObject = _scoped(
     "relative_object",
     "relative_object(S,A,O): the motion of action A of skill S is relative to object O.",
-    a=IntegerField, o=NameField,
+    a=IntegerField,
+    o=NameField,
 )
-KbBoundary = _scoped("boundary", "boundary(S,K): K = 0..N are the boundaries of skill S.", k=IntegerField)
+KbBoundary = _scoped(
+    "boundary", "boundary(S,K): K = 0..N are the boundaries of skill S.", k=IntegerField
+)
 KbTime = _scoped(
-    "time", "time(S,K,Ms): boundary K of skill S is at Ms milliseconds of its demonstration.",
-    k=IntegerField, ms=IntegerField,
+    "time",
+    "time(S,K,Ms): boundary K of skill S is at Ms milliseconds of its demonstration.",
+    k=IntegerField,
+    ms=IntegerField,
 )
 KbState = _scoped(
-    "state", "state(S,K,V,X): V = X at boundary K of skill S; X = unknown when it is not known.",
-    k=IntegerField, v=ConstantField, x=ConstantField,
+    "state",
+    "state(S,K,V,X): V = X at boundary K of skill S; X = unknown when it is not known.",
+    k=IntegerField,
+    v=ConstantField,
+    x=ConstantField,
 )
 KbDistance = _scoped(
     "distance",
     "distance(S,K,What,Mm): at boundary K of skill S, What (ee_target: end effector to target; "
     "target_goal: target to its goal position) measured Mm millimetres (rounded).",
-    k=IntegerField, what=ConstantField, mm=IntegerField,
+    k=IntegerField,
+    what=ConstantField,
+    mm=IntegerField,
 )
 KbReason = _scoped(
     "reason",
     "reason(S,A,Role,V,X,Why): condition V = X of action A of skill S is there because Why (the "
     "Why terms of logic/explanations.lp).",
-    a=IntegerField, role=ConstantField, v=ConstantField, x=ConstantField, why=_WHY,
+    a=IntegerField,
+    role=ConstantField,
+    v=ConstantField,
+    x=ConstantField,
+    why=_WHY,
 )
 KbConflict = _scoped(
     "conflict",
     "conflict(S,A,Kind): action A of skill S takes part in a conflict of Kind (livelock, "
     "no_change, goal_not_reached, flip_inside).",
-    a=IntegerField, kind=ConstantField,
+    a=IntegerField,
+    kind=ConstantField,
 )
 KbRepaired = _scoped("repaired", "repaired(S): skill S was repaired when it was learned.")
 KbDropped = _scoped(
-    "dropped", "dropped(S,A,V): a repair stopped checking the effect of action A of skill S on V.",
-    a=IntegerField, v=ConstantField,
+    "dropped",
+    "dropped(S,A,V): a repair stopped checking the effect of action A of skill S on V.",
+    a=IntegerField,
+    v=ConstantField,
 )
 
 QUERY_SCHEMA = (
@@ -125,4 +152,3 @@ def derived_text(facts: Iterable[Predicate]) -> str:
             lines.append([])
         lines[-1].append(f"{fact.raw}.")
     return "\n".join(" ".join(line) for line in lines if line) + "\n"
-

@@ -60,6 +60,7 @@ def milliseconds(seconds: float) -> int:
         raise LogicError(f"boundary time {seconds!r} s is not finite")
     return round(seconds * 1000)
 
+
 # --- programs and solving --------------------------------------------------------------------
 
 
@@ -72,9 +73,11 @@ def program(name: str) -> str:
     """
     path = LOGIC / name
     if not path.is_file():
-        available = ", ".join(
-            sorted(p.name for p in LOGIC.iterdir() if p.name.endswith(".lp"))
-        ) if LOGIC.is_dir() else "none: the package's logic/ folder is missing"
+        available = (
+            ", ".join(sorted(p.name for p in LOGIC.iterdir() if p.name.endswith(".lp")))
+            if LOGIC.is_dir()
+            else "none: the package's logic/ folder is missing"
+        )
         raise LogicError(f"ASP program {name} is not in the cobt package (available: {available})")
     return path.read_text(encoding="utf-8")
 
@@ -172,4 +175,3 @@ def solve_optimal(
 
     control.solve(on_model=on_model)
     return tuple(optimal)
-

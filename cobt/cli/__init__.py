@@ -37,32 +37,47 @@ The knowledge base is ./kb unless --kb DIR or $COBT_KB says otherwise."""
 
 def _register_compose(add, kb_arg) -> None:
     """``cobt compose`` and ``cobt scene capture``."""
-    sp = add("compose", "compose:cmd_compose", "compose a goal scene from the skills in the knowledge base",
-             "Match each object of the goal scene to the skill that carries it, express its new goal "
-             "relative to a reference object (the skill's memorised goal object if it is in the "
-             "scene, else the nearest object no skill moves), order the skills (logic/"
-             "composition.lp) and store the composite skill. SCENE.json: {\"format\": "
-             "\"cobt-scene\", \"version\": 1, \"objects\": {\"cube\": {\"position\": [x, y, z], "
-             "\"quaternion\": [w, x, y, z], \"role\": \"place\"}, ...}} in the robot base frame; "
-             "role is optional (place or reference).")
+    sp = add(
+        "compose",
+        "compose:cmd_compose",
+        "compose a goal scene from the skills in the knowledge base",
+        "Match each object of the goal scene to the skill that carries it, express its new goal "
+        "relative to a reference object (the skill's memorised goal object if it is in the "
+        "scene, else the nearest object no skill moves), order the skills (logic/"
+        'composition.lp) and store the composite skill. SCENE.json: {"format": '
+        '"cobt-scene", "version": 1, "objects": {"cube": {"position": [x, y, z], '
+        '"quaternion": [w, x, y, z], "role": "place"}, ...}} in the robot base frame; '
+        "role is optional (place or reference).",
+    )
     sp.add_argument("scene", metavar="SCENE.json", help="the goal scene")
-    sp.add_argument("--name", required=True, help="the composite skill's name in the knowledge base")
+    sp.add_argument(
+        "--name", required=True, help="the composite skill's name in the knowledge base"
+    )
     kb_arg(sp)
-    sp.add_argument("--collision-distance", type=common_args.metres, default=0.03, metavar="M",
-                    help="placed objects closer than this collide (default 0.03 m)")
+    sp.add_argument(
+        "--collision-distance",
+        type=common_args.metres,
+        default=0.03,
+        metavar="M",
+        help="placed objects closer than this collide (default 0.03 m)",
+    )
     sp.add_argument("--json", action="store_true", help="print the stored record as JSON")
 
     sp = add("scene", None, "goal scenes: capture one from a simulated arrangement")
     scene_sub = sp.add_subparsers(dest="scene_command", metavar="ACTION")
     scene_sub.required = True
     cap = scene_sub.add_parser(
-        "capture", help="save a goal scene from the simulator's goal arrangement of a task",
+        "capture",
+        help="save a goal scene from the simulator's goal arrangement of a task",
         description="Arrange the task's objects as its goal in simulation (pick_place: the cube "
-                    "dropped into the tray), let physics settle and write their poses as a goal "
-                    "scene.")
+        "dropped into the tray), let physics settle and write their poses as a goal "
+        "scene.",
+    )
     cap.set_defaults(fn="sim:cmd_scene_capture")
     cap.add_argument("task", help="the task whose goal arrangement to capture (e.g. pick_place)")
-    cap.add_argument("-o", "--output", required=True, metavar="SCENE.json", help="where to write it")
+    cap.add_argument(
+        "-o", "--output", required=True, metavar="SCENE.json", help="where to write it"
+    )
     cap.add_argument("--seed", type=int, default=0, help="varies the arrangement (default 0)")
 
 
@@ -96,165 +111,333 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     def add(name, fn, help_, desc=None):
-        sp = sub.add_parser(name, help=help_, description=desc or help_,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp = sub.add_parser(
+            name,
+            help=help_,
+            description=desc or help_,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         sp.set_defaults(fn=fn)
         return sp
 
     def kb_arg(sp):
-        sp.add_argument("--kb", metavar="DIR", default=None,
-                        help="knowledge base directory (default: $COBT_KB or ./kb)")
+        sp.add_argument(
+            "--kb",
+            metavar="DIR",
+            default=None,
+            help="knowledge base directory (default: $COBT_KB or ./kb)",
+        )
 
-    sp = add("record", "sim:cmd_record", "record a hand-guided demonstration in simulation",
-             "Move the simulated UR5e the way a person guiding it by hand would, and write what its "
-             "joints and an object tracker measure, at 500 Hz, in the demonstration CSV format.")
-    sp.add_argument("task", help="the task to demonstrate: pick_place, insert, erasing, drawer, pouring")
+    sp = add(
+        "record",
+        "sim:cmd_record",
+        "record a hand-guided demonstration in simulation",
+        "Move the simulated UR5e the way a person guiding it by hand would, and write what its "
+        "joints and an object tracker measure, at 500 Hz, in the demonstration CSV format.",
+    )
+    sp.add_argument(
+        "task", help="the task to demonstrate: pick_place, insert, erasing, drawer, pouring"
+    )
     sp.add_argument("-o", "--output", required=True, metavar="CSV", help="where to write the CSV")
-    sp.add_argument("--seed", type=int, default=0, help="varies placements, speeds, pauses (default 0)")
-    sp.add_argument("--novice", action="store_true", help="make a novice's mistakes (re-grasps, merged actions)")
+    sp.add_argument(
+        "--seed", type=int, default=0, help="varies placements, speeds, pauses (default 0)"
+    )
+    sp.add_argument(
+        "--novice", action="store_true", help="make a novice's mistakes (re-grasps, merged actions)"
+    )
 
-    sp = add("learn", "skills:cmd_learn", "learn a skill from one demonstration (CSV, ROS bag or CoBT pickle)",
-             "Segment the demonstration, ground the state at each boundary, derive the pre/effect "
-             "conditions in ASP, learn a DMP per action, build the tree and store the skill.")
-    sp.add_argument("demo", metavar="DEMO", help="a CSV t,ee_x..ee_qz,gripper,<obj>_x..<obj>_qz,...; "
-                    "or a bag (.bag, .db3, .mcap, ROS 2 bag directory) or .pkl, imported first "
-                    "(bag options below)")
+    sp = add(
+        "learn",
+        "skills:cmd_learn",
+        "learn a skill from one demonstration (CSV, ROS bag or CoBT pickle)",
+        "Segment the demonstration, ground the state at each boundary, derive the pre/effect "
+        "conditions in ASP, learn a DMP per action, build the tree and store the skill.",
+    )
+    sp.add_argument(
+        "demo",
+        metavar="DEMO",
+        help="a CSV t,ee_x..ee_qz,gripper,<obj>_x..<obj>_qz,...; "
+        "or a bag (.bag, .db3, .mcap, ROS 2 bag directory) or .pkl, imported first "
+        "(bag options below)",
+    )
     sp.add_argument("--name", required=True, help="the skill's name in the knowledge base")
     kb_arg(sp)
-    sp.add_argument("--target", metavar="OBJ", help="the carried object (default: found from the data)")
+    sp.add_argument(
+        "--target", metavar="OBJ", help="the carried object (default: found from the data)"
+    )
     sp.add_argument("--goal", metavar="OBJ", help="the object the target ends at (default: found)")
-    sp.add_argument("--threshold", type=common_args.threshold, default=0.05, metavar="M",
-                    help="near/on-goal distance threshold in metres (default 0.05)")
-    sp.add_argument("--json", action="store_true", help="print the skill summary as one JSON object")
-    sp.add_argument("--plot", metavar="FILE", help="also draw the segmented demonstration (speed, "
-                    "change points, boundaries, gripper, grounded states) as a .png or .svg")
-    sp.add_argument("--repair", action="store_true",
-                    help="apply the smallest repair the logic proposes when the skill has conflicts")
+    sp.add_argument(
+        "--threshold",
+        type=common_args.threshold,
+        default=0.05,
+        metavar="M",
+        help="near/on-goal distance threshold in metres (default 0.05)",
+    )
+    sp.add_argument(
+        "--json", action="store_true", help="print the skill summary as one JSON object"
+    )
+    sp.add_argument(
+        "--plot",
+        metavar="FILE",
+        help="also draw the segmented demonstration (speed, "
+        "change points, boundaries, gripper, grounded states) as a .png or .svg",
+    )
+    sp.add_argument(
+        "--repair",
+        action="store_true",
+        help="apply the smallest repair the logic proposes when the skill has conflicts",
+    )
 
     sp = add("show", "skills:cmd_show", "print a skill's pre/effect table and its behaviour tree")
     sp.add_argument("name")
     kb_arg(sp)
     sp.add_argument("--xml", metavar="FILE", help="also export BehaviorTree.CPP v4 XML (Groot2)")
-    sp.add_argument("--tree", metavar="FILE", help="also draw the tree as a .svg or .png "
-                    "(SVG for big composites)")
-    sp.add_argument("--plot", metavar="FILE", help="also draw the skill's segmented demonstration, "
-                    "re-read from its CSV, as a .png or .svg")
+    sp.add_argument(
+        "--tree",
+        metavar="FILE",
+        help="also draw the tree as a .svg or .png (SVG for big composites)",
+    )
+    sp.add_argument(
+        "--plot",
+        metavar="FILE",
+        help="also draw the skill's segmented demonstration, "
+        "re-read from its CSV, as a .png or .svg",
+    )
 
-    sp = add("run", "sim:cmd_run", "execute a skill in fresh simulated scenes and judge each trial",
-             "Place the objects at random in the 80 × 40 cm workspace, execute the learned tree (its "
-             "conditions ticked against the live physics, the DMPs retargeted to where the objects "
-             "are) and judge success from the physics.")
+    sp = add(
+        "run",
+        "sim:cmd_run",
+        "execute a skill in fresh simulated scenes and judge each trial",
+        "Place the objects at random in the 80 × 40 cm workspace, execute the learned tree (its "
+        "conditions ticked against the live physics, the DMPs retargeted to where the objects "
+        "are) and judge success from the physics.",
+    )
     sp.add_argument("name")
     kb_arg(sp)
-    sp.add_argument("--task", default="pick_place",
-                    help="the scene, a task of cobt.sim.tasks (default pick_place)")
-    sp.add_argument("--trials", type=common_args.positive_int, default=1, help="number of trials (default 1)")
-    sp.add_argument("--seed", type=int, default=0, help="seed of the first trial; trial k uses seed+k")
-    sp.add_argument("--reverse", action="store_true",
-                    help="place objects so that the motion goes opposite to the demonstration")
+    sp.add_argument(
+        "--task",
+        default="pick_place",
+        help="the scene, a task of cobt.sim.tasks (default pick_place)",
+    )
+    sp.add_argument(
+        "--trials", type=common_args.positive_int, default=1, help="number of trials (default 1)"
+    )
+    sp.add_argument(
+        "--seed", type=int, default=0, help="seed of the first trial; trial k uses seed+k"
+    )
+    sp.add_argument(
+        "--reverse",
+        action="store_true",
+        help="place objects so that the motion goes opposite to the demonstration",
+    )
     sp.add_argument("--force", action="store_true", help="run a skill even though it has conflicts")
-    sp.add_argument("--reactive", action="store_true",
-                    help="move the target or the goal object while the sub-tasks run (each task's own "
-                    "moves; pick_place: the cube while reaching, the tray while carrying, the cube out of "
-                    "the tray while retreating): the tree must re-achieve what was undone")
-    sp.add_argument("--render", metavar="FILE", help="draw the first trial offscreen: a .mp4 video or a "
-                    ".png sheet of key frames")
-    sp.add_argument("--engine", choices=("py_trees", "btcpp"), default="py_trees",
-                    help="tick the tree in py_trees (default) or its exported XML in "
-                    "BehaviorTree.CPP v4 (behaviortreepy)")
-    sp.add_argument("--groot", action="store_true",
-                    help="with --engine btcpp: publish the running tree to Groot2 on port 1667 "
-                    "(skipped, with a message, when the publisher hangs or the port is taken)")
+    sp.add_argument(
+        "--reactive",
+        action="store_true",
+        help="move the target or the goal object while the sub-tasks run (each task's own "
+        "moves; pick_place: the cube while reaching, the tray while carrying, the cube out of "
+        "the tray while retreating): the tree must re-achieve what was undone",
+    )
+    sp.add_argument(
+        "--render",
+        metavar="FILE",
+        help="draw the first trial offscreen: a .mp4 video or a .png sheet of key frames",
+    )
+    sp.add_argument(
+        "--engine",
+        choices=("py_trees", "btcpp"),
+        default="py_trees",
+        help="tick the tree in py_trees (default) or its exported XML in "
+        "BehaviorTree.CPP v4 (behaviortreepy)",
+    )
+    sp.add_argument(
+        "--groot",
+        action="store_true",
+        help="with --engine btcpp: publish the running tree to Groot2 on port 1667 "
+        "(skipped, with a message, when the publisher hangs or the port is taken)",
+    )
 
     sp = add("tree", None, "behaviour trees: import one edited in Groot2 or a text editor")
     tree_sub = sp.add_subparsers(dest="tree_command", metavar="ACTION")
     tree_sub.required = True
     imp = tree_sub.add_parser(
-        "import", help="store an edited BehaviorTree.CPP XML of a skill's tree as a new skill",
+        "import",
+        help="store an edited BehaviorTree.CPP XML of a skill's tree as a new skill",
         description="Read FILE.xml (as `cobt show SKILL --xml` wrote it, then edited: conditions "
-                    "removed, fallbacks reordered, actions dropped), check every node against "
-                    "SKILL's actions and the conditions of its domain, and store SKILL with that "
-                    "tree as NEW. A refused file is reported with its line and the reason.")
+        "removed, fallbacks reordered, actions dropped), check every node against "
+        "SKILL's actions and the conditions of its domain, and store SKILL with that "
+        "tree as NEW. A refused file is reported with its line and the reason.",
+    )
     imp.set_defaults(fn="skills:cmd_tree_import")
     imp.add_argument("skill", help="the skill whose actions the tree runs")
     imp.add_argument("xml", metavar="FILE.xml", help="the edited tree")
     imp.add_argument("--name", required=True, help="the new skill's name")
     kb_arg(imp)
 
-    sp = add("conditions", "skills:cmd_conditions", "derive pre/effect conditions from grounded states (logic only)",
-             'Input: a JSON list of states, one per boundary, e.g. [{"g": null, "o": null, "e": '
-             '"not_near"}, ...]; null is unknown.')
+    sp = add(
+        "conditions",
+        "skills:cmd_conditions",
+        "derive pre/effect conditions from grounded states (logic only)",
+        'Input: a JSON list of states, one per boundary, e.g. [{"g": null, "o": null, "e": '
+        '"not_near"}, ...]; null is unknown.',
+    )
     sp.add_argument("states", metavar="STATES.json")
     sp.add_argument("--json", action="store_true", help="print {actions, conflicts} as JSON")
 
-    sp = add("explain", "skills:cmd_explain", "say why each condition of a skill is there, or why one is not")
+    sp = add(
+        "explain",
+        "skills:cmd_explain",
+        "say why each condition of a skill is there, or why one is not",
+    )
     sp.add_argument("name")
     kb_arg(sp)
-    sp.add_argument("--action", type=common_args.positive_int, metavar="K", help="only the conditions of action K")
-    sp.add_argument("--why-not", metavar="ATOM", help="why a condition is absent, e.g. 'eff(3,g,close)'")
+    sp.add_argument(
+        "--action",
+        type=common_args.positive_int,
+        metavar="K",
+        help="only the conditions of action K",
+    )
+    sp.add_argument(
+        "--why-not", metavar="ATOM", help="why a condition is absent, e.g. 'eff(3,g,close)'"
+    )
     sp.add_argument("--json", action="store_true", help="print the explanation as JSON")
 
-    sp = add("query", "skills:cmd_query", "ask the knowledge base in ASP, over the facts of every skill",
-             "QUERY is an atom pattern such as 'eff(S,A,g,close)' or an ASP program such as "
-             "'answer(S) :- eff(S,A,g,close), relative_object(S,A,tray). #show answer/1.'; "
-             "kb/README.md lists the queryable predicates.")
+    sp = add(
+        "query",
+        "skills:cmd_query",
+        "ask the knowledge base in ASP, over the facts of every skill",
+        "QUERY is an atom pattern such as 'eff(S,A,g,close)' or an ASP program such as "
+        "'answer(S) :- eff(S,A,g,close), relative_object(S,A,tray). #show answer/1.'; "
+        "kb/README.md lists the queryable predicates.",
+    )
     sp.add_argument("query")
     kb_arg(sp)
     sp.add_argument("--json", action="store_true", help="print the answers as JSON")
 
-    sp = add("skills", "skills:cmd_skills", "list the skills in the knowledge base; delete one, show "
-             "its stored versions or make an older version current")
+    sp = add(
+        "skills",
+        "skills:cmd_skills",
+        "list the skills in the knowledge base; delete one, show "
+        "its stored versions or make an older version current",
+    )
     kb_arg(sp)
     what = sp.add_mutually_exclusive_group()
-    what.add_argument("--delete", metavar="NAME",
-                      help="delete this skill (or composite) with all its stored versions")
-    what.add_argument("--history", metavar="NAME",
-                      help="list the stored versions of this skill (or composite)")
-    what.add_argument("--rollback", nargs=2, metavar=("NAME", "VERSION"),
-                      help="make stored VERSION (see --history) the current version of NAME")
+    what.add_argument(
+        "--delete",
+        metavar="NAME",
+        help="delete this skill (or composite) with all its stored versions",
+    )
+    what.add_argument(
+        "--history", metavar="NAME", help="list the stored versions of this skill (or composite)"
+    )
+    what.add_argument(
+        "--rollback",
+        nargs=2,
+        metavar=("NAME", "VERSION"),
+        help="make stored VERSION (see --history) the current version of NAME",
+    )
 
     serve.register(sub, add, kb_arg)
     imports.register(sub, add, kb_arg)
     _register_compose(add, kb_arg)
 
-    sp = add("demo", "sim:cmd_demo", "record, learn, show and run pick-and-place end to end (what `make demo` runs)")
+    sp = add(
+        "demo",
+        "sim:cmd_demo",
+        "record, learn, show and run pick-and-place end to end (what `make demo` runs)",
+    )
     sp.add_argument("--out", default="demo_out", help="output directory (default demo_out)")
     sp.add_argument("--seed", type=int, default=0, help="recorder seed (default 0)")
-    sp.add_argument("--trials", type=common_args.positive_int, default=5, help="trials per direction (default 5)")
+    sp.add_argument(
+        "--trials",
+        type=common_args.positive_int,
+        default=5,
+        help="trials per direction (default 5)",
+    )
 
-    sp = add("eval", "sim:cmd_eval", "reproduce the paper's results table in simulation",
-             "For each task: record one demonstration, learn it, run normal trials (every second one "
-             "reversed) and reactive trials (objects moved while the tree runs), print the table and "
-             "write DIR/results.json and DIR/results.png. Failed trials name their seed for replay.")
-    sp.add_argument("--tasks", default="all", help="comma-separated task names, or all (default): the paper's seven, pick_place, insert, "
-                         "erasing, drawer, pouring, kitting, drawer_pick_place")
-    sp.add_argument("--trials", type=common_args.positive_int, default=20, help="normal trials per task (default 20)")
+    sp = add(
+        "eval",
+        "sim:cmd_eval",
+        "reproduce the paper's results table in simulation",
+        "For each task: record one demonstration, learn it, run normal trials (every second one "
+        "reversed) and reactive trials (objects moved while the tree runs), print the table and "
+        "write DIR/results.json and DIR/results.png. Failed trials name their seed for replay.",
+    )
+    sp.add_argument(
+        "--tasks",
+        default="all",
+        help="comma-separated task names, or all (default): the paper's seven, pick_place, insert, "
+        "erasing, drawer, pouring, kitting, drawer_pick_place",
+    )
+    sp.add_argument(
+        "--trials",
+        type=common_args.positive_int,
+        default=20,
+        help="normal trials per task (default 20)",
+    )
     sp.add_argument("--reactive", type=int, default=5, help="reactive trials per task (default 5)")
     sp.add_argument("--seed", type=int, default=0, help="recorder and trial seed (default 0)")
     sp.add_argument("--out", default="eval_out", help="output directory (default eval_out)")
-    sp.add_argument("--jobs", type=common_args.positive_int, default=2, help="parallel trial processes (default 2)")
+    sp.add_argument(
+        "--jobs",
+        type=common_args.positive_int,
+        default=2,
+        help="parallel trial processes (default 2)",
+    )
 
-    sp = add("bench", "sim:cmd_bench", "print the performance figures: learning time, tree tick, control step",
-             "Record a pick-and-place, learn it several times, and time one execution tick by tick "
-             "(`cobt bench`); evaluate novice demonstrations (`cobt bench novice`); time queries over "
-             "a knowledge base of 100 skills (`cobt bench query`). Figures are printed, not asserted.")
-    sp.add_argument("what", nargs="?", default="learning", choices=("learning", "novice", "query", "services"),
-                    help="learning (default): learning time, tree tick, control step; novice: novice "
-                    "demonstrations over --seeds, their conflicts, repairs and one trial each; query: "
-                    "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
-                    "round trip, concurrency, hostile requests and kill detection (services/bench.py)")
-    sp.add_argument("--repeats", type=common_args.positive_int, default=5,
-                    help="learning repeats, or repeats of each query (default 5)")
+    sp = add(
+        "bench",
+        "sim:cmd_bench",
+        "print the performance figures: learning time, tree tick, control step",
+        "Record a pick-and-place, learn it several times, and time one execution tick by tick "
+        "(`cobt bench`); evaluate novice demonstrations (`cobt bench novice`); time queries over "
+        "a knowledge base of 100 skills (`cobt bench query`). Figures are printed, not asserted.",
+    )
+    sp.add_argument(
+        "what",
+        nargs="?",
+        default="learning",
+        choices=("learning", "novice", "query", "services"),
+        help="learning (default): learning time, tree tick, control step; novice: novice "
+        "demonstrations over --seeds, their conflicts, repairs and one trial each; query: "
+        "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
+        "round trip, concurrency, hostile requests and kill detection (services/bench.py)",
+    )
+    sp.add_argument(
+        "--repeats",
+        type=common_args.positive_int,
+        default=5,
+        help="learning repeats, or repeats of each query (default 5)",
+    )
     sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--seeds", type=common_args.seeds, default=range(20), metavar="A-B",
-                    help="novice: recorder seeds (default 0-19)")
-    sp.add_argument("--trial-seed", type=int, default=100, help="novice: the trial's seed (default 100)")
-    sp.add_argument("--need", type=int, default=18,
-                    help="novice: successful trials for exit status 0 (default 18)")
-    sp.add_argument("--out", metavar="DIR", default=None,
-                    help="novice: keep the CSVs and the knowledge base here (default: a temporary dir)")
-    sp.add_argument("--skills", type=common_args.positive_int, default=100,
-                    help="query: skills in the knowledge base (default 100)")
+    sp.add_argument(
+        "--seeds",
+        type=common_args.seeds,
+        default=range(20),
+        metavar="A-B",
+        help="novice: recorder seeds (default 0-19)",
+    )
+    sp.add_argument(
+        "--trial-seed", type=int, default=100, help="novice: the trial's seed (default 100)"
+    )
+    sp.add_argument(
+        "--need",
+        type=int,
+        default=18,
+        help="novice: successful trials for exit status 0 (default 18)",
+    )
+    sp.add_argument(
+        "--out",
+        metavar="DIR",
+        default=None,
+        help="novice: keep the CSVs and the knowledge base here (default: a temporary dir)",
+    )
+    sp.add_argument(
+        "--skills",
+        type=common_args.positive_int,
+        default=100,
+        help="query: skills in the knowledge base (default 100)",
+    )
     add_bench_args(sp)
     return p
 

@@ -40,14 +40,16 @@ def bounded_float(text: str, noun: str, ok, outside: str) -> float:
 
 
 def threshold(text: str) -> float:
-    return bounded_float(text, "a number (metres)", lambda v: 0.001 <= v <= 0.5,
-                         "{v} m is outside 0.001–0.5 m")
+    return bounded_float(
+        text, "a number (metres)", lambda v: 0.001 <= v <= 0.5, "{v} m is outside 0.001–0.5 m"
+    )
 
 
 def metres(text: str) -> float:
     """A distance between 0 and 0.5 m (``--collision-distance``)."""
-    return bounded_float(text, "a number (metres)", lambda v: 0.0 <= v <= 0.5,
-                         "{v} m is outside 0–0.5 m")
+    return bounded_float(
+        text, "a number (metres)", lambda v: 0.0 <= v <= 0.5, "{v} m is outside 0–0.5 m"
+    )
 
 
 def seeds(text: str) -> range:
@@ -70,8 +72,15 @@ def cell(d: dict) -> str:
 def table(skill: Skill) -> str:
     rows = [("action", "pre", "eff", "relative object", "t (s)")]
     for a in skill.actions:
-        rows.append((f"{a.index} {a.label}", cell(a.pre), cell(a.eff), a.primitive.relative_object,
-                     f"{a.t_start:.2f}–{a.t_end:.2f}"))
+        rows.append(
+            (
+                f"{a.index} {a.label}",
+                cell(a.pre),
+                cell(a.eff),
+                a.primitive.relative_object,
+                f"{a.t_start:.2f}–{a.t_end:.2f}",
+            )
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
@@ -89,8 +98,10 @@ def plot(skill: Skill, path: str, quiet: bool = False) -> None:
     """``--plot FILE``: the skill's demonstration, segmented and grounded, re-read from its CSV."""
     drawn = figures().segmentation_figure(figures().source_demonstration(skill), skill, path)
     if not quiet:
-        print(f"segmentation -> {drawn.path} ({drawn.actions} actions, {drawn.boundaries} "
-              f"boundaries, {drawn.change_points} change points)")
+        print(
+            f"segmentation -> {drawn.path} ({drawn.actions} actions, {drawn.boundaries} "
+            f"boundaries, {drawn.change_points} change points)"
+        )
 
 
 def draw_tree(root: py_trees.behaviour.Behaviour, path: str, title: str) -> None:

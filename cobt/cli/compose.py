@@ -31,13 +31,19 @@ def cmd_compose(args: argparse.Namespace) -> int:
     composite = compose_from_kb(scene, args.name, kb, args.collision_distance)
     path = save_composite(kb, composite)
     if args.json:
-        print(json.dumps(dict(composite_to_record(composite), stored=str(path),
-                              timing_s=composite.timing_s), indent=2))
+        print(
+            json.dumps(
+                dict(composite_to_record(composite), stored=str(path), timing_s=composite.timing_s),
+                indent=2,
+            )
+        )
         return 0
     t = composite.timing_s
-    print(f"composed {composite.name!r} from {scene.source}: {len(composite.components)} skill(s) "
-          f"for {len(scene.objects)} scene object(s), {len(kb.names())} skill(s) in the knowledge "
-          f"base ({t['total'] * 1000:.0f} ms, logic {t['logic'] * 1000:.0f} ms) -> {path}")
+    print(
+        f"composed {composite.name!r} from {scene.source}: {len(composite.components)} skill(s) "
+        f"for {len(scene.objects)} scene object(s), {len(kb.names())} skill(s) in the knowledge "
+        f"base ({t['total'] * 1000:.0f} ms, logic {t['logic'] * 1000:.0f} ms) -> {path}"
+    )
     print(components_table(composite))
     for s, o in composite.alternatives:
         print(f"note: {s} also carries {o}; not chosen (cobt explain {composite.name})")
@@ -49,13 +55,17 @@ def cmd_compose(args: argparse.Namespace) -> int:
 def show(args: argparse.Namespace, kb: KnowledgeBase) -> int:
     """``cobt show NAME`` for a composite: its components and its tree."""
     if getattr(args, "plot", None):
-        raise CompositionError(f"--plot draws one demonstration; {args.name!r} is a composite of "
-                               f"{', '.join(_component_names(kb, args.name))}: plot each of those")
+        raise CompositionError(
+            f"--plot draws one demonstration; {args.name!r} is a composite of "
+            f"{', '.join(_component_names(kb, args.name))}: plot each of those"
+        )
     if getattr(args, "tree", None):
         common.figures().figure_path(args.tree)
     composite = load_composite(kb, args.name)
-    print(f"composite {composite.name}: {len(composite.components)} skill(s), composed from "
-          f"{composite.scene.source or 'a goal scene'} ({composite.created})")
+    print(
+        f"composite {composite.name}: {len(composite.components)} skill(s), composed from "
+        f"{composite.scene.source or 'a goal scene'} ({composite.created})"
+    )
     print(components_table(composite))
     print()
     root = composite.tree()
@@ -64,17 +74,22 @@ def show(args: argparse.Namespace, kb: KnowledgeBase) -> int:
         Path(args.xml).write_text(to_btcpp_xml(root, composite.name))
         print(f"BehaviorTree.CPP v4 XML -> {args.xml}")
     if getattr(args, "tree", None):
-        common.draw_tree(root, args.tree, f"composite {composite.name}: "
-                             f"{', '.join(s.name for s in composite.skills)}")
+        common.draw_tree(
+            root,
+            args.tree,
+            f"composite {composite.name}: {', '.join(s.name for s in composite.skills)}",
+        )
     return 0
 
 
 def explain(args: argparse.Namespace, kb: KnowledgeBase) -> int:
     """``cobt explain NAME`` for a composite: why this order and why each reference."""
     if getattr(args, "action", None) or getattr(args, "why_not", None):
-        print(f"cobt: error: {args.name!r} is a composite skill: --action and --why-not apply to "
-              f"its component skills ({', '.join(_component_names(kb, args.name))})",
-              file=sys.stderr)
+        print(
+            f"cobt: error: {args.name!r} is a composite skill: --action and --why-not apply to "
+            f"its component skills ({', '.join(_component_names(kb, args.name))})",
+            file=sys.stderr,
+        )
         return 2
     composite = load_composite(kb, args.name)
     e = composition.explain(composite)
@@ -85,5 +100,3 @@ def explain(args: argparse.Namespace, kb: KnowledgeBase) -> int:
 def _component_names(kb: KnowledgeBase, name: str) -> list[str]:
     record, _ = kb.load_composite(name)
     return [str(k.get("skill")) for k in record.get("components", ())]
-
-

@@ -41,22 +41,47 @@ def _object_arg(text: str) -> tuple[str, str]:
 def add_bag_options(sp, required: bool = True) -> None:
     """The options naming what to read from a bag (and how to calibrate the objects)."""
     g = sp.add_argument_group("bag sources" if required else "bag sources (when DEMO is a bag)")
-    g.add_argument("--ee", metavar="SOURCE",
-                   help="end-effector (TCP) pose in the base frame: tf:PARENT:CHILD (a TF chain through "
-                   "/tf and /tf_static) or a PoseStamped/TransformStamped topic")
-    g.add_argument("--joints", metavar="TOPIC",
-                   help="instead of --ee: a sensor_msgs/JointState topic of the UR5e's joint angles "
-                   "(forward kinematics)")
-    g.add_argument("--tcp-offset", type=float, default=None, metavar="M",
-                   help="with --joints: flange to TCP along the flange z axis, metres (default: the "
-                   "simulated gripper's 0.14)")
-    g.add_argument("--gripper", metavar="TOPIC[:FIELD]",
-                   help="gripper signal: a JointState (position[0], or FIELD names a joint), a Float64, or "
-                   "FIELD a dotted path to a numeric field")
-    g.add_argument("--object", dest="objects", action="append", type=_object_arg, default=[],
-                   metavar="NAME=SOURCE", help="a tracked object: a pose topic or tf:PARENT:CHILD (repeat)")
-    g.add_argument("--gripper-interpolation", choices=("linear", "nearest"), default="linear",
-                   help="how the gripper signal is read between its samples (default linear)")
+    g.add_argument(
+        "--ee",
+        metavar="SOURCE",
+        help="end-effector (TCP) pose in the base frame: tf:PARENT:CHILD (a TF chain through "
+        "/tf and /tf_static) or a PoseStamped/TransformStamped topic",
+    )
+    g.add_argument(
+        "--joints",
+        metavar="TOPIC",
+        help="instead of --ee: a sensor_msgs/JointState topic of the UR5e's joint angles "
+        "(forward kinematics)",
+    )
+    g.add_argument(
+        "--tcp-offset",
+        type=float,
+        default=None,
+        metavar="M",
+        help="with --joints: flange to TCP along the flange z axis, metres (default: the "
+        "simulated gripper's 0.14)",
+    )
+    g.add_argument(
+        "--gripper",
+        metavar="TOPIC[:FIELD]",
+        help="gripper signal: a JointState (position[0], or FIELD names a joint), a Float64, or "
+        "FIELD a dotted path to a numeric field",
+    )
+    g.add_argument(
+        "--object",
+        dest="objects",
+        action="append",
+        type=_object_arg,
+        default=[],
+        metavar="NAME=SOURCE",
+        help="a tracked object: a pose topic or tf:PARENT:CHILD (repeat)",
+    )
+    g.add_argument(
+        "--gripper-interpolation",
+        choices=("linear", "nearest"),
+        default="linear",
+        help="how the gripper signal is read between its samples (default linear)",
+    )
     g.add_argument("--start", type=float, metavar="S", help="crop: seconds from the bag's start")
     g.add_argument("--end", type=float, metavar="S", help="crop: seconds from the bag's start")
     add_calibration_options(sp)
@@ -64,12 +89,18 @@ def add_bag_options(sp, required: bool = True) -> None:
 
 def add_calibration_options(sp) -> None:
     g = sp.add_mutually_exclusive_group()
-    g.add_argument("--tracker-to-base", metavar="POSE|FILE",
-                   help="the objects' (tracker) frame in the robot base frame: x,y,z,qw,qx,qy,qz or a "
-                   "JSON/YAML file")
-    g.add_argument("--calibrate", choices=("held",),
-                   help="held: estimate the tracker-to-base transform from the carried object, which "
-                   "moves rigidly with the end effector while held (refused beyond 10 mm RMS)")
+    g.add_argument(
+        "--tracker-to-base",
+        metavar="POSE|FILE",
+        help="the objects' (tracker) frame in the robot base frame: x,y,z,qw,qx,qy,qz or a "
+        "JSON/YAML file",
+    )
+    g.add_argument(
+        "--calibrate",
+        choices=("held",),
+        help="held: estimate the tracker-to-base transform from the carried object, which "
+        "moves rigidly with the end effector while held (refused beyond 10 mm RMS)",
+    )
 
 
 def import_recording(args, path: str):
@@ -78,17 +109,29 @@ def import_recording(args, path: str):
     from ..importers.bag import read_bag
     from ..importers.cobt_memory import read_cobt_memory
 
-    given = calibration.parse_pose(args.tracker_to_base) if getattr(args, "tracker_to_base", None) else None
+    given = (
+        calibration.parse_pose(args.tracker_to_base)
+        if getattr(args, "tracker_to_base", None)
+        else None
+    )
     if Path(path).suffix in PICKLE_SUFFIXES:
         demo = read_cobt_memory(path, tracker_to_base=given)
     else:
         kwargs = {}
         if getattr(args, "tcp_offset", None) is not None:
             kwargs["tcp_offset"] = args.tcp_offset
-        demo = read_bag(path, ee=args.ee, joints=args.joints, gripper=args.gripper,
-                        objects=_objects(args.objects), start=args.start, end=args.end,
-                        tracker_to_base=given,
-                        gripper_interpolation=getattr(args, "gripper_interpolation", "linear"), **kwargs)
+        demo = read_bag(
+            path,
+            ee=args.ee,
+            joints=args.joints,
+            gripper=args.gripper,
+            objects=_objects(args.objects),
+            start=args.start,
+            end=args.end,
+            tracker_to_base=given,
+            gripper_interpolation=getattr(args, "gripper_interpolation", "linear"),
+            **kwargs,
+        )
     if given is not None:
         return demo, calibration.given(given)
     if getattr(args, "calibrate", None) == "held":
@@ -101,7 +144,9 @@ def _objects(pairs) -> dict[str, str]:
     out: dict[str, str] = {}
     for name, source in pairs:
         if name in out:
-            raise CobtError(f"object {name!r} is given twice (--object {name}={out[name]} and {name}={source})")
+            raise CobtError(
+                f"object {name!r} is given twice (--object {name}={out[name]} and {name}={source})"
+            )
         out[name] = source
     return out
 
@@ -124,17 +169,21 @@ def summary(demo, cal, seconds: float) -> str:
     """What was read, for the terminal."""
     dt = np.diff(demo.t)
     rate = 1.0 / float(np.median(dt)) if len(dt) and np.median(dt) > 0 else float("nan")
-    lines = [f"read {demo.source}: {demo.n_samples} samples, {demo.duration:.2f} s at {rate:.0f} Hz "
-             f"(t {demo.t[0]:.3f}–{demo.t[-1]:.3f} s), objects "
-             + ", ".join(f"{o.name} (travel {o.travel * 100:.1f} cm)" for o in demo.objects)
-             + f"  ({seconds:.2f} s)"]
+    lines = [
+        f"read {demo.source}: {demo.n_samples} samples, {demo.duration:.2f} s at {rate:.0f} Hz "
+        f"(t {demo.t[0]:.3f}–{demo.t[-1]:.3f} s), objects "
+        + ", ".join(f"{o.name} (travel {o.travel * 100:.1f} cm)" for o in demo.objects)
+        + f"  ({seconds:.2f} s)"
+    ]
     if cal is not None:
         x = cal.tracker_to_base
         pose = ",".join(f"{v:.5f}" for v in x.as_array())
         if cal.method == "held":
-            lines.append(f"calibration held on {cal.target}: residual {cal.residual_mm:.2f} mm RMS, "
-                         f"max {cal.max_residual_mm:.2f} mm over {cal.n_samples}/{cal.n_held} held samples; "
-                         f"tracker to base {pose}")
+            lines.append(
+                f"calibration held on {cal.target}: residual {cal.residual_mm:.2f} mm RMS, "
+                f"max {cal.max_residual_mm:.2f} mm over {cal.n_samples}/{cal.n_held} held samples; "
+                f"tracker to base {pose}"
+            )
         else:
             lines.append(f"tracker to base (given) {pose}")
     return "\n".join(lines)
@@ -163,9 +212,19 @@ def learn_recording(args, kb):
         print(summary(demo, cal, read_s))
     sha = digest(args.demo)
     t1 = time.perf_counter()
-    skill = pipeline.learn(demo, args.name, args.target, args.goal, args.threshold,
-                           repair=getattr(args, "repair", False))
-    timing = {"import": round(read_s, 5), **skill.timing_s, "total": round(time.perf_counter() - t1 + read_s, 5)}
+    skill = pipeline.learn(
+        demo,
+        args.name,
+        args.target,
+        args.goal,
+        args.threshold,
+        repair=getattr(args, "repair", False),
+    )
+    timing = {
+        "import": round(read_s, 5),
+        **skill.timing_s,
+        "total": round(time.perf_counter() - t1 + read_s, 5),
+    }
     skill = dataclasses.replace(skill, source_sha256=sha, timing_s=timing)
     kb.save(skill)
     return skill
@@ -177,19 +236,25 @@ def register(sub, add, kb_arg) -> None:
     kinds = sp.add_subparsers(dest="import_kind", metavar="KIND")
     kinds.required = True
     bag = kinds.add_parser(
-        "bag", help="a ROS 1 bag or a ROS 2 bag (sqlite3 or MCAP)",
+        "bag",
+        help="a ROS 1 bag or a ROS 2 bag (sqlite3 or MCAP)",
         description="Read the end effector (TF chain, pose topic, or joint angles through UR5e forward "
         "kinematics), the gripper and the tracked objects from a bag, resample them onto the end "
         "effector's clock and write the demonstration CSV. A missing topic or frame is reported with "
-        "the bag's topics (and types) and TF links.")
+        "the bag's topics (and types) and TF links.",
+    )
     bag.set_defaults(fn=command_import)
-    bag.add_argument("recording", metavar="BAG", help="a .bag, .db3 or .mcap file, or a ROS 2 bag directory")
+    bag.add_argument(
+        "recording", metavar="BAG", help="a .bag, .db3 or .mcap file, or a ROS 2 bag directory"
+    )
     bag.add_argument("-o", "--output", required=True, metavar="CSV", help="where to write the CSV")
     add_bag_options(bag)
     mem = kinds.add_parser(
-        "cobt-memory", help="a pickled CoBT demonstration (Dataset, Target/Goal_Object_dataset)",
+        "cobt-memory",
+        help="a pickled CoBT demonstration (Dataset, Target/Goal_Object_dataset)",
         description="Read a CoBT demonstration pickle with a restricted unpickler (numpy arrays and "
-        "plain containers only) and write the demonstration CSV; objects are named target and goal.")
+        "plain containers only) and write the demonstration CSV; objects are named target and goal.",
+    )
     mem.set_defaults(fn=command_import)
     mem.add_argument("recording", metavar="FILE.pkl")
     mem.add_argument("-o", "--output", required=True, metavar="CSV", help="where to write the CSV")

@@ -269,13 +269,18 @@ def network_from_args(args) -> Network:
 
 
 def _speed(text: str) -> float:
-    return bounded_float(text, "a number", lambda v: 0 <= v <= 1000,
-                         "{v} is outside 0–1000 (0 = as fast as possible)")
+    return bounded_float(
+        text,
+        "a number",
+        lambda v: 0 <= v <= 1000,
+        "{v} is outside 0–1000 (0 = as fast as possible)",
+    )
 
 
 def _timeout(text: str) -> float:
-    return bounded_float(text, "a number of seconds", lambda v: 0 < v <= 86400,
-                         "{v} s is outside 0–86400 s")
+    return bounded_float(
+        text, "a number of seconds", lambda v: 0 < v <= 86400, "{v} s is outside 0–86400 s"
+    )
 
 
 def _prefix_arg(parser, suppress: bool = False) -> None:

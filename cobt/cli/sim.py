@@ -34,39 +34,52 @@ def cmd_record(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True)
     write_csv(rec, out)
     n = len(rec.t)
-    print(f"recorded {args.task} (seed {args.seed}{', novice' if args.novice else ''}): {n} samples, "
-          f"{rec.t[-1] - rec.t[0]:.1f} s at {n / max(rec.t[-1] - rec.t[0], 1e-9):.0f} Hz, objects "
-          f"{', '.join(rec.objects)} -> {out}  ({time.perf_counter() - t0:.1f} s)")
+    print(
+        f"recorded {args.task} (seed {args.seed}{', novice' if args.novice else ''}): {n} samples, "
+        f"{rec.t[-1] - rec.t[0]:.1f} s at {n / max(rec.t[-1] - rec.t[0], 1e-9):.0f} Hz, objects "
+        f"{', '.join(rec.objects)} -> {out}  ({time.perf_counter() - t0:.1f} s)"
+    )
     return 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     if (kb := skills_cli._composite(args)) is not None:
         if args.engine != "py_trees" or args.groot:
-            print(f"cobt: {args.name!r} is a composite skill; composites run in py_trees only (their "
-                  "XML loads in BehaviorTree.CPP, `cobt show NAME --xml FILE`)", file=sys.stderr)
+            print(
+                f"cobt: {args.name!r} is a composite skill; composites run in py_trees only (their "
+                "XML loads in BehaviorTree.CPP, `cobt show NAME --xml FILE`)",
+                file=sys.stderr,
+            )
             return 2
         return _run_composite(args, kb)
     skill = common.kb(args).load(args.name)
     groot_port = None
     if args.groot:
         if args.engine != "btcpp":
-            print("cobt: --groot publishes the BehaviorTree.CPP tree: add --engine btcpp",
-                  file=sys.stderr)
+            print(
+                "cobt: --groot publishes the BehaviorTree.CPP tree: add --engine btcpp",
+                file=sys.stderr,
+            )
             return 2
         from ..btcpp import GROOT_PORT, probe_groot  # BT.CPP's bindings only when asked for
 
         why_not = probe_groot(GROOT_PORT)
         if why_not is None:
             groot_port = GROOT_PORT
-            print(f"Groot2: publishing on port {GROOT_PORT} (Groot2 → Monitor → localhost, port "
-                  f"{GROOT_PORT}); the simulation runs faster than real time", flush=True)
+            print(
+                f"Groot2: publishing on port {GROOT_PORT} (Groot2 → Monitor → localhost, port "
+                f"{GROOT_PORT}); the simulation runs faster than real time",
+                flush=True,
+            )
         else:
             print(f"Groot2: NOT publishing: {why_not}; running without Groot2", flush=True)
     if skill.conflicted and not args.force:
         kinds = ", ".join(sorted({c.kind for c in skill.conflicts}))
-        print(f"cobt: skill {skill.name!r} has conflicts ({kinds}); its tree may loop. "
-              "Re-learn it, or pass --force to run it anyway.", file=sys.stderr)
+        print(
+            f"cobt: skill {skill.name!r} has conflicts ({kinds}); its tree may loop. "
+            "Re-learn it, or pass --force to run it anyway.",
+            file=sys.stderr,
+        )
         return 2
     ok = 0
     for k in range(args.trials):
@@ -75,18 +88,32 @@ def cmd_run(args: argparse.Namespace) -> int:
         perturb = None
         if args.reactive:
             perturb = ReactiveHarness(skill, args.task, seed)
-        r = run_trial(skill, args.task, seed, reverse=args.reverse, render=render, perturb=perturb,
-                      engine=args.engine, groot_port=groot_port)
+        r = run_trial(
+            skill,
+            args.task,
+            seed,
+            reverse=args.reverse,
+            render=render,
+            perturb=perturb,
+            engine=args.engine,
+            groot_port=groot_port,
+        )
         ok += r.success
         mark = "ok  " if r.success else "FAIL"
-        print(f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
-              f"{r.wall_time_s:5.1f} s wall  {r.reason}", flush=True)
+        print(
+            f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
+            f"{r.wall_time_s:5.1f} s wall  {r.reason}",
+            flush=True,
+        )
         if not r.success:
             kb_flag = f" --kb {args.kb}" if args.kb else ""
             kb_flag += " --engine btcpp" if args.engine == "btcpp" else ""
-            print(f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} --seed {seed}"
-                  f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
-                  " --render trial.mp4", flush=True)
+            print(
+                f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} --seed {seed}"
+                f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
+                " --render trial.mp4",
+                flush=True,
+            )
     if args.render:
         print(f"trial 1 drawn in {args.render}")
     print(f"{ok}/{args.trials} succeeded")
@@ -102,36 +129,74 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print(f"== 1. record a hand-guided pick-and-place in simulation -> {csv}")
     cmd_record(argparse.Namespace(task="pick_place", output=str(csv), seed=args.seed, novice=False))
     print("\n== 2. learn it")
-    skills_cli.cmd_learn(argparse.Namespace(demo=str(csv), name="cube_to_tray", kb=kb_dir, target=None, goal=None,
-                                 threshold=0.05, json=False))
+    skills_cli.cmd_learn(
+        argparse.Namespace(
+            demo=str(csv),
+            name="cube_to_tray",
+            kb=kb_dir,
+            target=None,
+            goal=None,
+            threshold=0.05,
+            json=False,
+        )
+    )
     print("\n== 3. the learned tree")
-    skills_cli.cmd_show(argparse.Namespace(name="cube_to_tray", kb=kb_dir, xml=str(out / "cube_to_tray.xml")))
+    skills_cli.cmd_show(
+        argparse.Namespace(name="cube_to_tray", kb=kb_dir, xml=str(out / "cube_to_tray.xml"))
+    )
     rc = 0
     for reverse in (False, True):
-        print(f"\n== 4{'b' if reverse else 'a'}. run {args.trials} {'reverse ' if reverse else ''}trials "
-              "from new random start poses")
-        rc |= cmd_run(argparse.Namespace(name="cube_to_tray", kb=kb_dir, task="pick_place",
-                                         trials=args.trials, seed=1000 if reverse else 100,
-                                         reverse=reverse, force=False, render=None, reactive=False,
-                                         engine="py_trees", groot=False))
+        print(
+            f"\n== 4{'b' if reverse else 'a'}. run {args.trials} {'reverse ' if reverse else ''}trials "
+            "from new random start poses"
+        )
+        rc |= cmd_run(
+            argparse.Namespace(
+                name="cube_to_tray",
+                kb=kb_dir,
+                task="pick_place",
+                trials=args.trials,
+                seed=1000 if reverse else 100,
+                reverse=reverse,
+                force=False,
+                render=None,
+                reactive=False,
+                engine="py_trees",
+                groot=False,
+            )
+        )
     return rc
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    tasks = list(PAPER_TASKS) if args.tasks == "all" else [t.strip() for t in args.tasks.split(",") if t.strip()]
+    tasks = (
+        list(PAPER_TASKS)
+        if args.tasks == "all"
+        else [t.strip() for t in args.tasks.split(",") if t.strip()]
+    )
     unknown = [t for t in tasks if t not in TASKS]
     if unknown:
-        print(f"cobt: error: unknown task(s) {', '.join(unknown)}; valid: {', '.join(TASKS)} or all",
-              file=sys.stderr)
+        print(
+            f"cobt: error: unknown task(s) {', '.join(unknown)}; valid: {', '.join(TASKS)} or all",
+            file=sys.stderr,
+        )
         return 2
     out = Path(args.out)
     t0 = time.perf_counter()
-    results = [evaluate_task(t, args.trials, args.reactive, args.seed, out / t, args.jobs, print) for t in tasks]
+    results = [
+        evaluate_task(t, args.trials, args.reactive, args.seed, out / t, args.jobs, print)
+        for t in tasks
+    ]
     print()
     print(format_table(results))
-    print(f"\nresults -> {write_results(results, out)}, chart -> {write_chart(results, out / 'results.png')} "
-          f"({time.perf_counter() - t0:.0f} s)")
-    ok = all(r.normal_success == r.normal_trials and r.reactive_success == r.reactive_trials for r in results)
+    print(
+        f"\nresults -> {write_results(results, out)}, chart -> {write_chart(results, out / 'results.png')} "
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
+    ok = all(
+        r.normal_success == r.normal_trials and r.reactive_success == r.reactive_trials
+        for r in results
+    )
     return 0 if ok else 1
 
 
@@ -159,8 +224,10 @@ def cmd_scene_capture(args: argparse.Namespace) -> int:
     print(f"captured the goal arrangement of {args.task} (seed {args.seed}) -> {path}")
     for o in scene.objects:
         p, q = o.pose.position, o.pose.quaternion
-        print(f"  {o.name:<12} position ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m  "
-              f"quaternion ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}, {q[3]:.3f})")
+        print(
+            f"  {o.name:<12} position ({p[0]:+.3f}, {p[1]:+.3f}, {p[2]:+.3f}) m  "
+            f"quaternion ({q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}, {q[3]:.3f})"
+        )
     return 0
 
 
@@ -168,17 +235,26 @@ def _run_composite(args: argparse.Namespace, kb: KnowledgeBase) -> int:
     """``cobt run NAME --task TASK`` for a composite: trials in fresh simulated scenes."""
     composite = load_composite(kb, args.name)
     if args.reverse:
-        print(f"cobt: error: --reverse applies to single skills; {args.name!r} is a composite "
-              "(its trials place every object at random)", file=sys.stderr)
+        print(
+            f"cobt: error: --reverse applies to single skills; {args.name!r} is a composite "
+            "(its trials place every object at random)",
+            file=sys.stderr,
+        )
         return 2
     if args.reactive and args.task not in COMPOSITE_EVALUATIONS:
-        print(f"cobt: error: --reactive for a composite needs a task with composite reactive "
-              f"moves ({', '.join(COMPOSITE_EVALUATIONS)}), not {args.task!r}", file=sys.stderr)
+        print(
+            f"cobt: error: --reactive for a composite needs a task with composite reactive "
+            f"moves ({', '.join(COMPOSITE_EVALUATIONS)}), not {args.task!r}",
+            file=sys.stderr,
+        )
         return 2
     conflicted = [s.name for s in composite.skills if s.conflicted]
     if conflicted and not args.force:
-        print(f"cobt: composite {args.name!r} uses skill(s) with conflicts ({', '.join(conflicted)}); "
-              "its tree may loop. Re-learn them, or pass --force to run it anyway.", file=sys.stderr)
+        print(
+            f"cobt: composite {args.name!r} uses skill(s) with conflicts ({', '.join(conflicted)}); "
+            "its tree may loop. Re-learn them, or pass --force to run it anyway.",
+            file=sys.stderr,
+        )
         return 2
     ok = 0
     for k in range(args.trials):
@@ -186,17 +262,32 @@ def _run_composite(args: argparse.Namespace, kb: KnowledgeBase) -> int:
         perturb = None
         if args.reactive:
             spec = COMPOSITE_EVALUATIONS[args.task]
-            perturb = ReactiveHarness(composite.skills, args.task, seed, spec.reactive_moves,
-                                      spec.layout_rule(), composite=True)
+            perturb = ReactiveHarness(
+                composite.skills,
+                args.task,
+                seed,
+                spec.reactive_moves,
+                spec.layout_rule(),
+                composite=True,
+            )
         evaluation = COMPOSITE_EVALUATIONS.get(args.task)
-        r = run_trial(composite.skills, args.task, seed, render=args.render if k == 0 else None,
-                      perturb=perturb, composite=composite.name,
-                      judge_task=evaluation is not None,
-                      judge_places=evaluation is None or evaluation.judge_places)
+        r = run_trial(
+            composite.skills,
+            args.task,
+            seed,
+            render=args.render if k == 0 else None,
+            perturb=perturb,
+            composite=composite.name,
+            judge_task=evaluation is not None,
+            judge_places=evaluation is None or evaluation.judge_places,
+        )
         ok += r.success
         mark = "ok  " if r.success else "FAIL"
-        print(f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
-              f"{r.wall_time_s:5.1f} s wall  {r.reason}", flush=True)
+        print(
+            f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
+            f"{r.wall_time_s:5.1f} s wall  {r.reason}",
+            flush=True,
+        )
     if args.render:
         print(f"trial 1 drawn in {args.render}")
     print(f"{ok}/{args.trials} succeeded")

@@ -23,20 +23,31 @@ from . import common, compose, imports
 def cmd_learn(args: argparse.Namespace) -> int:
     kb = common.kb(args)
     if args.plot:
-        common.figures().figure_path(args.plot)  # a wrong suffix is refused before anything is stored
+        common.figures().figure_path(
+            args.plot
+        )  # a wrong suffix is refused before anything is stored
     if imports.is_recording(args.demo):  # a ROS bag or a CoBT pickle: imported first
         skill = imports.learn_recording(args, kb)
     else:
-        skill = learn_file(args.demo, args.name, kb, args.target, args.goal, args.threshold,
-                           repair=getattr(args, "repair", False))
+        skill = learn_file(
+            args.demo,
+            args.name,
+            kb,
+            args.target,
+            args.goal,
+            args.threshold,
+            repair=getattr(args, "repair", False),
+        )
     if args.plot:
         common.plot(skill, args.plot, quiet=args.json)
     if args.json:
         print(json.dumps(dict(skill_summary(skill), stored=str(kb.path(skill.name))), indent=2))
         return 0
-    print(f"learned {skill.name!r}: target {skill.target}, goal {skill.goal}, "
-          f"{len(skill.actions)} actions from {skill.n_samples} samples "
-          f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.path(skill.name)}")
+    print(
+        f"learned {skill.name!r}: target {skill.target}, goal {skill.goal}, "
+        f"{len(skill.actions)} actions from {skill.n_samples} samples "
+        f"({skill.timing_s.get('total', 0) * 1000:.0f} ms) -> {kb.path(skill.name)}"
+    )
     print(common.table(skill))
     if getattr(args, "repair", False) and (skill.repairs or skill.conflicts):
         print("\n" + repair_report(skill))
@@ -158,12 +169,22 @@ def _delete(kb: KnowledgeBase, name: str) -> int:
 
 def _history(kb: KnowledgeBase, name: str) -> int:
     versions = kb.history(name)
-    print(f"{kb.kind(name)} {name!r} in {kb.root}: {len(versions)} version(s), oldest first "
-          "(* = current)")
+    print(
+        f"{kb.kind(name)} {name!r} in {kb.root}: {len(versions)} version(s), oldest first "
+        "(* = current)"
+    )
     rows = [("", "version", "created", "actions", "source", "sha256")]
     for v in versions:
-        rows.append(("*" if v.current else "", v.version, v.created, str(v.n_actions),
-                     f"UNREADABLE: {v.problem}" if v.problem else v.source, v.sha256[:12]))
+        rows.append(
+            (
+                "*" if v.current else "",
+                v.version,
+                v.created,
+                str(v.n_actions),
+                f"UNREADABLE: {v.problem}" if v.problem else v.source,
+                v.sha256[:12],
+            )
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         print("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip())

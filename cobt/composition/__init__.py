@@ -21,7 +21,6 @@ the adapted transforms:
   where the target ends. Actions relative to the target (or to any other object) stay.
 """
 
-
 from __future__ import annotations
 
 import time
@@ -45,31 +44,47 @@ from .scene import GoalScene
 from .store import *  # noqa: F403
 
 
-def compose(scene: GoalScene, name: str, skills: Sequence[Skill],
-            collision_distance_m: float = COLLISION_DISTANCE_M,
-            versions: Mapping[str, str] | None = None) -> Composite:
+def compose(
+    scene: GoalScene,
+    name: str,
+    skills: Sequence[Skill],
+    collision_distance_m: float = COLLISION_DISTANCE_M,
+    versions: Mapping[str, str] | None = None,
+) -> Composite:
     """Compose ``scene`` from in-memory ``skills``. Raises CompositionError on any conflict."""
     by_name = {s.name: s for s in skills}
-    return _compose(scene, name, [SkillSummary.of(s) for s in skills], by_name.__getitem__,
-                    collision_distance_m, versions or {})
+    return _compose(
+        scene,
+        name,
+        [SkillSummary.of(s) for s in skills],
+        by_name.__getitem__,
+        collision_distance_m,
+        versions or {},
+    )
 
 
-def compose_from_kb(scene: GoalScene, name: str, kb: KnowledgeBase,
-                    collision_distance_m: float = COLLISION_DISTANCE_M) -> Composite:
+def compose_from_kb(
+    scene: GoalScene,
+    name: str,
+    kb: KnowledgeBase,
+    collision_distance_m: float = COLLISION_DISTANCE_M,
+) -> Composite:
     """Compose ``scene`` from every skill in ``kb``: the matched skills alone are loaded in full.
     Raises CompositionError on any conflict (nothing is stored here)."""
     check_name(name)
     if name in kb:
-        raise KnowledgeBaseError(f"{name!r} is a skill in {kb.root}; choose another name for the "
-                                 "composite")
+        raise KnowledgeBaseError(
+            f"{name!r} is a skill in {kb.root}; choose another name for the composite"
+        )
     t0 = time.perf_counter()
     names = kb.names()
     if not names:
         raise CompositionError(f"the knowledge base {kb.root} has no skills to compose from")
     summaries = [SkillSummary.from_record(kb.record(n)) for n in names]
     read = time.perf_counter() - t0
-    composite = _compose(scene, name, summaries, kb.load, collision_distance_m,
-                         {n: kb.version(n) for n in names})
+    composite = _compose(
+        scene, name, summaries, kb.load, collision_distance_m, {n: kb.version(n) for n in names}
+    )
     composite.timing_s["read"] = round(read, 5)
     composite.timing_s["total"] = round(time.perf_counter() - t0, 5)
     return composite
@@ -82,7 +97,8 @@ def _compose(scene, name, summaries, load, collision_distance_m, versions) -> Co
         lines = "\n".join(f"  [{c.kind}] {c.message}" for c in result.conflicts)
         raise CompositionError(
             f"{scene.source or 'the goal scene'} cannot be composed ({kinds}); nothing stored:\n{lines}",
-            result.conflicts)
+            result.conflicts,
+        )
     t0 = time.perf_counter()
     components, adapted = [], []
     for step in result.steps:
@@ -91,8 +107,14 @@ def _compose(scene, name, summaries, load, collision_distance_m, versions) -> Co
         components.append(Component(step, offset, actions, versions.get(step.skill, "")))
         adapted.append(adapted_skill(skill, step.reference, offset, actions))
     timing = dict(result.timing_s, adapt=round(time.perf_counter() - t0, 5))
-    return Composite(name, scene, tuple(components), result.alternatives, result.facts,
-                     collision_distance_m,
-                     created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                     skills=tuple(adapted), timing_s=timing)
-
+    return Composite(
+        name,
+        scene,
+        tuple(components),
+        result.alternatives,
+        result.facts,
+        collision_distance_m,
+        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        skills=tuple(adapted),
+        timing_s=timing,
+    )

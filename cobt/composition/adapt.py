@@ -55,20 +55,28 @@ def adapt(skill: Skill, reference: str, scene: GoalScene) -> tuple[Pose, tuple[A
     return new_offset, actions
 
 
-def adapted_skill(skill: Skill, reference: str, goal_offset: Pose,
-                  actions: Sequence[AdaptedAction]) -> Skill:
+def adapted_skill(
+    skill: Skill, reference: str, goal_offset: Pose, actions: Sequence[AdaptedAction]
+) -> Skill:
     """``skill`` with its goal moved: goal object ``reference`` at ``goal_offset`` and the given
     actions' primitives re-targeted. Everything else (conditions, DMP weights) is unchanged."""
     by_index = {a.index: a for a in actions}
     new_actions = tuple(
-        dataclasses.replace(a, primitive=dataclasses.replace(
-            a.primitive, relative_object=by_index[a.index].relative_object,
-            goal_offset=by_index[a.index].goal_offset))
-        if a.index in by_index else a
+        dataclasses.replace(
+            a,
+            primitive=dataclasses.replace(
+                a.primitive,
+                relative_object=by_index[a.index].relative_object,
+                goal_offset=by_index[a.index].goal_offset,
+            ),
+        )
+        if a.index in by_index
+        else a
         for a in skill.actions
     )
-    grounder = dataclasses.replace(skill.grounder, roles=Roles(skill.target, reference),
-                                   goal_offset=goal_offset)
+    grounder = dataclasses.replace(
+        skill.grounder, roles=Roles(skill.target, reference), goal_offset=goal_offset
+    )
     return dataclasses.replace(skill, goal=reference, grounder=grounder, actions=new_actions)
 
 
@@ -108,33 +116,55 @@ class Composite:
         return build_composite_tree(self.name, self.skills)
 
 
-
 def components_table(c: Composite) -> str:
     rows = [("#", "skill", "places", "relative to", "because", "after")]
     for k in c.components:
         s = k.step
-        why = ("memorised goal" if s.reference_why == "memorised_goal"
-               # a nearest reference has its distance (Step.reference_distance_m is not None)
-               else f"nearest ({cast(float, s.reference_distance_m) * 1000:.0f} mm)")
-        rows.append((str(s.position), s.skill, s.target, s.reference, why,
-                     ", ".join(sorted({d.skill for d in s.after})) or "—"))
+        why = (
+            "memorised goal"
+            if s.reference_why == "memorised_goal"
+            # a nearest reference has its distance (Step.reference_distance_m is not None)
+            else f"nearest ({cast(float, s.reference_distance_m) * 1000:.0f} mm)"
+        )
+        rows.append(
+            (
+                str(s.position),
+                s.skill,
+                s.target,
+                s.reference,
+                why,
+                ", ".join(sorted({d.skill for d in s.after})) or "—",
+            )
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)
 
 
-
 def renamed(skill: Skill, name: str, names: Mapping[str, str]) -> Skill:
     """``skill`` stored as ``name`` with its objects renamed by ``names`` (old -> new): the same
     demonstration taught about other objects (the composition benchmark's knowledge base)."""
+
     def n(o: str) -> str:
         return names.get(o, o)
 
-    actions = tuple(dataclasses.replace(a, primitive=dataclasses.replace(
-        a.primitive, relative_object=n(a.primitive.relative_object))) for a in skill.actions)
+    actions = tuple(
+        dataclasses.replace(
+            a,
+            primitive=dataclasses.replace(
+                a.primitive, relative_object=n(a.primitive.relative_object)
+            ),
+        )
+        for a in skill.actions
+    )
     grounder = dataclasses.replace(skill.grounder, roles=Roles(n(skill.target), n(skill.goal)))
-    return dataclasses.replace(skill, name=name, target=n(skill.target), goal=n(skill.goal),
-                               objects=tuple(n(o) for o in skill.objects), grounder=grounder,
-                               actions=actions)
-
+    return dataclasses.replace(
+        skill,
+        name=name,
+        target=n(skill.target),
+        goal=n(skill.goal),
+        objects=tuple(n(o) for o in skill.objects),
+        grounder=grounder,
+        actions=actions,
+    )

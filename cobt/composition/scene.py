@@ -31,8 +31,6 @@ class SceneError(CobtError):
     """A goal scene file is malformed: names the file, the object, the field and what is valid."""
 
 
-
-
 @dataclass(frozen=True)
 class SceneObject:
     """One object of a goal scene: ``pose`` in the robot base frame (metres, unit wxyz);
@@ -59,7 +57,9 @@ class GoalScene:
         for o in self.objects:
             if o.name == name:
                 return o
-        raise SceneError(f"{self.source}: no object {name!r}; the scene has {', '.join(self.names)}")
+        raise SceneError(
+            f"{self.source}: no object {name!r}; the scene has {', '.join(self.names)}"
+        )
 
     def pose(self, name: str) -> Pose:
         return self.object(name).pose
@@ -74,51 +74,71 @@ def scene_from_dict(data: Any, source: str = "goal scene") -> GoalScene:
     """
     example = '{"format": "cobt-scene", "version": 1, "objects": {"cube": {"position": [x, y, z], "quaternion": [w, x, y, z]}}}'
     if not isinstance(data, dict):
-        raise SceneError(f"{source}: a goal scene is a JSON object like {example}, not {_kind(data)}")
+        raise SceneError(
+            f"{source}: a goal scene is a JSON object like {example}, not {_kind(data)}"
+        )
     unknown = sorted(set(data) - {"format", "version", "objects", "description"})
     if unknown:
-        raise SceneError(f"{source}: unknown key(s) {', '.join(map(repr, unknown))}; "
-                         "valid keys: format, version, objects, description")
+        raise SceneError(
+            f"{source}: unknown key(s) {', '.join(map(repr, unknown))}; "
+            "valid keys: format, version, objects, description"
+        )
     if data.get("format") != SCENE_FORMAT:
-        raise SceneError(f"{source}: \"format\" is {data.get('format')!r}; a goal scene has "
-                         f"\"format\": \"{SCENE_FORMAT}\"")
+        raise SceneError(
+            f'{source}: "format" is {data.get("format")!r}; a goal scene has '
+            f'"format": "{SCENE_FORMAT}"'
+        )
     version = data.get("version")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
-        raise SceneError(f"{source}: \"version\" is {version!r}; this CoBT reads goal scene "
-                         f"version {SCENE_VERSION} (an integer)")
+        raise SceneError(
+            f'{source}: "version" is {version!r}; this CoBT reads goal scene '
+            f"version {SCENE_VERSION} (an integer)"
+        )
     if version > SCENE_VERSION:
-        raise SceneError(f"{source}: goal scene version {version} was written by a newer CoBT; "
-                         f"this one reads version {SCENE_VERSION}: upgrade CoBT")
+        raise SceneError(
+            f"{source}: goal scene version {version} was written by a newer CoBT; "
+            f"this one reads version {SCENE_VERSION}: upgrade CoBT"
+        )
     objects = data.get("objects")
     if not isinstance(objects, dict) or not objects:
-        raise SceneError(f"{source}: \"objects\" must be a non-empty JSON object mapping names to "
-                         f"poses, got {_kind(objects)}")
+        raise SceneError(
+            f'{source}: "objects" must be a non-empty JSON object mapping names to '
+            f"poses, got {_kind(objects)}"
+        )
     parsed = []
     for name, entry in objects.items():
         if not OBJECT_NAME_RE.fullmatch(name):
-            raise SceneError(f"{source}: object name {name!r} is not valid: use 1–64 letters, "
-                             "digits, '_' or '-', starting with a letter")
+            raise SceneError(
+                f"{source}: object name {name!r} is not valid: use 1–64 letters, "
+                "digits, '_' or '-', starting with a letter"
+            )
         where = f"{source}: object {name!r}"
         if not isinstance(entry, dict):
-            raise SceneError(f"{where}: expected {{\"position\": [x, y, z], \"quaternion\": "
-                             f"[w, x, y, z]}}, got {_kind(entry)}")
+            raise SceneError(
+                f'{where}: expected {{"position": [x, y, z], "quaternion": '
+                f"[w, x, y, z]}}, got {_kind(entry)}"
+            )
         extra = sorted(set(entry) - {"position", "quaternion", "role"})
         if extra:
-            raise SceneError(f"{where}: unknown key(s) {', '.join(map(repr, extra))}; valid keys: "
-                             "position, quaternion, role")
+            raise SceneError(
+                f"{where}: unknown key(s) {', '.join(map(repr, extra))}; valid keys: "
+                "position, quaternion, role"
+            )
         for key in ("position", "quaternion"):
             if key not in entry:
-                raise SceneError(f"{where}: \"{key}\" is missing")
-        position = _numbers(entry["position"], 3, f"{where}: \"position\" (metres, x y z)")
-        quaternion = _numbers(entry["quaternion"], 4, f"{where}: \"quaternion\" (w, x, y, z)")
+                raise SceneError(f'{where}: "{key}" is missing')
+        position = _numbers(entry["position"], 3, f'{where}: "position" (metres, x y z)')
+        quaternion = _numbers(entry["quaternion"], 4, f'{where}: "quaternion" (w, x, y, z)')
         norm = float(np.linalg.norm(quaternion))
         if abs(norm - 1.0) > QUATERNION_TOLERANCE:
-            raise SceneError(f"{where}: \"quaternion\" {list(quaternion)} has norm {norm:.4f}; a "
-                             f"unit quaternion (norm 1 ± {QUATERNION_TOLERANCE}, scalar first) is "
-                             "required")
+            raise SceneError(
+                f'{where}: "quaternion" {list(quaternion)} has norm {norm:.4f}; a '
+                f"unit quaternion (norm 1 ± {QUATERNION_TOLERANCE}, scalar first) is "
+                "required"
+            )
         role = entry.get("role")
         if role is not None and role not in ROLES:
-            raise SceneError(f"{where}: \"role\" is {role!r}; valid roles: place, reference")
+            raise SceneError(f'{where}: "role" is {role!r}; valid roles: place, reference')
         parsed.append(SceneObject(name, Pose.of(position, quaternion), role))
     return GoalScene(tuple(parsed), source)
 
@@ -148,8 +168,9 @@ def load_scene(path: str | Path) -> GoalScene:
     try:
         data = json.loads(text, object_pairs_hook=_no_duplicates(str(path)))
     except json.JSONDecodeError as exc:
-        raise SceneError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column "
-                         f"{exc.colno}") from None
+        raise SceneError(
+            f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
     return scene_from_dict(data, str(path))
 
 
@@ -188,4 +209,3 @@ def _kind(value: Any) -> str:
     if isinstance(value, (list, dict)):
         return f"{type(value).__name__} {json.dumps(value)[:60]}"
     return f"{type(value).__name__} {value!r}"
-

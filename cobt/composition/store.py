@@ -46,8 +46,14 @@ def composite_to_record(c: Composite) -> dict[str, Any]:
                 "depth": k.step.depth,
                 "after": [{"skill": d.skill, "why": d.why, "object": d.obj} for d in k.step.after],
                 "goal_offset": _array(k.goal_offset),
-                "actions": [{"index": a.index, "relative_object": a.relative_object,
-                             "goal_offset": _array(a.goal_offset)} for a in k.actions],
+                "actions": [
+                    {
+                        "index": a.index,
+                        "relative_object": a.relative_object,
+                        "goal_offset": _array(a.goal_offset),
+                    }
+                    for a in k.actions
+                ],
             }
             for k in c.components
         ],
@@ -64,19 +70,35 @@ def composite_from_record(record: Mapping[str, Any], facts: str) -> Composite:
     scene = scene_from_dict(record["scene"], str(record.get("scene_source", "")) or "stored scene")
     components = []
     for k in record["components"]:
-        step = Step(int(k["position"]), str(k["skill"]), str(k["target"]), str(k["memorised_goal"]),
-                    str(k["reference"]), str(k["reference_why"]),
-                    None if k["reference_distance_m"] is None else float(k["reference_distance_m"]),
-                    int(k["depth"]),
-                    tuple(Dependency(str(d["skill"]), str(d["why"]), str(d["object"]))
-                          for d in k["after"]))
-        actions = tuple(AdaptedAction(int(a["index"]), str(a["relative_object"]),
-                                      Pose.from_array(a["goal_offset"])) for a in k["actions"])
-        components.append(Component(step, Pose.from_array(k["goal_offset"]), actions,
-                                    str(k["skill_version"])))
-    return Composite(str(record["composite"]), scene, tuple(components),
-                     tuple((str(a["skill"]), str(a["object"])) for a in record["alternatives"]),
-                     facts, float(record["collision_distance_m"]), str(record.get("created", "")))
+        step = Step(
+            int(k["position"]),
+            str(k["skill"]),
+            str(k["target"]),
+            str(k["memorised_goal"]),
+            str(k["reference"]),
+            str(k["reference_why"]),
+            None if k["reference_distance_m"] is None else float(k["reference_distance_m"]),
+            int(k["depth"]),
+            tuple(Dependency(str(d["skill"]), str(d["why"]), str(d["object"])) for d in k["after"]),
+        )
+        actions = tuple(
+            AdaptedAction(
+                int(a["index"]), str(a["relative_object"]), Pose.from_array(a["goal_offset"])
+            )
+            for a in k["actions"]
+        )
+        components.append(
+            Component(step, Pose.from_array(k["goal_offset"]), actions, str(k["skill_version"]))
+        )
+    return Composite(
+        str(record["composite"]),
+        scene,
+        tuple(components),
+        tuple((str(a["skill"]), str(a["object"])) for a in record["alternatives"]),
+        facts,
+        float(record["collision_distance_m"]),
+        str(record.get("created", "")),
+    )
 
 
 def save_composite(kb: KnowledgeBase, composite: Composite) -> Path:
@@ -98,15 +120,17 @@ def load_composite(kb: KnowledgeBase, name: str) -> Composite:
     skills = []
     for k in composite.components:
         if k.step.skill not in kb:
-            raise KnowledgeBaseError(f"composite {name!r} uses skill {k.step.skill!r}, which is no "
-                                     f"longer in {kb.root}: re-learn it or compose again")
+            raise KnowledgeBaseError(
+                f"composite {name!r} uses skill {k.step.skill!r}, which is no "
+                f"longer in {kb.root}: re-learn it or compose again"
+            )
         now = kb.version(k.step.skill)
         if k.skill_version and now != k.skill_version:
             raise KnowledgeBaseError(
                 f"composite {name!r} was composed from skill {k.step.skill!r} version "
                 f"{k.skill_version}; {kb.root} now holds version {now}: compose again "
-                f"(cobt compose SCENE.json --name {name})")
+                f"(cobt compose SCENE.json --name {name})"
+            )
         skill = kb.load(k.step.skill)
         skills.append(adapted_skill(skill, k.step.reference, k.goal_offset, k.actions))
     return dataclasses.replace(composite, skills=tuple(skills))
-

@@ -44,7 +44,9 @@ from .streams import INTERPOLATIONS, PoseStream, compose, invert, resample_numbe
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 TF_TOPICS = ("/tf", "/tf_static")
-STAMP_CLOCK_TOLERANCE_S = 60.0  # header stamps further than this from the bag clock are another clock
+STAMP_CLOCK_TOLERANCE_S = (
+    60.0  # header stamps further than this from the bag clock are another clock
+)
 UR_JOINT_NAMES = tuple(f"{n}_joint" for n in JOINT_NAMES)  # as the ROS UR driver names them
 
 # Pose message types (without the ``/msg/`` part) and the attribute path to their pose.
@@ -140,14 +142,18 @@ def read_bag(
             "or joints (a sensor_msgs/JointState topic)"
         )
     if gripper is None:
-        raise RecordingError(f"{path}: no gripper source; give TOPIC[:FIELD] (JointState, Float64, ...)")
+        raise RecordingError(
+            f"{path}: no gripper source; give TOPIC[:FIELD] (JointState, Float64, ...)"
+        )
     if gripper_interpolation not in INTERPOLATIONS:
         raise RecordingError(
             f"gripper interpolation {gripper_interpolation!r} is not one of {', '.join(INTERPOLATIONS)}"
         )
     objects = dict(objects or {})
     if not objects:
-        raise RecordingError(f"{path}: no objects; give at least one NAME=TOPIC or NAME=tf:PARENT:CHILD")
+        raise RecordingError(
+            f"{path}: no objects; give at least one NAME=TOPIC or NAME=tf:PARENT:CHILD"
+        )
     for name in objects:
         if not _OBJECT_NAME.fullmatch(name):
             raise RecordingError(
@@ -158,8 +164,10 @@ def read_bag(
 
     ee_source = ee if ee is not None else joints
     if ee_source is None:
-        raise RecordingError(f"{path}: no end effector: give ee (tf:PARENT:CHILD or a pose topic) "
-                             "or joints (a JointState topic)")
+        raise RecordingError(
+            f"{path}: no end effector: give ee (tf:PARENT:CHILD or a pose topic) "
+            "or joints (a JointState topic)"
+        )
     with _Bag(path) as bag:
         sources = [ee_source, gripper.split(":")[0], *objects.values()]
         needed = {s for s in sources if not s.startswith("tf:")}
@@ -197,8 +205,10 @@ def read_bag(
             p, q = stream.at(clock)
             if tracker_to_base is not None:
                 n = len(clock)
-                base = (np.repeat(tracker_to_base.position[None], n, 0),
-                        np.repeat(tracker_to_base.quaternion[None], n, 0))
+                base = (
+                    np.repeat(tracker_to_base.position[None], n, 0),
+                    np.repeat(tracker_to_base.quaternion[None], n, 0),
+                )
                 p, q = compose(base, (p, q))
             tracks[name] = np.hstack([p, q])
     return from_arrays(clock, np.hstack([ee_p, ee_q]), grip, tracks, source=str(path))
@@ -217,7 +227,9 @@ def parse_tf_source(source: str) -> tuple[str, str] | None:
         return None
     parts = source[3:].split(":")
     if len(parts) != 2 or not all(p.strip("/") for p in parts):
-        raise RecordingError(f"TF source {source!r} is not of the form tf:PARENT:CHILD (e.g. tf:base:tool0)")
+        raise RecordingError(
+            f"TF source {source!r} is not of the form tf:PARENT:CHILD (e.g. tf:base:tool0)"
+        )
     return parts[0].strip("/"), parts[1].strip("/")
 
 
@@ -268,8 +280,13 @@ class _Bag:
 
     def contents(self) -> BagContents:
         duration = max(0, int(self.reader.end_time) - self.start_ns) / 1e9
-        return BagContents(str(self.path), tuple(self.topics.values()), tuple(self._tf_links),
-                           self.start_ns, duration)
+        return BagContents(
+            str(self.path),
+            tuple(self.topics.values()),
+            tuple(self._tf_links),
+            self.start_ns,
+            duration,
+        )
 
     # --- messages -----------------------------------------------------------------------------
 
@@ -306,7 +323,9 @@ class _Bag:
             for msgtype, t_ns, data in self._raw.get(topic, ()):
                 yield t_ns, self.reader.deserialize(data, msgtype)
         except (AnyReaderError, KeyError) as exc:
-            raise RecordingError(f"{self.path}: cannot decode messages on {topic} ({exc})") from None
+            raise RecordingError(
+                f"{self.path}: cannot decode messages on {topic} ({exc})"
+            ) from None
 
     def _fast(self, topic: str, decoder):
         """(receive time ns, decoded) of every message on ``topic`` by a :mod:`wire` decoder, or
@@ -407,11 +426,11 @@ class _Bag:
                 links[key] = PoseStream.build([0.0], [p], [q])
         for key, samples in dynamic.items():
             rec, st, p, q = zip(*samples, strict=True)
-            links[key] = self._pose_stream(list(rec), list(st), list(p), list(q), f"TF {key[0]} -> {key[1]}")
+            links[key] = self._pose_stream(
+                list(rec), list(st), list(p), list(q), f"TF {key[0]} -> {key[1]}"
+            )
         self._tf = links
-        self._tf_links = [
-            TfLink(a, b, s.static, len(s.t)) for (a, b), s in sorted(links.items())
-        ]
+        self._tf_links = [TfLink(a, b, s.static, len(s.t)) for (a, b), s in sorted(links.items())]
         return links
 
     def _tf_samples(self, topic: str):
@@ -425,8 +444,10 @@ class _Bag:
         for t_ns, msg in self._messages(topic):
             for tr in getattr(msg, "transforms", ()):
                 p, r = tr.transform.translation, tr.transform.rotation
-                yield ((tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/")),
-                       (t_ns, self._stamp(tr), (p.x, p.y, p.z), (r.w, r.x, r.y, r.z)))
+                yield (
+                    (tr.header.frame_id.strip("/"), tr.child_frame_id.strip("/")),
+                    (t_ns, self._stamp(tr), (p.x, p.y, p.z), (r.w, r.x, r.y, r.z)),
+                )
 
     def tf_chain(self, parent: str, child: str, what: str) -> PoseStream:
         """The pose of ``child`` in ``parent`` through the TF tree, on the clock of the chain's
@@ -492,7 +513,9 @@ class _Bag:
                 stamps = [None] * len(fast)
         elif kind == JOINT_STATE:
             fast = self._fast(topic, wire.decode_joint_state)
-            if fast is not None and (not fast or (not field and fast[0][1][2]) or field in fast[0][1][1]):
+            if fast is not None and (
+                not fast or (not field and fast[0][1][2]) or field in fast[0][1][1]
+            ):
                 for k, (t_ns, (stamp, names, positions)) in enumerate(fast):
                     i = names.index(field) if field in names else (-1 if field else 0)
                     if not 0 <= i < len(positions):
@@ -507,7 +530,7 @@ class _Bag:
             else:
                 fast = None
         getter = None
-        for t_ns, msg in (self._messages(topic) if fast is None else ()):
+        for t_ns, msg in self._messages(topic) if fast is None else ():
             if getter is None:
                 getter = self._number_getter(msg, kind, topic, field)
             received.append(t_ns)
@@ -518,7 +541,9 @@ class _Bag:
         v = np.asarray(values, float)
         if not np.isfinite(v).all():
             i = int(np.argmax(~np.isfinite(v)))
-            raise RecordingError(f"{self.path}: {source}, message {i}: gripper value {v[i]} is not finite")
+            raise RecordingError(
+                f"{self.path}: {source}, message {i}: gripper value {v[i]} is not finite"
+            )
         return self._times(received, stamps), v
 
     def _number_getter(self, msg, kind: str, topic: str, field: str):
@@ -529,8 +554,9 @@ class _Bag:
                 return lambda m: float(m.position[0])
             names = list(msg.name)
             i = names.index(field)
-            return lambda m: float(m.position[list(m.name).index(field)] if list(m.name) != names
-                                   else m.position[i])
+            return lambda m: float(
+                m.position[list(m.name).index(field)] if list(m.name) != names else m.position[i]
+            )
         if not field:
             if kind == "std_msgs/Float64" or kind == "std_msgs/Float32" or hasattr(msg, "data"):
                 field = "data"
@@ -569,7 +595,10 @@ class _Bag:
         if fast is not None:
             decoded = ((t_ns, stamp, list(n), p) for t_ns, (stamp, n, p) in fast)
         else:
-            decoded = ((t_ns, self._stamp(m), list(m.name), m.position) for t_ns, m in self._messages(topic))
+            decoded = (
+                (t_ns, self._stamp(m), list(m.name), m.position)
+                for t_ns, m in self._messages(topic)
+            )
         for t_ns, stamp, msg_names, position in decoded:
             if msg_names != names:
                 names = msg_names
@@ -590,7 +619,9 @@ class _Bag:
         q = np.asarray(rows)
         if not np.isfinite(q).all():
             i = int(np.argmax(~np.isfinite(q).all(1)))
-            raise RecordingError(f"{self.path}: {topic}, message {i}: joint angles {q[i]} are not finite")
+            raise RecordingError(
+                f"{self.path}: {topic}, message {i}: joint angles {q[i]} are not finite"
+            )
         return self._times(received, stamps), q
 
 

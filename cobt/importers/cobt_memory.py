@@ -37,7 +37,23 @@ from ..geometry import Pose
 from . import RecordingError
 from .streams import PoseStream, compose
 
-DATASET_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz", "gripper", "j1", "j2", "j3", "j4", "j5", "j6")
+DATASET_COLUMNS = (
+    "t",
+    "x",
+    "y",
+    "z",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "gripper",
+    "j1",
+    "j2",
+    "j3",
+    "j4",
+    "j5",
+    "j6",
+)
 OBJECT_KEYS = {"target": "Target_Object_dataset", "goal": "Goal_Object_dataset"}
 REQUIRED_KEYS = ("Dataset", *OBJECT_KEYS.values())
 
@@ -70,7 +86,9 @@ class RestrictedUnpickler(pickle.Unpickler):
                     return _numpy_core_attr(sub, name)
         if module == "builtins" and name in _ALLOWED_BUILTINS:
             return getattr(builtins, name)
-        if module == "_codecs" and name == "encode":  # protocol 2 spells bytes as encode(str, latin1)
+        if (
+            module == "_codecs" and name == "encode"
+        ):  # protocol 2 spells bytes as encode(str, latin1)
             import _codecs
 
             return _codecs.encode
@@ -106,7 +124,9 @@ def load_memory(path: str | Path) -> dict:
         except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError) as exc:
             raise RecordingError(f"{path}: not a readable pickle ({exc})") from None
     if not isinstance(data, Mapping):
-        raise RecordingError(f"{path}: holds a {type(data).__name__}; a dict with keys {', '.join(REQUIRED_KEYS)} is expected")
+        raise RecordingError(
+            f"{path}: holds a {type(data).__name__}; a dict with keys {', '.join(REQUIRED_KEYS)} is expected"
+        )
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise RecordingError(
@@ -131,16 +151,30 @@ def read_cobt_memory(
     ds = _table(data["Dataset"], src, "Dataset")
     t = _column(ds, ("t", "time", "timestamp"), 0, src, "Dataset")
     n = len(t)
-    ee = np.hstack([_block(ds, ("position", "pos", "ee_position"), ("x", "y", "z"), 1, 3, src, "Dataset"),
-                    _block(ds, ("quaternion", "orientation", "quat", "ee_quaternion"),
-                           ("qw", "qx", "qy", "qz"), 4, 4, src, "Dataset")])
+    ee = np.hstack(
+        [
+            _block(ds, ("position", "pos", "ee_position"), ("x", "y", "z"), 1, 3, src, "Dataset"),
+            _block(
+                ds,
+                ("quaternion", "orientation", "quat", "ee_quaternion"),
+                ("qw", "qx", "qy", "qz"),
+                4,
+                4,
+                src,
+                "Dataset",
+            ),
+        ]
+    )
     gripper = _column(ds, ("gripper", "grip", "gripper_state"), 8, src, "Dataset")
     objects = {}
     for role, key in OBJECT_KEYS.items():
         objects[names[role]] = _object(data[key], t, n, src, key)
     if tracker_to_base is not None:
         for name, arr in objects.items():
-            base = (np.repeat(tracker_to_base.position[None], n, 0), np.repeat(tracker_to_base.quaternion[None], n, 0))
+            base = (
+                np.repeat(tracker_to_base.position[None], n, 0),
+                np.repeat(tracker_to_base.quaternion[None], n, 0),
+            )
             p, q = compose(base, (arr[:, :3], arr[:, 3:]))
             objects[name] = np.hstack([p, q])
     return from_arrays(t, ee, gripper, objects, source=src)
@@ -166,9 +200,13 @@ def _table(value, src: str, key: str):
     try:
         arr = np.asarray(value, float)
     except (TypeError, ValueError):
-        raise RecordingError(f"{src}: {key} is neither a dict of arrays nor a numeric 2-D array") from None
+        raise RecordingError(
+            f"{src}: {key} is neither a dict of arrays nor a numeric 2-D array"
+        ) from None
     if arr.ndim != 2:
-        raise RecordingError(f"{src}: {key} has shape {arr.shape}; a 2-D array (samples × columns) is expected")
+        raise RecordingError(
+            f"{src}: {key} has shape {arr.shape}; a 2-D array (samples × columns) is expected"
+        )
     return arr
 
 
@@ -177,7 +215,9 @@ def _column(table, keys, index: int, src: str, what: str) -> np.ndarray:
         for k in keys:
             if k in table:
                 return np.asarray(table[k], float).reshape(-1)
-        raise RecordingError(f"{src}: {what} has no column {' / '.join(keys)}; its columns are {', '.join(table)}")
+        raise RecordingError(
+            f"{src}: {what} has no column {' / '.join(keys)}; its columns are {', '.join(table)}"
+        )
     if table.shape[1] <= index:
         raise RecordingError(
             f"{src}: {what} has {table.shape[1]} columns; at least {index + 1} are expected "
@@ -210,8 +250,17 @@ def _object(value, t: np.ndarray, n: int, src: str, key: str) -> np.ndarray:
     table = _table(value, src, key)
     if isinstance(table, dict):
         pos = _block(table, ("position", "pos"), ("x", "y", "z"), 0, 3, src, key)
-        quat = _block(table, ("quaternion", "orientation", "quat"), ("qw", "qx", "qy", "qz"), 0, 4, src, key)
-        times = next((np.asarray(table[k], float).reshape(-1) for k in ("t", "time", "timestamp") if k in table), None)
+        quat = _block(
+            table, ("quaternion", "orientation", "quat"), ("qw", "qx", "qy", "qz"), 0, 4, src, key
+        )
+        times = next(
+            (
+                np.asarray(table[k], float).reshape(-1)
+                for k in ("t", "time", "timestamp")
+                if k in table
+            ),
+            None,
+        )
     elif table.shape[1] == 8:
         times, pos, quat = table[:, 0], table[:, 1:4], table[:, 4:8]
     elif table.shape[1] == 7:

@@ -105,7 +105,9 @@ def invert(a: tuple[np.ndarray, np.ndarray]):
     return -np.einsum("nij,nj->ni", quat_to_matrices(qi), p), qi
 
 
-def resample_numbers(t: np.ndarray, values: np.ndarray, at: np.ndarray, how: str = "linear") -> np.ndarray:
+def resample_numbers(
+    t: np.ndarray, values: np.ndarray, at: np.ndarray, how: str = "linear"
+) -> np.ndarray:
     """Values (N,) sampled at ``t`` (N,) s, read at times ``at`` (M,) s, linearly or by the nearest
     sample; the ends are held."""
     t = np.asarray(t, float)

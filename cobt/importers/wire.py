@@ -16,7 +16,9 @@ from __future__ import annotations
 import struct
 
 _U32 = struct.Struct("<I")
-_CDR_HEAD = struct.Struct("<iII")  # stamp sec, nanosec; frame id length (after the 4-byte encapsulation)
+_CDR_HEAD = struct.Struct(
+    "<iII"
+)  # stamp sec, nanosec; frame id length (after the 4-byte encapsulation)
 _ROS1_HEAD = struct.Struct("<IIII")  # seq, secs, nsecs, frame id length
 _POSE = struct.Struct("<7d")
 _F64 = struct.Struct("<d")

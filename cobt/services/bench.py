@@ -690,4 +690,3 @@ def run_from_args(args) -> dict:
     if args.json:
         print(json.dumps(figures))
     return figures
-

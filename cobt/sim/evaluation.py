@@ -91,8 +91,6 @@ COMPOSITE_EVALUATIONS: dict[str, CompositeEvaluation] = {
 }
 
 
-
-
 def _trial_job(args: tuple) -> TrialResult:
     """One trial of the evaluation, in a worker process: (kb dir, skill or composite name, task,
     seed, reverse, reactive)."""
@@ -104,14 +102,32 @@ def _trial_job(args: tuple) -> TrialResult:
         perturb = ReactiveHarness(skill, task, seed) if reactive else None
         return run_trial(skill, task, seed, reverse=reverse, perturb=perturb)
     composite = load_composite(kb, name)
-    perturb = (ReactiveHarness(composite.skills, task, seed, spec.reactive_moves,
-                               spec.layout_rule(), composite=True) if reactive else None)
-    return run_trial(composite.skills, task, seed, perturb=perturb, composite=name,
-                     judge_task=True, judge_places=spec.judge_places)
+    perturb = (
+        ReactiveHarness(
+            composite.skills, task, seed, spec.reactive_moves, spec.layout_rule(), composite=True
+        )
+        if reactive
+        else None
+    )
+    return run_trial(
+        composite.skills,
+        task,
+        seed,
+        perturb=perturb,
+        composite=name,
+        judge_task=True,
+        judge_places=spec.judge_places,
+    )
 
 
-def _learn(task: str, skill: str, seed: int, out_dir: Path, kb: KnowledgeBase,
-           progress: Callable[[str], None]) -> tuple[float, float, int]:
+def _learn(
+    task: str,
+    skill: str,
+    seed: int,
+    out_dir: Path,
+    kb: KnowledgeBase,
+    progress: Callable[[str], None],
+) -> tuple[float, float, int]:
     """Record one demonstration of ``task`` and learn it as ``skill``: (its duration s, the
     programming time s, the number of actions)."""
     rec = record(task, seed=seed)
@@ -122,8 +138,15 @@ def _learn(task: str, skill: str, seed: int, out_dir: Path, kb: KnowledgeBase,
     return float(rec.t[-1] - rec.t[0]), time.perf_counter() - t0, len(learned.actions)
 
 
-def evaluate_task(task: str, trials: int, reactive: int, seed: int, out_dir: Path, jobs: int = 1,
-                  progress: Callable[[str], None] = lambda line: None) -> TaskResult:
+def evaluate_task(
+    task: str,
+    trials: int,
+    reactive: int,
+    seed: int,
+    out_dir: Path,
+    jobs: int = 1,
+    progress: Callable[[str], None] = lambda line: None,
+) -> TaskResult:
     """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
     ``reactive`` reactive trials; ``progress`` gets a line per step and per trial."""
     out_dir = Path(out_dir)
@@ -132,10 +155,13 @@ def evaluate_task(task: str, trials: int, reactive: int, seed: int, out_dir: Pat
     spec = COMPOSITE_EVALUATIONS.get(task)
     if spec is None:
         demo_s, programming, n = _learn(task, task, seed, out_dir, kb, progress)
-        result = TaskResult(task, demo_time_s=round(demo_s, 2),
-                            programming_time_s=round(programming, 3))
-        progress(f"{task}: demonstration {result.demo_time_s:.1f} s, learned {n} actions "
-                 f"in {programming:.2f} s")
+        result = TaskResult(
+            task, demo_time_s=round(demo_s, 2), programming_time_s=round(programming, 3)
+        )
+        progress(
+            f"{task}: demonstration {result.demo_time_s:.1f} s, learned {n} actions "
+            f"in {programming:.2f} s"
+        )
         reverse = [k % 2 == 1 for k in range(trials)]
     else:
         demo_s = programming = 0.0
@@ -150,21 +176,35 @@ def evaluate_task(task: str, trials: int, reactive: int, seed: int, out_dir: Pat
         composite = compose_from_kb(scene, task, kb)
         save_composite(kb, composite)
         programming += time.perf_counter() - t0
-        progress(f"{task}: composed {', '.join(c.step.skill for c in composite.components)} from "
-                 f"{out_dir / 'scene.json'} ({composite.timing_s['total'] * 1000:.0f} ms)")
-        result = TaskResult(task, demo_time_s=round(demo_s, 2),
-                            programming_time_s=round(programming, 3))
+        progress(
+            f"{task}: composed {', '.join(c.step.skill for c in composite.components)} from "
+            f"{out_dir / 'scene.json'} ({composite.timing_s['total'] * 1000:.0f} ms)"
+        )
+        result = TaskResult(
+            task, demo_time_s=round(demo_s, 2), programming_time_s=round(programming, 3)
+        )
         reverse = [False] * trials
-    jobs_list = [(str(kb.root), task, task, seed * 1000 + k, reverse[k], False)
-                 for k in range(trials)]
-    jobs_list += [(str(kb.root), task, task, seed * 1000 + 500 + k, False, True)
-                  for k in range(reactive)]
-    run_trials(result, _trial_job, jobs_list, [job[5] for job in jobs_list], kb.root, jobs, progress)
+    jobs_list = [
+        (str(kb.root), task, task, seed * 1000 + k, reverse[k], False) for k in range(trials)
+    ]
+    jobs_list += [
+        (str(kb.root), task, task, seed * 1000 + 500 + k, False, True) for k in range(reactive)
+    ]
+    run_trials(
+        result, _trial_job, jobs_list, [job[5] for job in jobs_list], kb.root, jobs, progress
+    )
     return result
 
 
-def run_trials(result: TaskResult, job_fn: Callable, jobs_list: list, reactive: list[bool], kb_root,
-               jobs: int, progress: Callable[[str], None]) -> None:
+def run_trials(
+    result: TaskResult,
+    job_fn: Callable,
+    jobs_list: list,
+    reactive: list[bool],
+    kb_root,
+    jobs: int,
+    progress: Callable[[str], None],
+) -> None:
     """Run ``job_fn`` on each of ``jobs_list`` (``jobs`` processes), adding each trial to ``result``
     (``reactive[k]``: whether job k is a reactive trial), logging it, and recording each failure
     with the command that replays it alone."""
@@ -181,12 +221,19 @@ def run_trials(result: TaskResult, job_fn: Callable, jobs_list: list, reactive: 
                 result.normal_trials += 1
                 result.normal_success += r.success
             if not r.success:
-                result.failures.append({**r.as_dict(), "kind": kind,
-                                        "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
-                                                  + (" --reverse" if r.reverse else "")
-                                                  + (" --reactive" if is_reactive else "")})
-            progress(f"  {task} {n:>3}/{len(jobs_list)} {kind:<8} seed {r.seed:<6} "
-                     f"{'ok  ' if r.success else 'FAIL'} {r.reason}")
+                result.failures.append(
+                    {
+                        **r.as_dict(),
+                        "kind": kind,
+                        "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
+                        + (" --reverse" if r.reverse else "")
+                        + (" --reactive" if is_reactive else ""),
+                    }
+                )
+            progress(
+                f"  {task} {n:>3}/{len(jobs_list)} {kind:<8} seed {r.seed:<6} "
+                f"{'ok  ' if r.success else 'FAIL'} {r.reason}"
+            )
     finally:
         if pool:
             pool.shutdown()
@@ -203,20 +250,44 @@ def write_results(results: list[TaskResult], out_dir: Path) -> Path:
 PAPER_OVERALL = {"success": 0.93, "programming_time_s": 7.5}
 # The paper's seven tasks, in its order: what ``cobt eval --tasks all`` runs. Other registered
 # tasks (the single-piece kitting demonstrations kit_cube, …) can be named one by one.
-PAPER_TASKS = ("pick_place", "insert", "erasing", "drawer", "pouring", "kitting", "drawer_pick_place")
+PAPER_TASKS = (
+    "pick_place",
+    "insert",
+    "erasing",
+    "drawer",
+    "pouring",
+    "kitting",
+    "drawer_pick_place",
+)
 
 
 def format_table(results: list[TaskResult]) -> str:
     rows = [("task", "normal", "reactive", "demo time", "programming time")]
     for r in results:
-        rows.append((r.task, f"{r.normal_success}/{r.normal_trials}", f"{r.reactive_success}/{r.reactive_trials}",
-                     f"{r.demo_time_s:.1f} s", f"{r.programming_time_s:.2f} s"))
+        rows.append(
+            (
+                r.task,
+                f"{r.normal_success}/{r.normal_trials}",
+                f"{r.reactive_success}/{r.reactive_trials}",
+                f"{r.demo_time_s:.1f} s",
+                f"{r.programming_time_s:.2f} s",
+            )
+        )
     n = sum(r.normal_trials + r.reactive_trials for r in results)
     k = sum(r.normal_success + r.reactive_success for r in results)
     prog = np.mean([r.programming_time_s for r in results]) if results else 0.0
-    rows.append(("overall", f"{k}/{n} = {100 * k / max(n, 1):.0f} %", "", "", f"{prog:.2f} s (mean)"))
-    rows.append(("paper", f"~{PAPER_OVERALL['success'] * 100:.0f} %", "", "",
-                 f"{PAPER_OVERALL['programming_time_s']:.1f} s (mean)"))
+    rows.append(
+        ("overall", f"{k}/{n} = {100 * k / max(n, 1):.0f} %", "", "", f"{prog:.2f} s (mean)")
+    )
+    rows.append(
+        (
+            "paper",
+            f"~{PAPER_OVERALL['success'] * 100:.0f} %",
+            "",
+            "",
+            f"{PAPER_OVERALL['programming_time_s']:.1f} s (mean)",
+        )
+    )
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))

@@ -197,8 +197,17 @@ def _cube_xml(name: str) -> str:
     </body>"""
 
 
-def open_box_xml(name: str, inner_half, wall: float, wall_height: float, base: float,
-                 mass: float, wall_mass: float, pos, centre_x: float = 0.0) -> str:
+def open_box_xml(
+    name: str,
+    inner_half,
+    wall: float,
+    wall_height: float,
+    base: float,
+    mass: float,
+    wall_mass: float,
+    pos,
+    centre_x: float = 0.0,
+) -> str:
     """A free open-topped box (tray, bowl): a base plate ``base`` m thick whose top is the body
     frame's z = 0, inner floor half sizes ``inner_half`` (x, y) centred at ``centre_x`` along the
     frame's x, four walls ``wall`` thick and ``wall_height`` tall; ``mass`` kg in all, of which
@@ -226,8 +235,16 @@ def open_box_xml(name: str, inner_half, wall: float, wall_height: float, base: f
 
 
 def _tray_xml(name: str) -> str:
-    return open_box_xml(name, TRAY_INNER_HALF, TRAY_WALL, TRAY_WALL_HEIGHT, TRAY_BASE_THICKNESS,
-                        TRAY_MASS, 0.1, (0.4, -0.2, TABLE_TOP_Z + TRAY_BASE_THICKNESS))
+    return open_box_xml(
+        name,
+        TRAY_INNER_HALF,
+        TRAY_WALL,
+        TRAY_WALL_HEIGHT,
+        TRAY_BASE_THICKNESS,
+        TRAY_MASS,
+        0.1,
+        (0.4, -0.2, TABLE_TOP_Z + TRAY_BASE_THICKNESS),
+    )
 
 
 # kind -> MJCF builder of a body with that name: a free body (``<freejoint name=NAME/>``) whose
@@ -244,6 +261,7 @@ def register_kind(kind: str, builder, rest_height: float) -> None:
 def object_kinds() -> tuple[str, ...]:
     """Every object kind a scene can hold."""
     return tuple(_OBJECT_BUILDERS)
+
 
 _ASSETS = """
   <asset>

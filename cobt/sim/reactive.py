@@ -40,9 +40,15 @@ class ReactiveHarness:
     composite's new layout must keep. ``log`` lists the moves made (and those that found no spot).
     """
 
-    def __init__(self, skills: Skill | Sequence[Skill], task: str, seed: int,
-                 moves: Sequence | None = None, layout_ok: LayoutRule | None = None,
-                 composite: bool = False):
+    def __init__(
+        self,
+        skills: Skill | Sequence[Skill],
+        task: str,
+        seed: int,
+        moves: Sequence | None = None,
+        layout_ok: LayoutRule | None = None,
+        composite: bool = False,
+    ):
         self.skills = [skills] if isinstance(skills, Skill) else list(skills)
         self.task, self.composite = task, composite
         if moves is None:
@@ -52,8 +58,9 @@ class ReactiveHarness:
         self.rng = np.random.default_rng(seed + 7919)
         self.started: dict[tuple[int, str], float] = {}
         self.log: list[str] = []
-        self.subtrees = {f"{i}. {s.name}: {s.target} -> {s.goal}": i
-                         for i, s in enumerate(self.skills, start=1)}
+        self.subtrees = {
+            f"{i}. {s.name}: {s.target} -> {s.goal}": i for i, s in enumerate(self.skills, start=1)
+        }
 
     def _running(self, tip: py_trees.behaviour.Behaviour) -> int | None:
         """The position of the skill whose action ``tip`` is."""
@@ -66,7 +73,9 @@ class ReactiveHarness:
             node = node.parent
         return None
 
-    def __call__(self, robot: SimRobot, root: py_trees.behaviour.Behaviour | None, ticks: int) -> None:
+    def __call__(
+        self, robot: SimRobot, root: py_trees.behaviour.Behaviour | None, ticks: int
+    ) -> None:
         if root is None or not self.pending:
             return
         tip = root.tip()
@@ -129,8 +138,11 @@ class ReactiveHarness:
         for o in robot.free_objects:
             pose = robot.object_pose(o)
             x_axis = quat_to_matrix(pose.quaternion)[:, 0]
-            layout[o] = (float(pose.position[0]), float(pose.position[1]),
-                         float(np.arctan2(x_axis[1], x_axis[0])))
+            layout[o] = (
+                float(pose.position[0]),
+                float(pose.position[1]),
+                float(np.arctan2(x_axis[1], x_axis[0])),
+            )
         here = np.array(layout[name][:2])
         for attempt in range(2000):
             far = MOVE_MAX_M * (1 + attempt // 200)

@@ -126,8 +126,16 @@ class Move:
         return self.start + self.duration
 
     def shifted(self, start: float) -> Move:
-        return Move(start, self.duration, self.controls, self.turn, self.skew, self.tilt,
-                    self.tilt_axis, self.tilt_span)
+        return Move(
+            start,
+            self.duration,
+            self.controls,
+            self.turn,
+            self.skew,
+            self.tilt,
+            self.tilt_axis,
+            self.tilt_span,
+        )
 
     def _progress(self, t: np.ndarray) -> np.ndarray:
         tau = np.clip((t - self.start) / self.duration, 0.0, 1.0) ** self.skew
@@ -226,8 +234,9 @@ def finish(plan: Plan, t: float, rng: np.random.Generator, duration_range=DURATI
     return plan
 
 
-def release_and_leave(plan: Plan, t: float, rng: np.random.Generator, pause=(0.25, 0.5),
-                      duration_range=DURATION_RANGE) -> Plan:
+def release_and_leave(
+    plan: Plan, t: float, rng: np.random.Generator, pause=(0.25, 0.5), duration_range=DURATION_RANGE
+) -> Plan:
     """The usual ending from ``t`` on: rest ``pause`` s, open, rest; retreat up about 15 cm,
     drifting back a little; then :func:`finish`."""
     t = gripper_in_pause(plan, t, rng, 0.0, pause)
@@ -236,8 +245,14 @@ def release_and_leave(plan: Plan, t: float, rng: np.random.Generator, pause=(0.2
     return finish(plan, plan.motion_end, rng, duration_range)
 
 
-def gripper_in_pause(plan: Plan, t: float, rng: np.random.Generator, value: float,
-                     pause=(0.25, 0.5), settle=(0.25, 0.5)) -> float:
+def gripper_in_pause(
+    plan: Plan,
+    t: float,
+    rng: np.random.Generator,
+    value: float,
+    pause=(0.25, 0.5),
+    settle=(0.25, 0.5),
+) -> float:
     """Rest ``pause`` s from ``t``, set the gripper to ``value`` (1 closed, 0 open), rest while the
     fingers settle (0.45 s plus ``settle`` s); the time then."""
     t += rng.uniform(*pause)
@@ -246,10 +261,15 @@ def gripper_in_pause(plan: Plan, t: float, rng: np.random.Generator, value: floa
     return t
 
 
-def grasp_in_pause(plan: Plan, t: float, rng: np.random.Generator, settle=(0.25, 0.5),
-                   mistakes: frozenset[str] = frozenset(),
-                   mistake_rng: np.random.Generator | None = None,
-                   nudge: Callable[[np.random.Generator], np.ndarray] | None = None) -> float:
+def grasp_in_pause(
+    plan: Plan,
+    t: float,
+    rng: np.random.Generator,
+    settle=(0.25, 0.5),
+    mistakes: frozenset[str] = frozenset(),
+    mistake_rng: np.random.Generator | None = None,
+    nudge: Callable[[np.random.Generator], np.ndarray] | None = None,
+) -> float:
     """The grasp after the reach (the plan's last move) ending at ``t``: rest, close, rest while
     the fingers settle; the time then. A novice's ``mistakes`` (drawn from ``mistake_rng``):
     "merged_grasp" closes while the arm still arrives and moves on before it has stopped (reach
@@ -291,8 +311,15 @@ def fingers_straddle(start: np.ndarray, reach: Move, over: np.ndarray, top: floa
     return bool(np.all(off[low] <= STRADDLE_TOLERANCE))
 
 
-def held_inside(start: np.ndarray, transport: Move, box: Pose, rim: float, below_tcp: float,
-                reach: float, inner_half) -> bool:
+def held_inside(
+    start: np.ndarray,
+    transport: Move,
+    box: Pose,
+    rim: float,
+    below_tcp: float,
+    reach: float,
+    inner_half,
+) -> bool:
     """True when an object held ``below_tcp`` m under the TCP of a ``transport`` from ``start``
     goes below ``rim`` (m, height) only with its footprint (``reach`` m about its centre) inside
     ``box``'s ``inner_half`` (m, x and y in the box's frame)."""
@@ -304,10 +331,21 @@ def held_inside(start: np.ndarray, transport: Move, box: Pose, rim: float, below
     return bool(np.all((np.abs(local[:, 0]) <= hx - reach) & (np.abs(local[:, 1]) <= hy - reach)))
 
 
-def first_clear_move(plan: Plan, t: float, rng: np.random.Generator, controls_at, ok,
-                     peak: float, turn: float, turn_sd: float | None = None,
-                     turn_each_try: bool = False, skew_once: bool = False,
-                     heights=(0.07, 0.12), step: float = 0.02, stop: float = 0.3) -> Move:
+def first_clear_move(
+    plan: Plan,
+    t: float,
+    rng: np.random.Generator,
+    controls_at,
+    ok,
+    peak: float,
+    turn: float,
+    turn_sd: float | None = None,
+    turn_each_try: bool = False,
+    skew_once: bool = False,
+    heights=(0.07, 0.12),
+    step: float = 0.02,
+    stop: float = 0.3,
+) -> Move:
     """The first motion from ``t`` along ``controls_at(h)`` (which may draw) that ``ok`` accepts,
     trying heights ``h`` from one drawn from ``heights`` up by ``step`` below ``stop`` (m), at
     ``peak`` m/s, turning ``turn`` rad (plus a draw of ``turn_sd`` rad, once or, with
@@ -327,8 +365,15 @@ def first_clear_move(plan: Plan, t: float, rng: np.random.Generator, controls_at
     return move
 
 
-def reach_from_above(plan: Plan, t: float, rng: np.random.Generator, grasp: np.ndarray,
-                     top: float, over: np.ndarray, **search) -> Move:
+def reach_from_above(
+    plan: Plan,
+    t: float,
+    rng: np.random.Generator,
+    grasp: np.ndarray,
+    top: float,
+    over: np.ndarray,
+    **search,
+) -> Move:
     """The reach from the plan's end (its start) to ``grasp`` (m, from there): swinging a little
     sideways, over the grasp point and down onto it from above, the approach height the lowest at
     which the open fingertips pass below ``top`` only over ``over`` (see
@@ -338,13 +383,26 @@ def reach_from_above(plan: Plan, t: float, rng: np.random.Generator, grasp: np.n
     peak = rng.uniform(0.25, 0.45)
     start = plan.end_position()
     return first_clear_move(
-        plan, t, rng,
+        plan,
+        t,
+        rng,
         lambda a: [np.zeros(3), 0.4 * grasp + lateral, grasp + [0, 0, a], grasp],
-        lambda reach: fingers_straddle(start, reach, over, top), peak, **search)
+        lambda reach: fingers_straddle(start, reach, over, top),
+        peak,
+        **search,
+    )
 
 
-def lift_and_carry(plan: Plan, t: float, rng: np.random.Generator, place: np.ndarray, ok,
-                   lift_height=(0.10, 0.16), lower_sd: float = 0.01, **search) -> Move:
+def lift_and_carry(
+    plan: Plan,
+    t: float,
+    rng: np.random.Generator,
+    place: np.ndarray,
+    ok,
+    lift_height=(0.10, 0.16),
+    lower_sd: float = 0.01,
+    **search,
+) -> Move:
     """The transport from the plan's end to ``place`` (m, from there) in one motion: lift
     ``lift_height`` m (drifting a little), carry, and lower onto ``place`` from a height above
     it, the lowest that ``ok(move)`` accepts; peak speed 0.3–0.5 m/s; ``search`` as of
@@ -403,12 +461,9 @@ def _sign_continuous(q: np.ndarray) -> np.ndarray:
     return q
 
 
-
 def yaw_of(q: np.ndarray) -> float:
     x_axis = quat_to_matrix(q)[:, 0]
     return float(np.arctan2(x_axis[1], x_axis[0]))
-
-
 
 
 def _demo_layout(task: str, rng: np.random.Generator) -> dict[str, tuple[float, float, float]]:
@@ -418,7 +473,6 @@ def _demo_layout(task: str, rng: np.random.Generator) -> dict[str, tuple[float, 
         dx, dy = rng.uniform(-DEMO_LAYOUT_JITTER, DEMO_LAYOUT_JITTER, 2)
         layout[name] = (x + dx, y + dy, yaw + rng.uniform(-DEMO_YAW_JITTER, DEMO_YAW_JITTER))
     return layout
-
 
 
 # task -> its demonstrator script: (robot, rng, mistakes, mistake_rng) -> Plan. The script plans

@@ -26,7 +26,9 @@ class TrialRecorder:
     def __init__(self, robot, path: str | Path, width: int = 480, height: int = 360):
         self.path = Path(path)
         if self.path.suffix.lower() not in (".mp4", ".png"):
-            raise SimulationError(f"--render {self.path}: use a .mp4 (video) or .png (key frames) file")
+            raise SimulationError(
+                f"--render {self.path}: use a .mp4 (video) or .png (key frames) file"
+            )
         self.robot = robot
         try:
             self._renderer = mujoco.Renderer(robot.model, height, width)

@@ -451,7 +451,11 @@ class SimRobot:
         joint = self.model.body_jntadr[body]
         adr = self.model.jnt_qposadr[joint]
         qpos = self.data.qpos
-        return adr, self.model.jnt_dofadr[joint], Pose(qpos[adr : adr + 3].copy(), qpos[adr + 3 : adr + 7].copy())
+        return (
+            adr,
+            self.model.jnt_dofadr[joint],
+            Pose(qpos[adr : adr + 3].copy(), qpos[adr + 3 : adr + 7].copy()),
+        )
 
     def _place(self, name: str, x: float, y: float, yaw: float) -> None:
         """Put an object at rest on the table; its loose bodies keep their pose relative to it."""

@@ -149,8 +149,9 @@ TCP_CLEARANCE = 0.03  # m between TCP and cube centre
 FLOOR_TOLERANCE = 0.005  # m: the cube centre within this of CUBE_HALF above the tray floor
 
 
-def release_problems(robot: SimRobot, clear_of, tilted=None, moving=(), also=(),
-                     clearance: float = TCP_CLEARANCE) -> list[str]:
+def release_problems(
+    robot: SimRobot, clear_of, tilted=None, moving=(), also=(), clearance: float = TCP_CLEARANCE
+) -> list[str]:
     """What the success checks find wrong at the end of a task, in this order: ``tilted``
     (label, wxyz quaternion), an object tilted by more than 10°; each of ``moving`` (object
     names) not at rest; the gripper not open; ``also`` (more problems, as they are); the TCP
@@ -191,9 +192,9 @@ def set_free_pose(robot: SimRobot, body: str, pose: Pose) -> None:
     m, d = robot.model, robot.data
     joint = m.body_jntadr[m.body(body).id]
     adr, dof = m.jnt_qposadr[joint], m.jnt_dofadr[joint]
-    d.qpos[adr:adr + 3] = pose.position
-    d.qpos[adr + 3:adr + 7] = pose.quaternion
-    d.qvel[dof:dof + 6] = 0.0
+    d.qpos[adr : adr + 3] = pose.position
+    d.qpos[adr + 3 : adr + 7] = pose.quaternion
+    d.qvel[dof : dof + 6] = 0.0
 
 
 def settled_poses(robot: SimRobot, seconds: float) -> dict[str, Pose]:
@@ -239,8 +240,10 @@ def goal_arrangement(task: str, rng: np.random.Generator) -> dict[str, Pose]:
     settled. Raises SimulationError for a task without a goal arrangement."""
     get_task(task)
     if task not in _ARRANGEMENTS:
-        raise SimulationError(f"task {task!r} has no goal arrangement; tasks with one: "
-                              f"{', '.join(sorted(_ARRANGEMENTS)) or 'none'}")
+        raise SimulationError(
+            f"task {task!r} has no goal arrangement; tasks with one: "
+            f"{', '.join(sorted(_ARRANGEMENTS)) or 'none'}"
+        )
     return _ARRANGEMENTS[task](rng)
 
 
@@ -248,5 +251,7 @@ def goal_scene(task: str, seed: int = 0) -> GoalScene:
     """A goal scene from ``task``'s goal arrangement (seeded), after physics settled: what
     ``cobt scene capture TASK`` saves."""
     poses = goal_arrangement(task, np.random.default_rng(seed))
-    return GoalScene(tuple(SceneObject(n, Pose.of(p.position, p.quaternion)) for n, p in poses.items()),
-                     source=f"{task} (seed {seed})")
+    return GoalScene(
+        tuple(SceneObject(n, Pose.of(p.position, p.quaternion)) for n, p in poses.items()),
+        source=f"{task} (seed {seed})",
+    )

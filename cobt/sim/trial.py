@@ -72,7 +72,9 @@ class SlipWatch:
 
     def __call__(self, robot: SimRobot) -> None:
         closed = robot.gripper() > self.closed_above
-        d = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose(self.target).position))
+        d = float(
+            np.linalg.norm(robot.ee_pose().position - robot.object_pose(self.target).position)
+        )
         if not closed:
             self.held = False
         elif d <= self.near:
@@ -94,8 +96,10 @@ def composite_success(robot: SimRobot, skills: Sequence[Skill]) -> tuple[bool, s
         off = float(np.linalg.norm(where - goal))
         speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity(s.target))
         if off > PLACE_TOLERANCE_M:
-            problems.append(f"{s.target} is {off * 100:.1f} cm from its place "
-                            f"(tolerance {PLACE_TOLERANCE_M * 100:.0f} cm)")
+            problems.append(
+                f"{s.target} is {off * 100:.1f} cm from its place "
+                f"(tolerance {PLACE_TOLERANCE_M * 100:.0f} cm)"
+            )
         if speed > tasks.REST_SPEED or spin > tasks.REST_ANGULAR_SPEED:
             problems.append(f"{s.target} still moving ({speed:.3f} m/s, {spin:.2f} rad/s)")
         clearance = float(np.linalg.norm(tcp - where))
@@ -109,8 +113,13 @@ def composite_success(robot: SimRobot, skills: Sequence[Skill]) -> tuple[bool, s
     return True, "every piece resting at its place: " + ", ".join(placed) + ", gripper open"
 
 
-def trial_verdict(robot: SimRobot, skills: Sequence[Skill], task: str, judge_task: bool = False,
-                  judge_places: bool = True) -> tuple[bool, str]:
+def trial_verdict(
+    robot: SimRobot,
+    skills: Sequence[Skill],
+    task: str,
+    judge_task: bool = False,
+    judge_places: bool = True,
+) -> tuple[bool, str]:
     """A composite trial's success and reason: :func:`composite_success`, and with ``judge_task``
     the task's own success check too; with ``judge_places`` False as well, the task's check alone
     decides and the distances to the composed places are only reported."""
@@ -132,23 +141,38 @@ def scene_placements(task: str, rng: np.random.Generator) -> dict[str, tuple[flo
     if spec.sampler is not None:  # the task's own rules (kitting: pieces clear of the tray)
         return tasks.sample_placements(task, rng)
     names = spec.object_names
-    lo, hi = (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]), (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1])
+    lo, hi = (
+        (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
+        (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1]),
+    )
     for _ in range(10_000):
         xy = rng.uniform(lo, hi, (len(names), 2))
         gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(names))
         if gaps.min() >= tasks.MIN_SEPARATION:
             yaw = rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW, len(names))
-            return {n: (float(x), float(y), float(a))
-                    for n, (x, y), a in zip(names, xy, yaw, strict=True)}
-    raise SimulationError(f"could not place the {len(names)} objects of task {task!r} "
-                          f"{tasks.MIN_SEPARATION} m apart in the workspace")
+            return {
+                n: (float(x), float(y), float(a))
+                for n, (x, y), a in zip(names, xy, yaw, strict=True)
+            }
+    raise SimulationError(
+        f"could not place the {len(names)} objects of task {task!r} "
+        f"{tasks.MIN_SEPARATION} m apart in the workspace"
+    )
 
 
-def run_trial(skills: Skill | Sequence[Skill], task: str, seed: int, reverse: bool = False,
-              perturb: Perturb | None = None, render: str | None = None,
-              composite: str | None = None, judge_task: bool = False,
-              judge_places: bool = True, engine: str = "py_trees",
-              groot_port: int | None = None) -> TrialResult:
+def run_trial(
+    skills: Skill | Sequence[Skill],
+    task: str,
+    seed: int,
+    reverse: bool = False,
+    perturb: Perturb | None = None,
+    render: str | None = None,
+    composite: str | None = None,
+    judge_task: bool = False,
+    judge_places: bool = True,
+    engine: str = "py_trees",
+    groot_port: int | None = None,
+) -> TrialResult:
     """One trial of a skill (``composite`` None) or of the composite ``composite`` of
     goal-adapted ``skills`` in task ``task``'s scene, seeded by ``seed``.
 
@@ -191,15 +215,24 @@ def run_trial(skills: Skill | Sequence[Skill], task: str, seed: int, reverse: bo
             recorder(ticks, root)
 
     try:
-        status, ticks, tip = execute(robot, parts, composite, on_tick=hook, engine=engine,
-                                     groot_port=groot_port)
+        status, ticks, tip = execute(
+            robot, parts, composite, on_tick=hook, engine=engine, groot_port=groot_port
+        )
     except SimulationError as exc:
         if composite is not None:
             raise
         kind = JOINT_LIMIT if "joint limits" in str(exc) else SIMULATION
-        return TrialResult(seed, reverse, False, f"{kind}: {exc}", round(robot.time, 3),
-                           round(time.perf_counter() - wall, 3), 0, kind,
-                           tuple(getattr(perturb, "log", ())))
+        return TrialResult(
+            seed,
+            reverse,
+            False,
+            f"{kind}: {exc}",
+            round(robot.time, 3),
+            round(time.perf_counter() - wall, 3),
+            0,
+            kind,
+            tuple(getattr(perturb, "log", ())),
+        )
     robot.command(None, None)
     for _ in range(int(SETTLE_S / DMP_DT)):
         robot.step(int(round(DMP_DT / robot.dt)))
@@ -221,9 +254,20 @@ def run_trial(skills: Skill | Sequence[Skill], task: str, seed: int, reverse: bo
         why = f"wrong final state: {why}" if composite is None else why
     if slip is not None and not ok and slip.slipped_at is not None:
         failure = SLIPPED
-        why = (f"object slipped: {parts[0].target} left the closed gripper at "
-               f"t={slip.slipped_at:.1f} s ({why})")
+        why = (
+            f"object slipped: {parts[0].target} left the closed gripper at "
+            f"t={slip.slipped_at:.1f} s ({why})"
+        )
     if composite is not None and moves:
         why += " [" + "; ".join(moves) + "]"
-    return TrialResult(seed, reverse, bool(ok), why, round(robot.time, 3),
-                       round(time.perf_counter() - wall, 3), ticks, failure, moves)
+    return TrialResult(
+        seed,
+        reverse,
+        bool(ok),
+        why,
+        round(robot.time, 3),
+        round(time.perf_counter() - wall, 3),
+        ticks,
+        failure,
+        moves,
+    )

@@ -30,9 +30,12 @@ PULL_PEAK_SPEED = (0.12, 0.28)  # m/s
 PULL_WANDER = 0.0015
 
 
-
-def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
-                 mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
+def _drawer_plan(
+    robot: SimRobot,
+    rng: np.random.Generator,
+    mistakes: frozenset[str] = frozenset(),
+    mistake_rng=None,
+) -> Plan:
     """The expert's script, with ``mistakes`` drawn from ``mistake_rng`` (the expert's own draws
     stay the same, so a novice's demonstration differs only there)."""
     plan = rec.start_plan(robot)
@@ -52,15 +55,29 @@ def _drawer_plan(robot: SimRobot, rng: np.random.Generator,
         + [0, 0, rng.uniform(*GRASP_HEIGHT)]
     )
     grasp = handle + offset - plan.start
-    reach = rec.reach_from_above(plan, t, rng, grasp, handle[2] + HANDLE_HALF[2],
-                                 plan.end_position() + grasp, turn=grasp_yaw - plan.start_yaw,
-                                 turn_sd=0.02)
+    reach = rec.reach_from_above(
+        plan,
+        t,
+        rng,
+        grasp,
+        handle[2] + HANDLE_HALF[2],
+        plan.end_position() + grasp,
+        turn=grasp_yaw - plan.start_yaw,
+        turn_sd=0.02,
+    )
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the bar; a novice may close while the
     # arm still arrives, or re-grasp after a nudge of a few millimetres along the bar.
-    t = rec.grasp_in_pause(plan, t, rng, settle=(0.3, 0.6), mistakes=mistakes, mistake_rng=mrng,
-                           nudge=lambda r: r.normal(0, 0.004) * along)
+    t = rec.grasp_in_pause(
+        plan,
+        t,
+        rng,
+        settle=(0.3, 0.6),
+        mistakes=mistakes,
+        mistake_rng=mrng,
+        nudge=lambda r: r.normal(0, 0.004) * along,
+    )
 
     # Pull: out along the slide (the cabinet's −x), one bell of speed; the hand wanders a little
     # off the rail's line, which the grasp absorbs.

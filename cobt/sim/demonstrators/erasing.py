@@ -38,7 +38,6 @@ BOARD_CLEARANCE = 0.012  # m between the carried felt and the board's top until 
 KNOB_TOP = 2 * KNOB_HALF[2] - GRASP_ABOVE_BLOCK  # m, the knob's top above the duster's frame
 
 
-
 def _rot_z(a: float) -> np.ndarray:
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -52,12 +51,20 @@ def _clears_board(start: np.ndarray, transport: Move, held: np.ndarray, board: P
     low = frame[:, 2] - GRASP_HEIGHT < board.position[2] + BOARD_CLEARANCE
     local = (frame[low] - board.position) @ quat_to_matrix(board.quaternion)
     # The turn is done by then: the felt's sides lie along the board's.
-    return bool(np.all((np.abs(local[:, 0]) <= BOARD_HALF[0] - FELT_HALF[0])
-                       & (np.abs(local[:, 1]) <= BOARD_HALF[1] - FELT_HALF[1])))
+    return bool(
+        np.all(
+            (np.abs(local[:, 0]) <= BOARD_HALF[0] - FELT_HALF[0])
+            & (np.abs(local[:, 1]) <= BOARD_HALF[1] - FELT_HALF[1])
+        )
+    )
 
 
-def plan(robot: SimRobot, rng: np.random.Generator,
-         mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
+def plan(
+    robot: SimRobot,
+    rng: np.random.Generator,
+    mistakes: frozenset[str] = frozenset(),
+    mistake_rng=None,
+) -> Plan:
     """The expert's script (``mistakes`` are not modelled for this task)."""
     del mistakes, mistake_rng
     plan = rec.start_plan(robot)
@@ -72,8 +79,16 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     grasp_yaw = nearest_equivalent(duster_yaw, plan.start_yaw, np.pi / 2) + rng.normal(0, 0.03)
     offset = np.array([*rng.normal(0, 0.001, 2), rng.uniform(*GRASP_ABOVE_FRAME)])
     grasp = duster.position + offset - plan.start
-    reach = rec.reach_from_above(plan, t, rng, grasp, duster.position[2] + KNOB_TOP,
-                                 duster.position, turn=grasp_yaw - plan.start_yaw, skew_once=True)
+    reach = rec.reach_from_above(
+        plan,
+        t,
+        rng,
+        grasp,
+        duster.position[2] + KNOB_TOP,
+        duster.position,
+        turn=grasp_yaw - plan.start_yaw,
+        skew_once=True,
+    )
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the knob.
@@ -89,9 +104,16 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     lateral_y = rng.normal(0, 0.003)
     on_board = board.position + board_rot @ [start_x, lateral_y, 0.0]
     set_down = on_board + [0, 0, GRASP_HEIGHT - PRESS_DEPTH - rng.uniform(0, 0.001)] - held - here
-    transport = rec.lift_and_carry(plan, t, rng, set_down,
-                                   lambda move: _clears_board(here, move, held, board), turn=turn,
-                                   skew_once=True, lower_sd=0.005)
+    transport = rec.lift_and_carry(
+        plan,
+        t,
+        rng,
+        set_down,
+        lambda move: _clears_board(here, move, held, board),
+        turn=turn,
+        skew_once=True,
+        lower_sd=0.005,
+    )
     t = transport.end
 
     # Rest on the strip's start, pressing.
@@ -102,7 +124,9 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     along = board_rot @ [end_x - start_x, rng.normal(0, 0.002), 0.0]
     bow = board_rot @ [0.0, rng.normal(0, 0.004), 0.0]
     controls = [np.zeros(3), along / 3 + bow, 2 * along / 3 + bow, along]
-    wipe = paced(t, controls, rng.uniform(*WIPE_PEAK_SPEED), rng.normal(0, 0.01), rng.uniform(0.9, 1.1))
+    wipe = paced(
+        t, controls, rng.uniform(*WIPE_PEAK_SPEED), rng.normal(0, 0.01), rng.uniform(0.9, 1.1)
+    )
     plan.moves.append(wipe)
     t = wipe.end
 

@@ -27,7 +27,6 @@ SLOT_CLEARANCE = 0.015  # m between the carried peg's bottom and the block's top
 AIM_ERROR = 0.0005  # m, RMS error with which the hand aligns the peg over the hole
 
 
-
 def _finger_x(yaw: float) -> np.ndarray:
     """The TCP's x axis (across the finger pads) in the base frame at ``yaw`` rad."""
     return np.array([np.cos(yaw), np.sin(yaw), 0.0])
@@ -49,8 +48,12 @@ def _clears_slot(plan: Plan, transport: Move, slot: Pose, peg_below_tcp: float) 
     return bool(np.all(bottom >= SLOT_DEPTH + SLOT_CLEARANCE))
 
 
-def plan(robot: SimRobot, rng: np.random.Generator,
-         mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
+def plan(
+    robot: SimRobot,
+    rng: np.random.Generator,
+    mistakes: frozenset[str] = frozenset(),
+    mistake_rng=None,
+) -> Plan:
     """The expert's insert script (``mistakes`` is ignored: there is no novice insert)."""
     del mistakes, mistake_rng
     plan = rec.start_plan(robot)
@@ -63,8 +66,17 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     grasp_yaw = nearest_equivalent(yaw_of(peg.quaternion), plan.start_yaw, np.pi / 2)
     above_centre = rng.uniform(*GRASP_ABOVE_CENTRE)
     grasp = peg.position + [*rng.normal(0, 0.001, 2), above_centre] - plan.start
-    reach = rec.reach_from_above(plan, t, rng, grasp, peg.position[2] + PEG_HALF, peg.position,
-                                 turn=grasp_yaw - plan.start_yaw, turn_sd=0.02, skew_once=True)
+    reach = rec.reach_from_above(
+        plan,
+        t,
+        rng,
+        grasp,
+        peg.position[2] + PEG_HALF,
+        peg.position,
+        turn=grasp_yaw - plan.start_yaw,
+        turn_sd=0.02,
+        skew_once=True,
+    )
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the peg (they centre it between them,
@@ -81,8 +93,16 @@ def plan(robot: SimRobot, rng: np.random.Generator,
     hole_tcp = hole - in_hand * _finger_x(groove_yaw) + [0, 0, above_centre]  # the TCP, peg in
     over = hole_tcp + [0, 0, rng.uniform(*ABOVE_HOLE)]
     transport = rec.lift_and_carry(
-        plan, t, rng, over - here, lambda move: _clears_slot(plan, move, slot, above_centre),
-        turn=groove_yaw - plan.end_yaw(), turn_sd=0.01, skew_once=True, heights=(0.03, 0.06))
+        plan,
+        t,
+        rng,
+        over - here,
+        lambda move: _clears_slot(plan, move, slot, above_centre),
+        turn=groove_yaw - plan.end_yaw(),
+        turn_sd=0.01,
+        skew_once=True,
+        heights=(0.03, 0.06),
+    )
     t = transport.end
 
     # Rest over the hole, steadying the peg.

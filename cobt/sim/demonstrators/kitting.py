@@ -27,22 +27,32 @@ from ..scenes.kitting import (
 )
 
 # m, how far a piece reaches from its centre in the horizontal plane (at any heading).
-FOOTPRINT = {"cube": mdl.CUBE_HALF * np.sqrt(2), "cylinder": CYLINDER_RADIUS,
-             "block": BLOCK_HALF[0] * np.sqrt(2)}
+FOOTPRINT = {
+    "cube": mdl.CUBE_HALF * np.sqrt(2),
+    "cylinder": CYLINDER_RADIUS,
+    "block": BLOCK_HALF[0] * np.sqrt(2),
+}
 TRAY_MARGIN = 0.006  # m between the carried piece and the tray walls
-
 
 
 def _clears_tray(plan: Plan, transport: Move, piece: str, tray: Pose) -> bool:
     """True when the held piece goes below the tray's wall tops only inside the tray."""
     rim = tray.position[2] + KIT_TRAY_WALL_HEIGHT + TRAY_MARGIN
-    return rec.held_inside(plan.end_position(), transport, tray, rim, PIECE_HALF_HEIGHT[piece],
-                           FOOTPRINT[piece] + TRAY_MARGIN, KIT_TRAY_INNER_HALF)
+    return rec.held_inside(
+        plan.end_position(),
+        transport,
+        tray,
+        rim,
+        PIECE_HALF_HEIGHT[piece],
+        FOOTPRINT[piece] + TRAY_MARGIN,
+        KIT_TRAY_INNER_HALF,
+    )
 
 
 def _planner(piece: str):
-    def plan_kit(robot: SimRobot, rng: np.random.Generator, mistakes=frozenset(),
-                 mistake_rng=None) -> Plan:
+    def plan_kit(
+        robot: SimRobot, rng: np.random.Generator, mistakes=frozenset(), mistake_rng=None
+    ) -> Plan:
         plan = rec.start_plan(robot)
         where, tray = robot.object_pose(piece), robot.object_pose(TRAY)
         t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
@@ -51,10 +61,17 @@ def _planner(piece: str):
         # two of its faces.
         grasp_yaw = nearest_equivalent(yaw_of(where.quaternion), plan.start_yaw, np.pi / 2)
         grasp = where.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-        reach = rec.reach_from_above(plan, t, rng, grasp,
-                                     where.position[2] + PIECE_HALF_HEIGHT[piece], where.position,
-                                     turn=grasp_yaw - plan.start_yaw, turn_sd=0.03,
-                                     turn_each_try=True)
+        reach = rec.reach_from_above(
+            plan,
+            t,
+            rng,
+            grasp,
+            where.position[2] + PIECE_HALF_HEIGHT[piece],
+            where.position,
+            turn=grasp_yaw - plan.start_yaw,
+            turn_sd=0.03,
+            turn_each_try=True,
+        )
         t = reach.end
 
         # Grasp: rest, close, rest while the fingers settle.
@@ -66,9 +83,15 @@ def _planner(piece: str):
         gap = rng.uniform(0.0005, 0.003)
         spot = tray.compose(Pose.of([*rng.normal(0, 0.01, 2), PIECE_HALF_HEIGHT[piece] + gap]))
         place = spot.position - here
-        transport = rec.lift_and_carry(plan, t, rng, place,
-                                       lambda move: _clears_tray(plan, move, piece, tray),
-                                       turn=0.0, turn_sd=0.03)
+        transport = rec.lift_and_carry(
+            plan,
+            t,
+            rng,
+            place,
+            lambda move: _clears_tray(plan, move, piece, tray),
+            turn=0.0,
+            turn_sd=0.03,
+        )
         t = transport.end
 
         # Release, retreat, idle.

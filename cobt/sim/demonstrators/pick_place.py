@@ -16,8 +16,12 @@ from ..robot import SimRobot
 TRAY_MARGIN = 0.006  # m between the carried cube's corners and the tray walls
 
 
-def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
-                     mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
+def _pick_place_plan(
+    robot: SimRobot,
+    rng: np.random.Generator,
+    mistakes: frozenset[str] = frozenset(),
+    mistake_rng=None,
+) -> Plan:
     """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mistake_rng``
     (the expert's own draws stay the same, so a novice's demonstration differs only there)."""
     plan = rec.start_plan(robot)
@@ -30,15 +34,29 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
     # turning square to two of the cube's faces.
     grasp_yaw = nearest_equivalent(yaw_of(cube.quaternion), plan.start_yaw, np.pi / 2)
     grasp = cube.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-    reach = rec.reach_from_above(plan, t, rng, grasp, cube.position[2] + mdl.CUBE_HALF,
-                                 cube.position, turn=grasp_yaw - plan.start_yaw, turn_sd=0.03,
-                                 turn_each_try=True)
+    reach = rec.reach_from_above(
+        plan,
+        t,
+        rng,
+        grasp,
+        cube.position[2] + mdl.CUBE_HALF,
+        cube.position,
+        turn=grasp_yaw - plan.start_yaw,
+        turn_sd=0.03,
+        turn_each_try=True,
+    )
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the cube; a novice may close while the
     # arm still arrives, or re-grasp after a nudge of a few millimetres.
-    t = rec.grasp_in_pause(plan, t, rng, mistakes=mistakes, mistake_rng=mrng,
-                           nudge=lambda r: np.array([*r.normal(0, 0.004, 2), 0.0]))
+    t = rec.grasp_in_pause(
+        plan,
+        t,
+        rng,
+        mistakes=mistakes,
+        mistake_rng=mrng,
+        nudge=lambda r: np.array([*r.normal(0, 0.004, 2), 0.0]),
+    )
 
     # Transport: lift, carry over the tray and lower to place height in one motion, keeping the
     # grasp's heading (open fingers clear the tray's walls at any heading).
@@ -46,8 +64,9 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
     # Lowered until the cube (nearly) touches the tray floor, so that it does not drop when released.
     gap = rng.uniform(0.0005, 0.003)
     place = tray.position + [*rng.normal(0, 0.006, 2), mdl.CUBE_HALF + gap] - here
-    transport = rec.lift_and_carry(plan, t, rng, place, lambda move: _clears_tray(plan, move, tray),
-                                   turn=0.0, turn_sd=0.03)
+    transport = rec.lift_and_carry(
+        plan, t, rng, place, lambda move: _clears_tray(plan, move, tray), turn=0.0, turn_sd=0.03
+    )
     t = transport.end
 
     # Release: rest, open, rest.
@@ -84,20 +103,24 @@ def _pick_place_plan(robot: SimRobot, rng: np.random.Generator,
     return rec.finish(plan, t, rng)
 
 
-
 def _yaw_quaternion(yaw: float) -> np.ndarray:
     """The TCP pointing down, turned ``yaw`` rad about the base z axis (wxyz)."""
     return quat_multiply(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), DOWN)
-
 
 
 def _clears_tray(plan: Plan, transport: Move, tray: Pose) -> bool:
     """True when the held cube goes below the tray's wall tops only inside the tray."""
     # Before the transport is appended, the plan ends where the transport starts.
     rim = tray.position[2] + mdl.TRAY_WALL_HEIGHT + TRAY_MARGIN
-    return rec.held_inside(plan.end_position(), transport, tray, rim, mdl.CUBE_HALF,
-                           mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN, mdl.TRAY_INNER_HALF)
-
+    return rec.held_inside(
+        plan.end_position(),
+        transport,
+        tray,
+        rim,
+        mdl.CUBE_HALF,
+        mdl.CUBE_HALF * np.sqrt(2) + TRAY_MARGIN,
+        mdl.TRAY_INNER_HALF,
+    )
 
 
 rec.register_demonstrator("pick_place", _pick_place_plan, novice=True)

@@ -43,10 +43,11 @@ NEAR_CLEARANCE = (0.008, 0.012)  # m
 NEAR_BACK = (0.02, 0.03)  # m
 NEAR_OUT = (0.028, 0.036)  # m
 SET_DOWN_GAP = (0.008, 0.012)  # m between the set-down cup and the bowl's outer wall
-SET_DOWN_CLEARANCE = 0.025  # m the cup's bottom keeps above the wall tops until it is beside the wall
+SET_DOWN_CLEARANCE = (
+    0.025  # m the cup's bottom keeps above the wall tops until it is beside the wall
+)
 CLEARANCE = 0.006  # m the carried cup keeps above the bowl's wall tops when over or beside them
 OUTER_HALF = scene.BOWL_INNER_HALF + scene.BOWL_WALL  # m
-
 
 
 def _cup_extent(relative_yaw: float) -> float:
@@ -55,8 +56,9 @@ def _cup_extent(relative_yaw: float) -> float:
     return scene.CUP_HALF * (abs(np.cos(relative_yaw)) + abs(np.sin(relative_yaw)))
 
 
-def _cup_clears_bowl(points: np.ndarray, bowl: Pose, relative_yaw: float,
-                     margin: float = CLEARANCE) -> bool:
+def _cup_clears_bowl(
+    points: np.ndarray, bowl: Pose, relative_yaw: float, margin: float = CLEARANCE
+) -> bool:
     """True when a cup held at TCP ``points`` (n, 3), turned ``relative_yaw`` rad from the bowl,
     comes below the bowl's wall tops (plus ``margin``) only with its footprint outside the bowl."""
     rim = bowl.position[2] + scene.BOWL_WALL_HEIGHT + margin
@@ -71,8 +73,12 @@ def _path(plan: Plan, move: Move) -> np.ndarray:
     return plan.end_position() + move.displacement(t)
 
 
-def pouring_plan(robot: SimRobot, rng: np.random.Generator,
-                 mistakes: frozenset[str] = frozenset(), mistake_rng=None) -> Plan:
+def pouring_plan(
+    robot: SimRobot,
+    rng: np.random.Generator,
+    mistakes: frozenset[str] = frozenset(),
+    mistake_rng=None,
+) -> Plan:
     """The expert's script (``mistakes`` are not modelled for pouring and are ignored)."""
     plan = rec.start_plan(robot)
     cup, bowl = robot.object_pose("cup"), robot.object_pose("bowl")
@@ -88,9 +94,16 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
         yaw_of(cup.quaternion), float(np.arctan2(across[0], -across[1])), np.pi / 2
     )
     grasp = cup.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.003)] - plan.start
-    reach = rec.reach_from_above(plan, t, rng, grasp,
-                                 cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
-                                 cup.position, turn=grasp_yaw - plan.start_yaw, turn_sd=0.03)
+    reach = rec.reach_from_above(
+        plan,
+        t,
+        rng,
+        grasp,
+        cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
+        cup.position,
+        turn=grasp_yaw - plan.start_yaw,
+        turn_sd=0.03,
+    )
     t = reach.end
     yaw = plan.end_yaw()
     tilt_axis = np.array([np.sin(yaw), -np.cos(yaw), 0.0])  # the grasp axis
@@ -104,15 +117,34 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
     cup_in_bowl = yaw_of(cup.quaternion) - yaw_of(bowl.quaternion)  # the cup's yaw, bowl frame
     bowl_x = quat_to_matrix(bowl.quaternion)[:, 0]
     centre = scene.bowl_centre(bowl)
-    near = (centre - rng.uniform(*NEAR_BACK) * pour_direction + rng.uniform(*NEAR_OUT) * bowl_x
-            + [*rng.normal(0, 0.003, 2), 0])
-    near[2] = (mdl.TABLE_TOP_Z + scene.BOWL_BASE_THICKNESS + scene.BOWL_WALL_HEIGHT
-               + scene.GRASP_HEIGHT + rng.uniform(*NEAR_CLEARANCE))
+    near = (
+        centre
+        - rng.uniform(*NEAR_BACK) * pour_direction
+        + rng.uniform(*NEAR_OUT) * bowl_x
+        + [*rng.normal(0, 0.003, 2), 0]
+    )
+    near[2] = (
+        mdl.TABLE_TOP_Z
+        + scene.BOWL_BASE_THICKNESS
+        + scene.BOWL_WALL_HEIGHT
+        + scene.GRASP_HEIGHT
+        + rng.uniform(*NEAR_CLEARANCE)
+    )
     near -= here
     transport = rec.lift_and_carry(
-        plan, t, rng, near, lambda move: _cup_clears_bowl(_path(plan, move), bowl, cup_in_bowl),
-        lift_height=(0.11, 0.15), turn=0.0, turn_sd=0.03, turn_each_try=True,
-        heights=(0.02, 0.04), step=0.01, stop=0.2)
+        plan,
+        t,
+        rng,
+        near,
+        lambda move: _cup_clears_bowl(_path(plan, move), bowl, cup_in_bowl),
+        lift_height=(0.11, 0.15),
+        turn=0.0,
+        turn_sd=0.03,
+        turn_each_try=True,
+        heights=(0.02, 0.04),
+        step=0.01,
+        stop=0.2,
+    )
     t = transport.end + rng.uniform(0.35, 0.7)  # the rest above the bowl
 
     # Pour: tip the cup (drifting a little towards the +x wall, where it is going), hold while the
@@ -120,8 +152,9 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
     tilt = rng.uniform(*POUR_TILT)
     drift = rng.uniform(0.003, 0.012) * bowl_x
     tip_time = rng.uniform(1.0, 1.2) * tilt / TIP_RATE
-    tip = Move(t, tip_time, [np.zeros(3), drift / 3, 2 * drift / 3, drift], tilt=tilt,
-               tilt_axis=tilt_axis)
+    tip = Move(
+        t, tip_time, [np.zeros(3), drift / 3, 2 * drift / 3, drift], tilt=tilt, tilt_axis=tilt_axis
+    )
     plan.moves.append(tip)
     t = tip.end + rng.uniform(1.0, 1.5)
 
@@ -133,17 +166,29 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator,
     down = centre + side * bowl_x + [*rng.normal(0, 0.003, 2), 0]
     down[2] = mdl.TABLE_TOP_Z + scene.GRASP_HEIGHT + rng.uniform(0.0005, 0.003)
     down -= here
-    upright = Move(t, rng.uniform(1.0, 1.2) * tilt / BACK_RATE, np.zeros((4, 3)), tilt=-tilt,
-                   tilt_axis=tilt_axis)
+    upright = Move(
+        t,
+        rng.uniform(1.0, 1.2) * tilt / BACK_RATE,
+        np.zeros((4, 3)),
+        tilt=-tilt,
+        tilt_axis=tilt_axis,
+    )
     plan.moves.append(upright)
     peak = rng.uniform(0.12, 0.22)
-    overlap = rng.uniform(0.15, 0.3)  # of the set-down, run while the cup turns its last few degrees
+    overlap = rng.uniform(
+        0.15, 0.3
+    )  # of the set-down, run while the cup turns its last few degrees
     for above in np.arange(rng.uniform(0.06, 0.09), 0.3, 0.01):
         rise = np.array([*(0.3 * down[:2]), rng.uniform(0.015, 0.03)])
         controls = [np.zeros(3), rise, down + [0, 0, above], down]
         duration = duration_for(Move(t, 1.0, controls).length, peak)
-        set_down = Move(upright.end - overlap * duration, duration, controls, rng.normal(0, 0.02),
-                        rng.uniform(0.9, 1.1))
+        set_down = Move(
+            upright.end - overlap * duration,
+            duration,
+            controls,
+            rng.normal(0, 0.02),
+            rng.uniform(0.9, 1.1),
+        )
         times = np.linspace(upright.start, set_down.end, 400)
         plan.moves.append(set_down)
         # A wide margin: the learned motion may cut the corner a little where it turns down.

@@ -276,12 +276,18 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
         problems.append(f"drawer still sliding ({speed:.3f} m/s)")
     touching = ["the gripper still touches the drawer"] if _gripper_touches_drawer(robot) else []
     problems += tasks.release_problems(
-        robot, [(tcp_distance, "the handle")],
-        tilted=("the cabinet", robot.object_pose("cabinet").quaternion), also=touching)
-    return tasks.verdict(problems, (
-        f"drawer open {opening * 100:.1f} cm (≥ {OPEN_REQUIRED * 100:.1f} cm), gripper open, "
-        f"TCP {tcp_distance * 100:.1f} cm from the handle"
-    ))
+        robot,
+        [(tcp_distance, "the handle")],
+        tilted=("the cabinet", robot.object_pose("cabinet").quaternion),
+        also=touching,
+    )
+    return tasks.verdict(
+        problems,
+        (
+            f"drawer open {opening * 100:.1f} cm (≥ {OPEN_REQUIRED * 100:.1f} cm), gripper open, "
+            f"TCP {tcp_distance * 100:.1f} cm from the handle"
+        ),
+    )
 
 
 # A task declaration: keyword data, alike in every scene by nature.

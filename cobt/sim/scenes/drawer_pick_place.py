@@ -43,8 +43,11 @@ if TYPE_CHECKING:
 ARRANGED_OPENING = 0.17  # m, the demonstrations pull the drawer 16–18 cm out
 # m, the cube's centre in the drawer (handle) frame: behind the handle, on the floor.
 INTERIOR_FRONT = dr.HANDLE_STANDOFF + dr.PANEL_THICKNESS  # interior's front, behind the handle
-CUBE_IN_DRAWER = (INTERIOR_FRONT + 0.07, 0.0,
-                  -dr.HANDLE_HEIGHT + dr.DRAWER_FLOOR_TOP + mdl.CUBE_HALF)
+CUBE_IN_DRAWER = (
+    INTERIOR_FRONT + 0.07,
+    0.0,
+    -dr.HANDLE_HEIGHT + dr.DRAWER_FLOOR_TOP + mdl.CUBE_HALF,
+)
 FLOOR_TOLERANCE = 0.005  # m
 FINGER_CLEARANCE = 0.075  # m between the cube's frame and the cabinet's outline at the start
 # The cabinet with the drawer fully open, in the cabinet frame: x from the opened front to the
@@ -64,7 +67,9 @@ def _outline_gap(xy, cabinet: tuple[float, float, float]) -> float:
     return float(np.hypot(gx, gy))
 
 
-def layout_ok(placements: Mapping[str, tuple[float, float, float]], moved: str | None = None) -> bool:
+def layout_ok(
+    placements: Mapping[str, tuple[float, float, float]], moved: str | None = None
+) -> bool:
     """True when the cube is clear of the cabinet and its opened drawer (trial start rule; the
     one rule whichever object ``moved``)."""
     if "cube" not in placements or "cabinet" not in placements:
@@ -75,10 +80,18 @@ def layout_ok(placements: Mapping[str, tuple[float, float, float]], moved: str |
 def _sample(rng: np.random.Generator, reverse: bool, reference) -> dict[str, tasks.Placement]:
     (x0, x1), (y0, y1) = dr.CABINET_REGION
     for _ in range(20_000):
-        cabinet = (float(rng.uniform(x0, x1)), float(rng.uniform(y0, y1)),
-                   float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
-        x, y = (float(v) for v in rng.uniform((tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
-                                              (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1])))
+        cabinet = (
+            float(rng.uniform(x0, x1)),
+            float(rng.uniform(y0, y1)),
+            float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)),
+        )
+        x, y = (
+            float(v)
+            for v in rng.uniform(
+                (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
+                (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1]),
+            )
+        )
         cube = (x, y, float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
         layout = {"cabinet": cabinet, "cube": cube}
         if layout_ok(layout):
@@ -94,25 +107,36 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
     centre_x = INTERIOR_FRONT + length / 2
     problems = []
     if opening < dr.OPEN_REQUIRED:
-        problems.append(f"drawer open {opening * 100:.1f} cm, less than "
-                        f"{dr.OPEN_REQUIRED * 100:.1f} cm")
-    if (abs(local[0] - centre_x) > length / 2 - mdl.CUBE_HALF
-            or abs(local[1]) > half_w - mdl.CUBE_HALF):
-        problems.append(f"cube centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the drawer frame is "
-                        f"outside the drawer's interior ({INTERIOR_FRONT + mdl.CUBE_HALF:.3f}…"
-                        f"{INTERIOR_FRONT + length - mdl.CUBE_HALF:.3f}, ±{half_w - mdl.CUBE_HALF:.3f})")
+        problems.append(
+            f"drawer open {opening * 100:.1f} cm, less than {dr.OPEN_REQUIRED * 100:.1f} cm"
+        )
+    if (
+        abs(local[0] - centre_x) > length / 2 - mdl.CUBE_HALF
+        or abs(local[1]) > half_w - mdl.CUBE_HALF
+    ):
+        problems.append(
+            f"cube centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the drawer frame is "
+            f"outside the drawer's interior ({INTERIOR_FRONT + mdl.CUBE_HALF:.3f}…"
+            f"{INTERIOR_FRONT + length - mdl.CUBE_HALF:.3f}, ±{half_w - mdl.CUBE_HALF:.3f})"
+        )
     elif abs(local[2] - CUBE_IN_DRAWER[2]) > FLOOR_TOLERANCE:
-        problems.append(f"cube centre {local[2] - CUBE_IN_DRAWER[2] + mdl.CUBE_HALF:.3f} m above "
-                        f"the drawer floor, not standing on it ({mdl.CUBE_HALF:.3f} m)")
+        problems.append(
+            f"cube centre {local[2] - CUBE_IN_DRAWER[2] + mdl.CUBE_HALF:.3f} m above "
+            f"the drawer floor, not standing on it ({mdl.CUBE_HALF:.3f} m)"
+        )
     # The cube at rest comes before the cabinet's tilt among the reasons.
     problems += [p for p in [tasks.moving_problem(robot, "cube")] if p]
     gap = float(np.linalg.norm(robot.ee_pose().position - cube.position))
     problems += tasks.release_problems(
-        robot, [(gap, "the cube")],
-        tilted=("the cabinet", robot.object_pose("cabinet").quaternion))
-    return tasks.verdict(problems, (
-        f"drawer open {opening * 100:.1f} cm, cube resting in it at ({local[0]:+.3f}, "
-        f"{local[1]:+.3f}) m from the handle, gripper open"))
+        robot, [(gap, "the cube")], tilted=("the cabinet", robot.object_pose("cabinet").quaternion)
+    )
+    return tasks.verdict(
+        problems,
+        (
+            f"drawer open {opening * 100:.1f} cm, cube resting in it at ({local[0]:+.3f}, "
+            f"{local[1]:+.3f}) m from the handle, gripper open"
+        ),
+    )
 
 
 def _arrange(rng: np.random.Generator) -> dict[str, Pose]:
@@ -121,16 +145,23 @@ def _arrange(rng: np.random.Generator) -> dict[str, Pose]:
     from ..robot import SimRobot
 
     x, y, yaw = dict(_LAYOUT)["cabinet"]
-    layout = {"cabinet": (x + rng.uniform(-0.02, 0.02), y + rng.uniform(-0.02, 0.02),
-                          yaw + rng.uniform(-0.1, 0.1)),
-              "cube": dict(_LAYOUT)["cube"]}
+    layout = {
+        "cabinet": (
+            x + rng.uniform(-0.02, 0.02),
+            y + rng.uniform(-0.02, 0.02),
+            yaw + rng.uniform(-0.1, 0.1),
+        ),
+        "cube": dict(_LAYOUT)["cube"],
+    }
     robot = SimRobot("drawer_pick_place", placements=layout, seed=int(rng.integers(1 << 30)))
     m, d = robot.model, robot.data
     d.qpos[m.jnt_qposadr[m.joint("drawer").id]] = ARRANGED_OPENING + rng.uniform(-0.005, 0.005)
     mujoco.mj_forward(m, d)
     jitter = rng.uniform(-0.003, 0.003, 2)
     spot = (CUBE_IN_DRAWER[0] + jitter[0], CUBE_IN_DRAWER[1] + jitter[1], CUBE_IN_DRAWER[2] + 0.001)
-    cube = robot.object_pose("drawer").compose(Pose.of(spot, quat_from_yaw(rng.uniform(-0.05, 0.05))))
+    cube = robot.object_pose("drawer").compose(
+        Pose.of(spot, quat_from_yaw(rng.uniform(-0.05, 0.05)))
+    )
     # Set 1 mm above the drawer's floor, the cube settles onto it.
     tasks.set_free_pose(robot, "cube", cube)
     return tasks.settled_poses(robot, SETTLE_S)
@@ -147,7 +178,7 @@ tasks.register_task(
         objects=(("cabinet", "cabinet"), ("cube", "cube")),
         default_layout=_LAYOUT,
         description="open the drawer and put the cube into it (composed from the drawer and "
-                    "pick-and-place skills)",
+        "pick-and-place skills)",
         tracked=("drawer",),
         sampler=_sample,
     ),

@@ -154,8 +154,10 @@ class WipeTracker:
             return False
         felt, board = self._felt, self._board
         return bool(
-            np.any(((pairs[:, 0] == felt) & (pairs[:, 1] == board))
-                   | ((pairs[:, 0] == board) & (pairs[:, 1] == felt)))
+            np.any(
+                ((pairs[:, 0] == felt) & (pairs[:, 1] == board))
+                | ((pairs[:, 0] == board) & (pairs[:, 1] == felt))
+            )
         )
 
     def look(self) -> None:
@@ -179,18 +181,27 @@ class WipeTracker:
 def _erasing_success(robot: SimRobot) -> tuple[bool, str]:
     tracker = robot.observers["wiping"]
     fraction = tracker.fraction  # type: ignore[attr-defined]  # the wiping observer (WipeTracker)
-    tcp_distance = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose("duster").position))
+    tcp_distance = float(
+        np.linalg.norm(robot.ee_pose().position - robot.object_pose("duster").position)
+    )
     problems = []
     if fraction < WIPED_FRACTION:
         problems.append(
             f"only {100 * fraction:.0f} % of the marked strip wiped (needs {100 * WIPED_FRACTION:.0f} %)"
         )
-    problems += tasks.release_problems(robot, [(tcp_distance, "the duster's grasp point")],
-                                       moving=("duster",), clearance=TCP_CLEARANCE)
-    return tasks.verdict(problems, (
-        f"{100 * fraction:.0f} % of the marked strip wiped, duster resting, gripper open, "
-        f"TCP {tcp_distance * 100:.1f} cm away"
-    ))
+    problems += tasks.release_problems(
+        robot,
+        [(tcp_distance, "the duster's grasp point")],
+        moving=("duster",),
+        clearance=TCP_CLEARANCE,
+    )
+    return tasks.verdict(
+        problems,
+        (
+            f"{100 * fraction:.0f} % of the marked strip wiped, duster resting, gripper open, "
+            f"TCP {tcp_distance * 100:.1f} cm away"
+        ),
+    )
 
 
 # A task declaration: keyword data, alike in every scene by nature.

@@ -123,13 +123,17 @@ def _insert_success(robot: SimRobot) -> tuple[bool, str]:
             f"peg centre is {below_rim * 1000:+.1f} mm below the rim, not inserted "
             f"(at least {RIM_MARGIN * 1000:.0f} mm)"
         )
-    problems += tasks.release_problems(robot, [(tcp_distance, "the peg")],
-                                       tilted=("the slot", slot.quaternion), moving=("peg",))
-    return tasks.verdict(problems, (
-        f"peg inserted, its centre {below_rim * 1000:.1f} mm below the rim at "
-        f"({in_slot[0] * 1000:+.1f}, {in_slot[1] * 1000:+.1f}) mm from the hole's axis, gripper open, "
-        f"TCP {tcp_distance * 100:.1f} cm away"
-    ))
+    problems += tasks.release_problems(
+        robot, [(tcp_distance, "the peg")], tilted=("the slot", slot.quaternion), moving=("peg",)
+    )
+    return tasks.verdict(
+        problems,
+        (
+            f"peg inserted, its centre {below_rim * 1000:.1f} mm below the rim at "
+            f"({in_slot[0] * 1000:+.1f}, {in_slot[1] * 1000:+.1f}) mm from the hole's axis, gripper open, "
+            f"TCP {tcp_distance * 100:.1f} cm away"
+        ),
+    )
 
 
 # A task declaration: keyword data, alike in every scene by nature.

@@ -53,8 +53,11 @@ TRAY = "kit_tray"
 PIECES = ("cube", "cylinder", "block")
 PIECE_KIND = {"cube": "cube", "cylinder": "kit_cylinder", "block": "kit_block"}
 # Each piece's centre above the tray floor (or the table) when it stands on it.
-PIECE_HALF_HEIGHT = {"cube": mdl.CUBE_HALF, "cylinder": CYLINDER_HALF_HEIGHT,
-                     "block": BLOCK_HALF[2]}
+PIECE_HALF_HEIGHT = {
+    "cube": mdl.CUBE_HALF,
+    "cylinder": CYLINDER_HALF_HEIGHT,
+    "block": BLOCK_HALF[2],
+}
 # The kit's places: (x, y) m in the tray frame.
 SLOTS = {"block": (0.07, 0.0), "cube": (0.0, 0.0), "cylinder": (-0.07, 0.0)}
 
@@ -87,9 +90,16 @@ def _block_xml(name: str) -> str:
 
 
 def _kit_tray_xml(name: str) -> str:
-    return mdl.open_box_xml(name, KIT_TRAY_INNER_HALF, KIT_TRAY_WALL, KIT_TRAY_WALL_HEIGHT,
-                            KIT_TRAY_BASE, KIT_TRAY_MASS, 0.12,
-                            (0.45, -0.2, mdl.TABLE_TOP_Z + KIT_TRAY_BASE))
+    return mdl.open_box_xml(
+        name,
+        KIT_TRAY_INNER_HALF,
+        KIT_TRAY_WALL,
+        KIT_TRAY_WALL_HEIGHT,
+        KIT_TRAY_BASE,
+        KIT_TRAY_MASS,
+        0.12,
+        (0.45, -0.2, mdl.TABLE_TOP_Z + KIT_TRAY_BASE),
+    )
 
 
 mdl.register_kind("kit_cylinder", _cylinder_xml, CYLINDER_HALF_HEIGHT)
@@ -110,7 +120,9 @@ def _outline_gap(piece_xy: np.ndarray, tray: tuple[float, float, float]) -> floa
     return float(np.linalg.norm(np.maximum(local - half, 0.0)))
 
 
-def layout_ok(placements: Mapping[str, tuple[float, float, float]], moved: str | None = None) -> bool:
+def layout_ok(
+    placements: Mapping[str, tuple[float, float, float]], moved: str | None = None
+) -> bool:
     """True when every piece is clear of the tray and of the other pieces (trial start rules);
     with ``moved``, only the rules that involve that object (a reactive move: the pieces already
     in the tray stay there)."""
@@ -120,26 +132,39 @@ def layout_ok(placements: Mapping[str, tuple[float, float, float]], moved: str |
         checked = names if moved is None or moved == TRAY else [moved]
         if any(_outline_gap(xy[n], placements[TRAY]) < FINGER_CLEARANCE for n in checked):
             return False
-    return all(np.linalg.norm(xy[a] - xy[b]) >= PIECE_SEPARATION
-               for i, a in enumerate(names) for b in names[i + 1:]
-               if moved is None or moved in (a, b))
+    return all(
+        np.linalg.norm(xy[a] - xy[b]) >= PIECE_SEPARATION
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
+        if moved is None or moved in (a, b)
+    )
 
 
 def _tray_in_workspace(tray: tuple[float, float, float]) -> bool:
     x, y, yaw = tray
     rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
     hx, hy = KIT_TRAY_INNER_HALF
-    corners = np.array([x, y]) + np.array([[sx * hx, sy * hy] for sx in (-1, 1)
-                                           for sy in (-1, 1)]) @ rot.T
-    return bool(np.all((corners[:, 0] >= tasks.WORKSPACE_X[0]) & (corners[:, 0] <= tasks.WORKSPACE_X[1])
-                       & (corners[:, 1] >= tasks.WORKSPACE_Y[0]) & (corners[:, 1] <= tasks.WORKSPACE_Y[1])))
+    corners = (
+        np.array([x, y])
+        + np.array([[sx * hx, sy * hy] for sx in (-1, 1) for sy in (-1, 1)]) @ rot.T
+    )
+    return bool(
+        np.all(
+            (corners[:, 0] >= tasks.WORKSPACE_X[0])
+            & (corners[:, 0] <= tasks.WORKSPACE_X[1])
+            & (corners[:, 1] >= tasks.WORKSPACE_Y[0])
+            & (corners[:, 1] <= tasks.WORKSPACE_Y[1])
+        )
+    )
 
 
 def _sampler(pieces: tuple[str, ...], directed: bool):
     """A TaskSpec.sampler placing the tray and ``pieces``; ``directed``: the tray lies towards
     −y of the one piece as in the demonstration (+y when reversed)."""
 
-    def sample(rng: np.random.Generator, reverse: bool, reference) -> dict[str, tuple[float, float, float]]:
+    def sample(
+        rng: np.random.Generator, reverse: bool, reference
+    ) -> dict[str, tuple[float, float, float]]:
         lo = (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0])
         hi = (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1])
         sign = 1.0
@@ -160,8 +185,9 @@ def _sampler(pieces: tuple[str, ...], directed: bool):
                 continue
             if layout_ok(layout):
                 return layout
-        raise SimulationError(f"could not place the kit tray and {', '.join(pieces)} in the "
-                              "workspace")  # pragma: no cover
+        raise SimulationError(
+            f"could not place the kit tray and {', '.join(pieces)} in the workspace"
+        )  # pragma: no cover
 
     return sample
 
@@ -171,11 +197,12 @@ def _sampler(pieces: tuple[str, ...], directed: bool):
 
 def _common_problems(robot: SimRobot, pieces: tuple[str, ...]) -> list[str]:
     tcp = robot.ee_pose().position
-    gaps = [(float(np.linalg.norm(tcp - robot.object_pose(n).position)), f"the {n}")
-            for n in pieces]
-    return tasks.release_problems(robot, gaps, tilted=("the kit tray",
-                                                       robot.object_pose(TRAY).quaternion),
-                                  moving=pieces)
+    gaps = [
+        (float(np.linalg.norm(tcp - robot.object_pose(n).position)), f"the {n}") for n in pieces
+    ]
+    return tasks.release_problems(
+        robot, gaps, tilted=("the kit tray", robot.object_pose(TRAY).quaternion), moving=pieces
+    )
 
 
 def _in_tray_success(piece: str):
@@ -184,14 +211,23 @@ def _in_tray_success(piece: str):
         hx, hy = KIT_TRAY_INNER_HALF
         problems = []
         if abs(local[0]) > hx or abs(local[1]) > hy:
-            problems.append(f"{piece} centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the tray "
-                            f"frame is outside the inner floor ±{hx:.3f} × ±{hy:.3f} m")
+            problems.append(
+                f"{piece} centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the tray "
+                f"frame is outside the inner floor ±{hx:.3f} × ±{hy:.3f} m"
+            )
         elif abs(local[2] - PIECE_HALF_HEIGHT[piece]) > FLOOR_TOLERANCE:
-            problems.append(f"{piece} centre is {local[2]:.3f} m above the tray floor, not standing "
-                            f"on it ({PIECE_HALF_HEIGHT[piece]:.3f} m)")
+            problems.append(
+                f"{piece} centre is {local[2]:.3f} m above the tray floor, not standing "
+                f"on it ({PIECE_HALF_HEIGHT[piece]:.3f} m)"
+            )
         problems += _common_problems(robot, (piece,))
-        return tasks.verdict(problems, (f"{piece} resting in the kit tray at ({local[0]:+.3f}, "
-                                        f"{local[1]:+.3f}) m from its centre, gripper open"))
+        return tasks.verdict(
+            problems,
+            (
+                f"{piece} resting in the kit tray at ({local[0]:+.3f}, "
+                f"{local[1]:+.3f}) m from its centre, gripper open"
+            ),
+        )
 
     return check
 
@@ -209,11 +245,14 @@ def _kitting_success(robot: SimRobot) -> tuple[bool, str]:
         off = float(np.linalg.norm(robot.object_pose(piece).position - place_of(piece, tray)))
         offs.append(f"{piece} {off * 100:.1f} cm")
         if off > PLACE_TOLERANCE:
-            problems.append(f"{piece} is {off * 100:.1f} cm from its place in the kit "
-                            f"(tolerance {PLACE_TOLERANCE * 100:.0f} cm)")
+            problems.append(
+                f"{piece} is {off * 100:.1f} cm from its place in the kit "
+                f"(tolerance {PLACE_TOLERANCE * 100:.0f} cm)"
+            )
     problems += _common_problems(robot, PIECES)
-    return tasks.verdict(problems, "every kit piece at its place: " + ", ".join(offs)
-                         + "; gripper open")
+    return tasks.verdict(
+        problems, "every kit piece at its place: " + ", ".join(offs) + "; gripper open"
+    )
 
 
 # --- the goal arrangement (cobt scene capture) ------------------------------------------------
@@ -226,17 +265,22 @@ def _arrangement(task: str, pieces: tuple[str, ...]):
         spec = tasks.get_task(task)
         layout = spec.layout()
         x, y, yaw = layout[TRAY]
-        layout[TRAY] = (x + rng.uniform(-0.02, 0.02), y + rng.uniform(-0.02, 0.02),
-                        yaw + rng.uniform(-0.1, 0.1))
+        layout[TRAY] = (
+            x + rng.uniform(-0.02, 0.02),
+            y + rng.uniform(-0.02, 0.02),
+            yaw + rng.uniform(-0.1, 0.1),
+        )
         robot = SimRobot(task, placements=layout, seed=int(rng.integers(1 << 30)))
         tray = robot.object_pose(TRAY)
         for piece in pieces:
             sx, sy = SLOTS[piece] if len(pieces) > 1 else (0.0, 0.0)
             jitter = rng.uniform(-ARRANGEMENT_JITTER, ARRANGEMENT_JITTER, 2)
-            pose = tray.compose(Pose.of([sx + jitter[0], sy + jitter[1],
-                                         PIECE_HALF_HEIGHT[piece] + 0.001],
-                                        quat_from_yaw(rng.uniform(-ARRANGEMENT_YAW_JITTER,
-                                                                  ARRANGEMENT_YAW_JITTER))))
+            pose = tray.compose(
+                Pose.of(
+                    [sx + jitter[0], sy + jitter[1], PIECE_HALF_HEIGHT[piece] + 0.001],
+                    quat_from_yaw(rng.uniform(-ARRANGEMENT_YAW_JITTER, ARRANGEMENT_YAW_JITTER)),
+                )
+            )
             # Set 1 mm above the floor, the piece settles onto it.
             tasks.set_free_pose(robot, piece, pose)
         return tasks.settled_poses(robot, SETTLE_S)
@@ -247,7 +291,11 @@ def _arrangement(task: str, pieces: tuple[str, ...]):
 # --- the tasks --------------------------------------------------------------------------------
 
 _DEMO_LAYOUT = {TRAY: (0.45, -0.2, 0.0)}
-_PIECE_START = {"cube": (0.45, 0.22, 0.0), "cylinder": (0.42, 0.22, 0.0), "block": (0.48, 0.22, 0.0)}
+_PIECE_START = {
+    "cube": (0.45, 0.22, 0.0),
+    "cylinder": (0.42, 0.22, 0.0),
+    "block": (0.48, 0.22, 0.0),
+}
 
 for _piece in PIECES:
     _task = f"kit_{_piece}"
@@ -271,10 +319,14 @@ tasks.register_task(
         target="cube",
         goal=TRAY,
         objects=(*((p, PIECE_KIND[p]) for p in PIECES), (TRAY, "kit_tray")),
-        default_layout=(("cube", (0.32, 0.05, 0.0)), ("cylinder", (0.55, 0.12, 0.0)),
-                        ("block", (0.35, 0.3, 0.0)), (TRAY, (0.45, -0.22, 0.0))),
+        default_layout=(
+            ("cube", (0.32, 0.05, 0.0)),
+            ("cylinder", (0.55, 0.12, 0.0)),
+            ("block", (0.35, 0.3, 0.0)),
+            (TRAY, (0.45, -0.22, 0.0)),
+        ),
         description="place the cube, the cylinder and the block at their places in the kit tray "
-                    "(composed from kit_cube, kit_cylinder and kit_block)",
+        "(composed from kit_cube, kit_cylinder and kit_block)",
         sampler=_sampler(PIECES, directed=False),
     ),
     _kitting_success,

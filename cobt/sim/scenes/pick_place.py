@@ -43,12 +43,16 @@ def success(robot: SimRobot) -> tuple[bool, str]:
             f"cube centre is {in_tray[2]:.3f} m above the tray floor, not resting on it "
             f"({mdl.CUBE_HALF:.3f} m)"
         )
-    problems += tasks.release_problems(robot, [(tcp_distance, "the cube")],
-                                       tilted=("the tray", tray.quaternion), moving=("cube",))
-    return tasks.verdict(problems, (
-        f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre, "
-        f"gripper open, TCP {tcp_distance * 100:.1f} cm away"
-    ))
+    problems += tasks.release_problems(
+        robot, [(tcp_distance, "the cube")], tilted=("the tray", tray.quaternion), moving=("cube",)
+    )
+    return tasks.verdict(
+        problems,
+        (
+            f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre, "
+            f"gripper open, TCP {tcp_distance * 100:.1f} cm away"
+        ),
+    )
 
 
 def arrangement(rng: np.random.Generator) -> dict[str, Pose]:
@@ -57,8 +61,11 @@ def arrangement(rng: np.random.Generator) -> dict[str, Pose]:
     tray = robot.object_pose("tray")
     margin = mdl.CUBE_HALF * np.sqrt(2) + 0.005
     hx, hy = mdl.TRAY_INNER_HALF
-    spot = (rng.uniform(-hx + margin, hx - margin), rng.uniform(-hy + margin, hy - margin),
-            mdl.CUBE_HALF + 0.001)
+    spot = (
+        rng.uniform(-hx + margin, hx - margin),
+        rng.uniform(-hy + margin, hy - margin),
+        mdl.CUBE_HALF + 0.001,
+    )
     cube = tray.compose(Pose.of(spot, quat_from_yaw(rng.uniform(-0.4, 0.4))))
     # Set 1 mm above the tray floor, the cube falls into place.
     tasks.set_free_pose(robot, "cube", cube)

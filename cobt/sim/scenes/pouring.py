@@ -107,9 +107,17 @@ def _cup_xml(name: str) -> str:
 
 def _bowl_xml(name: str) -> str:
     # The floor's centre lies at −BOWL_FRAME_X along the frame's x axis.
-    return mdl.open_box_xml(name, (BOWL_INNER_HALF, BOWL_INNER_HALF), BOWL_WALL, BOWL_WALL_HEIGHT,
-                            BOWL_BASE_THICKNESS, BOWL_MASS, 0.1,
-                            (0.45, -0.2, mdl.TABLE_TOP_Z + BOWL_BASE_THICKNESS), -BOWL_FRAME_X)
+    return mdl.open_box_xml(
+        name,
+        (BOWL_INNER_HALF, BOWL_INNER_HALF),
+        BOWL_WALL,
+        BOWL_WALL_HEIGHT,
+        BOWL_BASE_THICKNESS,
+        BOWL_MASS,
+        0.1,
+        (0.45, -0.2, mdl.TABLE_TOP_Z + BOWL_BASE_THICKNESS),
+        -BOWL_FRAME_X,
+    )
 
 
 mdl.register_kind("cup", _cup_xml, GRASP_HEIGHT)
@@ -137,20 +145,28 @@ def balls_in_bowl(robot: SimRobot, cup: str = "cup", bowl: str = "bowl") -> int:
 
 def _pouring_success(robot: SimRobot) -> tuple[bool, str]:
     inside = balls_in_bowl(robot)
-    tcp_distance = float(np.linalg.norm(robot.ee_pose().position - robot.object_pose("cup").position))
+    tcp_distance = float(
+        np.linalg.norm(robot.ee_pose().position - robot.object_pose("cup").position)
+    )
     problems = []
     if inside < SUCCESS_FRACTION * N_BALLS:
         problems.append(
             f"only {inside} of {N_BALLS} balls are in the bowl "
             f"(needs {int(np.ceil(SUCCESS_FRACTION * N_BALLS))})"
         )
-    problems += release_problems(robot, [(tcp_distance, "the cup")],
-                                 tilted=("the bowl", robot.object_pose("bowl").quaternion),
-                                 clearance=TCP_CLEARANCE)
-    return verdict(problems, (
-        f"{inside} of {N_BALLS} balls in the bowl, gripper open, TCP {tcp_distance * 100:.1f} cm "
-        "from the cup"
-    ))
+    problems += release_problems(
+        robot,
+        [(tcp_distance, "the cup")],
+        tilted=("the bowl", robot.object_pose("bowl").quaternion),
+        clearance=TCP_CLEARANCE,
+    )
+    return verdict(
+        problems,
+        (
+            f"{inside} of {N_BALLS} balls in the bowl, gripper open, TCP {tcp_distance * 100:.1f} cm "
+            "from the cup"
+        ),
+    )
 
 
 register_task(
