@@ -94,3 +94,11 @@ def test_skills_history_rollback_and_delete_say_what_they_changed_and_where(
         in capsys.readouterr().out
     )
     assert kb.names() == []
+
+
+def test_demo_records_learns_shows_and_runs_as_make_demo_does(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "out"), "--trials", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "5 actions" in out and "Action 5 retreat" in out
+    assert out.count("1/1 succeeded") == 2
+    assert (tmp_path / "out" / "cube_to_tray.xml").is_file()

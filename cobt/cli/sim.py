@@ -22,7 +22,7 @@ from ..sim.reactive import ReactiveHarness
 from ..sim.recorder import record, write_csv
 from ..sim.tasks import TASKS, goal_scene
 from ..sim.trial import run_trial
-from . import common
+from . import build_parser, common
 from . import skills as skills_cli
 
 
@@ -127,44 +127,33 @@ def cmd_demo(args: argparse.Namespace) -> int:
     csv = out / "demo.csv"
     kb_dir = str(out / "kb")
     print(f"== 1. record a hand-guided pick-and-place in simulation -> {csv}")
-    cmd_record(argparse.Namespace(task="pick_place", output=str(csv), seed=args.seed, novice=False))
+    # Each step is the command a user would type, parsed by the same parser (its defaults).
+    parse = build_parser().parse_args
+    cmd_record(parse(["record", "pick_place", "-o", str(csv), "--seed", str(args.seed)]))
     print("\n== 2. learn it")
-    skills_cli.cmd_learn(
-        argparse.Namespace(
-            demo=str(csv),
-            name="cube_to_tray",
-            kb=kb_dir,
-            target=None,
-            goal=None,
-            threshold=0.05,
-            json=False,
-        )
-    )
+    skills_cli.cmd_learn(parse(["learn", str(csv), "--name", "cube_to_tray", "--kb", kb_dir]))
     print("\n== 3. the learned tree")
-    skills_cli.cmd_show(
-        argparse.Namespace(name="cube_to_tray", kb=kb_dir, xml=str(out / "cube_to_tray.xml"))
-    )
+    xml = str(out / "cube_to_tray.xml")
+    skills_cli.cmd_show(parse(["show", "cube_to_tray", "--kb", kb_dir, "--xml", xml]))
     rc = 0
     for reverse in (False, True):
         print(
             f"\n== 4{'b' if reverse else 'a'}. run {args.trials} {'reverse ' if reverse else ''}trials "
             "from new random start poses"
         )
-        rc |= cmd_run(
-            argparse.Namespace(
-                name="cube_to_tray",
-                kb=kb_dir,
-                task="pick_place",
-                trials=args.trials,
-                seed=1000 if reverse else 100,
-                reverse=reverse,
-                force=False,
-                render=None,
-                reactive=False,
-                engine="py_trees",
-                groot=False,
-            )
-        )
+        argv = [
+            "run",
+            "cube_to_tray",
+            "--kb",
+            kb_dir,
+            "--task",
+            "pick_place",
+            "--trials",
+            str(args.trials),
+            "--seed",
+            "1000" if reverse else "100",
+        ]
+        rc |= cmd_run(parse(argv + (["--reverse"] if reverse else [])))
     return rc
 
 
