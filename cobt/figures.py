@@ -16,6 +16,9 @@ count what was drawn. The functions return a small record of what they drew and 
 The command line draws them: ``cobt learn DEMO.csv --name N --plot FILE``, ``cobt show N --plot FILE``
 and ``cobt show N --tree FILE`` (skills and composites); ``make figures`` regenerates the README's
 images ``docs/segmentation.png`` and ``docs/tree.png``.
+
+Long because the two figures share their file handling, labels and the artists' ids that the
+tests count; the tree layout is a small algorithm of its own.
 """
 
 from __future__ import annotations
