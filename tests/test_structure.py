@@ -65,6 +65,7 @@ def test_a_long_module_says_why_at_its_top():
 USED_INDIRECTLY = {
     "daqp": "the QP solver mink.solve_ik is told to use by name (cobt/sim/robot.py)",
     "imageio-ffmpeg": "imageio's MP4 writer (cobt/sim/render.py, --render FILE.mp4)",
+    "pytransform3d": "movement_primitives' Cartesian DMP imports it without declaring it",
 }
 IMPORT_NAMES = {
     "eclipse-zenoh": "zenoh",
