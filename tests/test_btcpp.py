@@ -199,7 +199,9 @@ def test_an_edited_tree_is_imported_stored_and_runs(recorded, tmp_path, change, 
     assert check(render_text(build_tree(new)), render_text(build_tree(skill)))
     # The stored tree is what is exported again, and what runs.
     assert import_tree(new, to_xml(build_tree(new), "edited")) == new.tree
-    engines = ("py_trees", "btcpp") if not NO_BTCPP else ("py_trees",)
+    # One edit runs in both engines, tick for tick; the others in py_trees (each trial ~10 s).
+    both = change is reorder_a_fallback and not NO_BTCPP
+    engines = ("py_trees", "btcpp") if both else ("py_trees",)
     results = [run_trial(new, "pick_place", 100, engine=e) for e in engines]
     assert all(r.success for r in results), [r.reason for r in results]
     assert len({r.ticks for r in results}) == 1

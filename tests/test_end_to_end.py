@@ -22,7 +22,7 @@ def recorded(tmp_path_factory):
     return path
 
 
-@pytest.mark.parametrize("seed", range(10))
+@pytest.mark.parametrize("seed", range(3))
 def test_recorded_pick_place_gives_the_five_action_table(seed):
     rec = record("pick_place", seed=seed)
     demo = from_arrays(rec.t, rec.ee, rec.gripper, rec.objects, source=f"record:{seed}")

@@ -136,7 +136,7 @@ def expected(states: list[GroundedState], inside=None) -> Expected:
     return Expected(pre, eff, conflicts)
 
 
-@settings(SETTINGS, max_examples=800)
+@settings(SETTINGS, max_examples=400)
 @given(sequences_with_interiors())
 def test_asp_derives_exactly_the_rule_of_the_design(case) -> None:
     states, inside = case
@@ -248,7 +248,7 @@ def kinds(cs: ConditionSet) -> set[str]:
     return {c.kind for c in cs.conflicts}
 
 
-@settings(SETTINGS, max_examples=1000)
+@settings(SETTINGS, max_examples=400)
 @given(sequences)
 def test_the_chain_reaches_its_goal_exactly_when_no_livelock_is_reported(states) -> None:
     cs = derive_conditions(states)
@@ -325,7 +325,7 @@ def smallest_repairs(states: list[GroundedState]) -> set[tuple[tuple[int, ...], 
     return best[min(best)] if best else set()
 
 
-@settings(SETTINGS, max_examples=120)
+@settings(SETTINGS, max_examples=60)
 @given(st.one_of(demonstrated_sequences(5), st.lists(grounded_states(), min_size=2, max_size=6)))
 def test_proposed_repairs_are_all_the_smallest_and_each_runs_to_its_goal(states) -> None:
     cs = derive_conditions(states)

@@ -450,7 +450,9 @@ def test_cobt_call_execute_exits_nonzero_when_its_robot_is_killed(services, net,
         r4.proc.kill()
         killed = time.monotonic()
         rc = call.wait(10)
-        assert time.monotonic() - killed < 2.0
+        # Seen at once (the killed peer's socket closes); the bound only keeps out the 10 s
+        # reply timeout, with room for a loaded 2-core machine. `cobt bench services` measures it.
+        assert time.monotonic() - killed < 5.0
         out, err = call.communicate(timeout=10)
         assert rc == 3 and "[gone]" in err, err
         assert "[r4] starting" in out
