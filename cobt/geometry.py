@@ -52,6 +52,33 @@ def quat_from_yaw(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
+def upright_yaw(q: npt.ArrayLike) -> np.ndarray:
+    """The heading (radians about the base z axis) of tracked orientation(s) q (..., 4) wxyz, the
+    same whatever axis convention the tracker's rigid body was defined with (design §7).
+
+    An object's *upright frame* is its tracked position with this heading and z up. The heading is
+    that of the first body axis, in the order x, y, z, that lies within 45° of the horizontal
+    plane (one always does: the vertical components of the three axes square-sum to 1). A body
+    frame turned upside down or made Y-up (a rotation about its x axis) keeps its x axis and so
+    its heading; any other constant rotation shifts every heading of that object by the same
+    angle, which cancels between learning and running on the same tracker."""
+    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / np.where(n > 0, n, 1.0)
+    # World directions of the body axes: columns of the rotation matrix.
+    axes = np.stack(
+        [
+            [1 - s * (y * y + z * z), s * (x * y + z * w), s * (x * z - y * w)],
+            [s * (x * y - z * w), 1 - s * (x * x + z * z), s * (y * z + x * w)],
+            [s * (x * z + y * w), s * (y * z - x * w), 1 - s * (x * x + y * y)],
+        ]
+    )  # (axis, component, ...)
+    level = axes[:, 2] ** 2 <= 0.5
+    first = np.where(level[0], 0, np.where(level[1], 1, 2))
+    chosen = np.take_along_axis(axes, first[None, None, ...], axis=0)[0]
+    return np.arctan2(chosen[1], chosen[0])
+
+
 def quat_angle(a: np.ndarray, b: np.ndarray) -> float:
     """Angle in radians between two orientations."""
     d = abs(float(np.dot(quat_normalize(a), quat_normalize(b))))
@@ -91,6 +118,12 @@ class Pose:
     def relative_to(self, frame: Pose) -> Pose:
         """This pose expressed in ``frame`` (both given in the same parent frame)."""
         return frame.inverse().compose(self)
+
+    def upright(self) -> Pose:
+        """The upright frame at this pose: same position, z up, heading :func:`upright_yaw`.
+        Relative motions and goal offsets are expressed in it, so nothing learned depends on
+        the tracker's axis convention."""
+        return Pose(self.position.copy(), quat_from_yaw(float(upright_yaw(self.quaternion))))
 
     def as_array(self) -> np.ndarray:
         """(7,) array: x, y, z, qw, qx, qy, qz."""

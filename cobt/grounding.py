@@ -15,7 +15,7 @@ import numpy as np
 
 from .demonstration import Demonstration, GripperEvents
 from .errors import GroundingError, SegmentationError
-from .geometry import Pose
+from .geometry import Pose, upright_yaw
 from .segmentation import Segmentation, select_boundaries
 
 VARIABLES = ("g", "o", "e")
@@ -55,7 +55,7 @@ class Roles:
 class Grounder:
     """Everything needed to ground g, o, e in a demonstration, or live on a robot.
 
-    ``goal_offset``: the target's final pose in the goal object's frame (metres, wxyz);
+    ``goal_offset``: the target's final pose in the goal object's upright frame (metres, wxyz);
     ``threshold`` metres; ``gripper_threshold`` closedness above which the gripper counts as closed.
     """
 
@@ -72,17 +72,14 @@ class Grounder:
         self, goal_positions: np.ndarray, goal_quaternions: np.ndarray
     ) -> np.ndarray:
         """The target's goal positions (N, 3) m for the goal object at (N, 3) positions and
-        (N, 4) wxyz quaternions: goal pose ∘ goal offset, for all at once."""
-        w, x, y, z = (goal_quaternions[:, i] for i in range(4))
-        rot = np.stack(
-            [
-                np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-                np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-                np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-            ],
-            1,
+        (N, 4) wxyz quaternions: the goal object's upright frame ∘ goal offset, for all at once
+        (the upright frame, :meth:`Pose.upright`, makes this independent of the tracker's axes)."""
+        yaw = upright_yaw(goal_quaternions)
+        c, s = np.cos(yaw), np.sin(yaw)
+        ox, oy, oz = self.goal_offset.position
+        return goal_positions + np.stack(
+            [c * ox - s * oy, s * ox + c * oy, np.full_like(c, oz)], -1
         )
-        return goal_positions + rot @ self.goal_offset.position
 
     def target_goal_distance(
         self, target_positions: np.ndarray, goal_positions: np.ndarray, goal_quaternions: np.ndarray
@@ -213,7 +210,9 @@ def make_grounder(
     tgt, goal = demo.object(roles.target), demo.object(roles.goal)
     final_target = Pose(tgt.positions[-1], tgt.quaternions[-1])
     final_goal = Pose(goal.positions[-1], goal.quaternions[-1])
-    return Grounder(roles, final_target.relative_to(final_goal), threshold, events.threshold_)
+    return Grounder(
+        roles, final_target.relative_to(final_goal.upright()), threshold, events.threshold_
+    )
 
 
 def ground_samples(

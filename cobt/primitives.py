@@ -116,7 +116,7 @@ def learn_primitive(
     rel = relative_object(demo, start, end, held_object(demo, start, gripper_closed))
     obj = demo.object(rel)
     ee_end = Pose(demo.ee_positions[end], demo.ee_quaternions[end])
-    offset = ee_end.relative_to(Pose(obj.positions[end], obj.quaternions[end]))
+    offset = ee_end.relative_to(Pose(obj.positions[end], obj.quaternions[end]).upright())
 
     closed = gripper_closed[start : end + 1]
     before, after = float(closed[0]), float(closed[-1])

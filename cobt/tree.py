@@ -104,7 +104,7 @@ class Action(py_trees.behaviour.Behaviour):
         if self.world is None:
             raise ExecutionError(f"{self.name}: not connected to a robot (tree.connect)")
         p = self.action.primitive
-        return self.world.object_pose(p.relative_object).compose(p.goal_offset)
+        return self.world.object_pose(p.relative_object).upright().compose(p.goal_offset)
 
     def initialise(self) -> None:
         self.memory.completed[(self.skill, self.action.index)] = False

@@ -128,6 +128,17 @@ def build_parser() -> argparse.ArgumentParser:
             help="knowledge base directory (default: $COBT_KB or ./kb)",
         )
 
+    def perturb_arg(sp):
+        sp.add_argument(
+            "--perturb",
+            choices=("none", "realistic", "hard"),
+            default="none",
+            metavar="LEVEL",
+            help="what a real cell brings: none (default); realistic: tracking noise 1 mm / 0.5°, "
+            "20 ms latency, 2%% dropped frames, object mass and friction ±20%%; hard: 3 mm / 2°, "
+            "50 ms, 10%%, mass ±50%%, friction ±40%% (cobt.sim.cell)",
+        )
+
     sp = add(
         "record",
         "sim:cmd_record",
@@ -256,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --engine btcpp: publish the running tree to Groot2 on port 1667 "
         "(skipped, with a message, when the publisher hangs or the port is taken)",
     )
+    perturb_arg(sp)
 
     sp = add("tree", None, "behaviour trees: import one edited in Groot2 or a text editor")
     tree_sub = sp.add_subparsers(dest="tree_command", metavar="ACTION")
@@ -376,6 +388,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="normal trials per task (default 20)",
     )
     sp.add_argument("--reactive", type=int, default=5, help="reactive trials per task (default 5)")
+    perturb_arg(sp)
     sp.add_argument("--seed", type=int, default=0, help="recorder and trial seed (default 0)")
     sp.add_argument("--out", default="eval_out", help="output directory (default eval_out)")
     sp.add_argument(

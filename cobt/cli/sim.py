@@ -97,6 +97,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             perturb=perturb,
             engine=args.engine,
             groot_port=groot_port,
+            cell=args.perturb,
         )
         ok += r.success
         mark = "ok  " if r.success else "FAIL"
@@ -111,6 +112,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(
                 f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} --seed {seed}"
                 f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
+                f"{'' if args.perturb == 'none' else ' --perturb ' + args.perturb}"
                 " --render trial.mp4",
                 flush=True,
             )
@@ -173,7 +175,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     results = [
-        evaluate_task(t, args.trials, args.reactive, args.seed, out / t, args.jobs, print)
+        evaluate_task(
+            t, args.trials, args.reactive, args.seed, out / t, args.jobs, print, args.perturb
+        )
         for t in tasks
     ]
     print()
@@ -269,6 +273,7 @@ def _run_composite(args: argparse.Namespace, kb: KnowledgeBase) -> int:
             composite=composite.name,
             judge_task=evaluation is not None,
             judge_places=evaluation is None or evaluation.judge_places,
+            cell=args.perturb,
         )
         ok += r.success
         mark = "ok  " if r.success else "FAIL"

@@ -45,7 +45,7 @@ def adapt(skill: Skill, reference: str, scene: GoalScene) -> tuple[Pose, tuple[A
     """The new goal offset of ``skill`` (its target's scene pose in ``reference``'s scene frame)
     and its actions that moved relative to its memorised goal object, re-expressed relative to
     ``reference`` with T' = new_goal_offset ∘ old_goal_offset⁻¹ ∘ T."""
-    new_offset = scene.pose(skill.target).relative_to(scene.pose(reference))
+    new_offset = scene.pose(skill.target).relative_to(scene.pose(reference).upright())
     carry = new_offset.compose(skill.grounder.goal_offset.inverse())
     actions = tuple(
         AdaptedAction(a.index, reference, carry.compose(a.primitive.goal_offset))

@@ -93,14 +93,14 @@ COMPOSITE_EVALUATIONS: dict[str, CompositeEvaluation] = {
 
 def _trial_job(args: tuple) -> TrialResult:
     """One trial of the evaluation, in a worker process: (kb dir, skill or composite name, task,
-    seed, reverse, reactive)."""
-    kb_dir, name, task, seed, reverse, reactive = args
+    seed, reverse, reactive, perturbation level)."""
+    kb_dir, name, task, seed, reverse, reactive, cell = args
     kb = KnowledgeBase(kb_dir)
     spec = COMPOSITE_EVALUATIONS.get(task)
     if spec is None:
         skill = kb.load(name)
         perturb = ReactiveHarness(skill, task, seed) if reactive else None
-        return run_trial(skill, task, seed, reverse=reverse, perturb=perturb)
+        return run_trial(skill, task, seed, reverse=reverse, perturb=perturb, cell=cell)
     composite = load_composite(kb, name)
     perturb = (
         ReactiveHarness(
@@ -117,6 +117,7 @@ def _trial_job(args: tuple) -> TrialResult:
         composite=name,
         judge_task=True,
         judge_places=spec.judge_places,
+        cell=cell,
     )
 
 
@@ -146,9 +147,11 @@ def evaluate_task(
     out_dir: Path,
     jobs: int = 1,
     progress: Callable[[str], None] = lambda line: None,
+    cell: str = "none",
 ) -> TaskResult:
     """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
-    ``reactive`` reactive trials; ``progress`` gets a line per step and per trial."""
+    ``reactive`` reactive trials; ``progress`` gets a line per step and per trial. ``cell``: the
+    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     kb = KnowledgeBase(out_dir / "kb")
@@ -185,10 +188,11 @@ def evaluate_task(
         )
         reverse = [False] * trials
     jobs_list = [
-        (str(kb.root), task, task, seed * 1000 + k, reverse[k], False) for k in range(trials)
+        (str(kb.root), task, task, seed * 1000 + k, reverse[k], False, cell) for k in range(trials)
     ]
     jobs_list += [
-        (str(kb.root), task, task, seed * 1000 + 500 + k, False, True) for k in range(reactive)
+        (str(kb.root), task, task, seed * 1000 + 500 + k, False, True, cell)
+        for k in range(reactive)
     ]
     run_trials(
         result, _trial_job, jobs_list, [job[5] for job in jobs_list], kb.root, jobs, progress
@@ -212,7 +216,9 @@ def run_trials(
     pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
     try:
         results = pool.map(job_fn, jobs_list) if pool else map(job_fn, jobs_list)
-        for n, (is_reactive, r) in enumerate(zip(reactive, results, strict=True), 1):
+        for n, (job, is_reactive, r) in enumerate(
+            zip(jobs_list, reactive, results, strict=True), 1
+        ):
             kind = "reactive" if is_reactive else ("reverse" if r.reverse else "normal")
             if is_reactive:
                 result.reactive_trials += 1
@@ -227,7 +233,8 @@ def run_trials(
                         "kind": kind,
                         "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
                         + (" --reverse" if r.reverse else "")
-                        + (" --reactive" if is_reactive else ""),
+                        + (" --reactive" if is_reactive else "")
+                        + (f" --perturb {job[6]}" if job[6] != "none" else ""),
                     }
                 )
             progress(

@@ -11,7 +11,7 @@ the task at random (no reverse direction) and is judged piece by piece
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +23,7 @@ from ..executor import execute
 from ..primitives import DMP_DT
 from ..skill import Skill
 from . import tasks
+from .cell import LEVELS, CellModel, TrackedRobot, cell_model, cell_rng, vary_objects
 from .robot import SimRobot
 
 SETTLE_S = 0.6  # s of physics after the tree ends, before the outcome is judged
@@ -172,6 +173,8 @@ def run_trial(
     judge_places: bool = True,
     engine: str = "py_trees",
     groot_port: int | None = None,
+    cell: CellModel | str = "none",
+    frames: Mapping[str, np.ndarray] | None = None,
 ) -> TrialResult:
     """One trial of a skill (``composite`` None) or of the composite ``composite`` of
     goal-adapted ``skills`` in task ``task``'s scene, seeded by ``seed``.
@@ -180,7 +183,10 @@ def run_trial(
     :class:`cobt.sim.reactive.ReactiveHarness`); ``render`` a .mp4/.png file to draw the trial
     in. A composite is judged by :func:`trial_verdict` (``judge_task``, ``judge_places``); a
     single skill by the task's success check. ``engine`` "py_trees" or "btcpp", ``groot_port``:
-    see :func:`cobt.executor.execute`.
+    see :func:`cobt.executor.execute`. ``cell``: a perturbation level
+    (:data:`cobt.sim.cell.LEVELS`) — the tree then sees the objects through a noisy, late
+    tracker and the objects' masses and friction vary; ``frames``: the tracker's constant
+    rotation of each named object's frame (wxyz). The success checks judge the true state.
     """
     parts = [skills] if isinstance(skills, Skill) else list(skills)
     rng = np.random.default_rng(seed)
@@ -198,6 +204,12 @@ def run_trial(
         placements = scene_placements(task, rng)
         reverse = False
     robot = SimRobot(task=task, placements=placements, seed=seed)
+    model = cell_model(cell) if isinstance(cell, str) else cell
+    observed: SimRobot | TrackedRobot = robot
+    if model != LEVELS["none"] or frames:
+        rng_cell = cell_rng(seed)
+        vary_objects(robot, model, rng_cell)
+        observed = TrackedRobot(robot, model, rng_cell, frames)
     recorder = None
     if render is not None:
         from .render import TrialRecorder  # sets MUJOCO_GL before mujoco renders: only when asked
@@ -216,7 +228,7 @@ def run_trial(
 
     try:
         status, ticks, tip = execute(
-            robot, parts, composite, on_tick=hook, engine=engine, groot_port=groot_port
+            observed, parts, composite, on_tick=hook, engine=engine, groot_port=groot_port
         )
     except SimulationError as exc:
         if composite is not None:
