@@ -86,6 +86,19 @@ def test_success_counts_the_balls_inside_the_bowl():
     assert not success(robot, "pouring")[0]
 
 
+def test_a_full_cup_set_down_in_the_bowl_is_not_a_pour():
+    # Negative test of the check: every ball is in the bowl's footprint, below its rim, but in
+    # the cup; the robot is at home, the gripper open.
+    robot = SimRobot("pouring", {"cup": (0.3, 0.3, 0.0), "bowl": (0.55, -0.2, 0.0)})
+    centre = scene.bowl_centre(robot.object_pose("bowl"))
+    robot.move_object("cup", centre[0], centre[1])
+    robot.step(400)
+    assert in_cup(robot).all()
+    ok, why = success(robot, "pouring")
+    assert not ok
+    assert f"only 0 of {scene.N_BALLS} balls" in why and "the cup stands in the bowl" in why
+
+
 def test_a_move_tilts_about_its_horizontal_axis_within_its_span_and_plans_without_tilt_have_none():
     move = Move(
         1.0, 2.0, np.zeros((4, 3)), tilt=2.0, tilt_axis=(0.0, 1.0, 0.0), tilt_span=(0.25, 0.75)

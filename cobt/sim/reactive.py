@@ -62,6 +62,17 @@ class ReactiveHarness:
             f"{i}. {s.name}: {s.target} -> {s.goal}": i for i, s in enumerate(self.skills, start=1)
         }
 
+    def missed(self) -> list[str]:
+        """The planned moves that did not happen: never due (their action ended or was never
+        run) or due with nowhere to move to. A reactive trial with any of them fails."""
+        out = [
+            f"{role} during {label}"
+            + (f" of part {where}" if self.composite else "")
+            + f" at {frac:.0%} (never due)"
+            for where, label, role, frac in self.pending
+        ]
+        return out + [line for line in self.log if "no free spot" in line or "cannot move" in line]
+
     def _running(self, tip: py_trees.behaviour.Behaviour) -> int | None:
         """The position of the skill whose action ``tip`` is."""
         if not self.composite:

@@ -22,8 +22,10 @@ from ..errors import ExecutionError, SimulationError
 from ..executor import execute
 from ..primitives import DMP_DT
 from ..skill import Skill
+from . import model as mdl
 from . import tasks
 from .cell import LEVELS, CellModel, TrackedRobot, cell_model, cell_rng, vary_objects
+from .reactive import ReactiveHarness
 from .robot import SimRobot
 
 SETTLE_S = 0.6  # s of physics after the tree ends, before the outcome is judged
@@ -35,6 +37,14 @@ JOINT_LIMIT = "joint limit"  # the IK found no motion within the joint limits
 TIMEOUT = "timeout"  # the tree was still running at the time limit
 WRONG_FINAL_STATE = "wrong final state"  # the tree finished, the task's success check disagrees
 SIMULATION = "simulation error"  # anything else the simulation refused
+PHYSICS_FAULT = "physics fault"  # an object fell off the table or moved faster than a hand can
+MISSED_MOVE = "reactive move missing"  # a reactive trial's planned move did not happen
+
+# A physics fault (design §10): no object is moved this fast by a person or by the arm (the TCP
+# is limited to about 1 m/s), and none of the tasks' objects belongs below the table top.
+FAULT_SPEED = 3.0  # m/s
+FAULT_SPIN = 60.0  # rad/s
+FAULT_DROP_M = 0.1  # m below the table top
 
 Perturb = Callable[[SimRobot, py_trees.behaviour.Behaviour, int], None]
 
@@ -58,6 +68,25 @@ class TrialResult:
 
     def as_dict(self) -> dict:
         return {**self.__dict__, "moves": list(self.moves)}
+
+
+class PhysicsFault(SimulationError):
+    """An object left the table or moved faster than anything in the cell could move it."""
+
+
+def physics_fault(robot: SimRobot) -> str | None:
+    """What is physically wrong with the scene now, else None (see FAULT_SPEED …)."""
+    for name in robot.free_objects:
+        position = robot.object_pose(name).position
+        speed, spin = (float(np.linalg.norm(v)) for v in robot.object_velocity(name))
+        if position[2] < mdl.TABLE_TOP_Z - FAULT_DROP_M:
+            return f"{name} fell off the table (now at {np.round(position, 2).tolist()} m)"
+        if speed > FAULT_SPEED or spin > FAULT_SPIN:
+            return (
+                f"{name} moves at {speed:.1f} m/s, {spin:.1f} rad/s at "
+                f"{np.round(position, 2).tolist()} m: faster than the cell can move it"
+            )
+    return None
 
 
 class SlipWatch:
@@ -219,6 +248,8 @@ def run_trial(
     slip = SlipWatch(parts[0]) if composite is None else None
 
     def hook(ticks: int, root: py_trees.behaviour.Behaviour) -> None:
+        if (fault := physics_fault(robot)) is not None:
+            raise PhysicsFault(f"t={robot.time:.2f} s: {fault}")
         if slip is not None:
             slip(robot)
         if perturb is not None:
@@ -231,9 +262,10 @@ def run_trial(
             observed, parts, composite, on_tick=hook, engine=engine, groot_port=groot_port
         )
     except SimulationError as exc:
-        if composite is not None:
+        if composite is not None and not isinstance(exc, PhysicsFault):
             raise
         kind = JOINT_LIMIT if "joint limits" in str(exc) else SIMULATION
+        kind = PHYSICS_FAULT if isinstance(exc, PhysicsFault) else kind
         return TrialResult(
             seed,
             reverse,
@@ -246,8 +278,10 @@ def run_trial(
             tuple(getattr(perturb, "log", ())),
         )
     robot.command(None, None)
+    fault = None
     for _ in range(int(SETTLE_S / DMP_DT)):
         robot.step(int(round(DMP_DT / robot.dt)))
+        fault = fault or physics_fault(robot)
         if recorder is not None:
             recorder()
     if recorder is not None:
@@ -270,6 +304,13 @@ def run_trial(
             f"object slipped: {parts[0].target} left the closed gripper at "
             f"t={slip.slipped_at:.1f} s ({why})"
         )
+    missed = perturb.missed() if isinstance(perturb, ReactiveHarness) else []
+    if ok and missed:
+        ok, failure = False, MISSED_MOVE
+        why = f"reactive move(s) that did not happen: {'; '.join(missed)} ({why})"
+    if fault is not None:
+        ok, failure = False, PHYSICS_FAULT
+        why = f"physics fault while settling: {fault} ({why})"
     if composite is not None and moves:
         why += " [" + "; ".join(moves) + "]"
     return TrialResult(

@@ -11,8 +11,10 @@ bowl's frame while it tips the cup back and sets it down beside that wall, and t
 an action's relative object (design §7) picks the bowl for that action.
 
 Success (design §10): at least SUCCESS_FRACTION of the balls inside the bowl (centre within the
-inner floor bounds and below the wall tops, in the bowl frame), the bowl standing upright, the
-gripper open and the tool centre point at least TCP_CLEARANCE from the cup's frame.
+inner floor bounds and below the wall tops, in the bowl frame) and out of the cup, the cup set
+down beside the bowl (its centre not over the bowl's inner floor), the bowl standing upright, the
+gripper open and the tool centre point at least TCP_CLEARANCE from the cup's frame. A full cup set
+down in the bowl fails: its balls are in the bowl's footprint, but in the cup.
 """
 
 from __future__ import annotations
@@ -130,20 +132,36 @@ def bowl_centre(bowl: Pose) -> np.ndarray:
 
 
 def balls_in_bowl(robot: SimRobot, cup: str = "cup", bowl: str = "bowl") -> int:
-    """How many of the cup's balls lie inside the bowl: centre within the inner floor bounds (x, y
-    in the bowl frame) and below the wall tops."""
-    frame = robot.object_pose(bowl)
-    rot = quat_to_matrix(frame.quaternion)
+    """How many of the cup's balls lie inside the bowl and out of the cup: centre within the
+    bowl's inner floor bounds (x, y in the bowl frame) and below its wall tops, and not inside the
+    cup (a cup full of balls standing in the bowl has poured nothing)."""
+    frame, cup_frame = robot.object_pose(bowl), robot.object_pose(cup)
+    rot, cup_rot = quat_to_matrix(frame.quaternion), quat_to_matrix(cup_frame.quaternion)
     inside = 0
     for k in range(N_BALLS):
         position = robot.data.xpos[robot.model.body(ball_body(cup, k)).id]
         local = rot.T @ (position - frame.position) + [BOWL_FRAME_X, 0.0, 0.0]
+        in_cup = cup_rot.T @ (position - cup_frame.position)
+        if (
+            max(abs(in_cup[0]), abs(in_cup[1])) <= CUP_HALF - CUP_WALL
+            and -GRASP_HEIGHT <= in_cup[2] <= CUP_HEIGHT - GRASP_HEIGHT
+        ):
+            continue
         if max(abs(local[0]), abs(local[1])) <= BOWL_INNER_HALF and local[2] <= BOWL_WALL_HEIGHT:
             inside += 1
     return inside
 
 
+def cup_in_bowl(robot: SimRobot, cup: str = "cup", bowl: str = "bowl") -> bool:
+    """Whether the cup's centre stands over the bowl's inner floor (it must end beside it)."""
+    frame = robot.object_pose(bowl)
+    local = quat_to_matrix(frame.quaternion).T @ (robot.object_pose(cup).position - frame.position)
+    return max(abs(local[0] + BOWL_FRAME_X), abs(local[1])) <= BOWL_INNER_HALF
+
+
 def _pouring_success(robot: SimRobot) -> tuple[bool, str]:
+    """Requires: ≥ SUCCESS_FRACTION of the balls in the bowl and out of the cup, the cup set down
+    beside the bowl (not in it), the bowl upright, the gripper open and the TCP clear of the cup."""
     inside = balls_in_bowl(robot)
     tcp_distance = float(
         np.linalg.norm(robot.ee_pose().position - robot.object_pose("cup").position)
@@ -154,6 +172,8 @@ def _pouring_success(robot: SimRobot) -> tuple[bool, str]:
             f"only {inside} of {N_BALLS} balls are in the bowl "
             f"(needs {int(np.ceil(SUCCESS_FRACTION * N_BALLS))})"
         )
+    if cup_in_bowl(robot):
+        problems.append("the cup stands in the bowl")
     problems += release_problems(
         robot,
         [(tcp_distance, "the cup")],

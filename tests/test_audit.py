@@ -1,0 +1,39 @@
+"""The evaluation audits itself (design §10): a reactive trial whose planned moves did not happen
+fails, and a physics fault is its own kind of failure, never a timeout."""
+
+import numpy as np
+
+from cobt.sim.reactive import ReactiveHarness
+from cobt.sim.robot import SimRobot
+from cobt.sim.trial import MISSED_MOVE, physics_fault, run_trial
+
+
+def test_a_reactive_trial_whose_move_never_happened_fails_and_says_which(synthetic_skill):
+    # The move is due at 500 % of the reach's duration: the reach ends long before.
+    harness = ReactiveHarness(synthetic_skill, "pick_place", 7, moves=[("reach", "target", 5.0)])
+    r = run_trial(synthetic_skill, "pick_place", 7, perturb=harness)
+    assert not r.success and r.failure == MISSED_MOVE, r.reason
+    assert "target during reach at 500% (never due)" in r.reason
+    assert "cube resting in the tray" in r.reason  # the task itself was done
+
+
+def test_a_reactive_trial_with_its_moves_made_lists_them(synthetic_skill):
+    harness = ReactiveHarness(synthetic_skill, "pick_place", 7)
+    r = run_trial(synthetic_skill, "pick_place", 7, perturb=harness)
+    assert r.success, r.reason
+    assert r.moves and not harness.missed()
+
+
+def test_an_object_thrown_or_fallen_off_the_table_is_a_physics_fault():
+    robot = SimRobot(task="pick_place", seed=0)
+    assert physics_fault(robot) is None
+    body = robot.model.body("cube")
+    dof = robot.model.jnt_dofadr[body.jntadr[0]]
+    robot.data.qvel[dof : dof + 3] = [4.0, 0.0, 0.0]
+    assert "cube moves at 4.0 m/s" in physics_fault(robot)
+    robot.data.qvel[dof : dof + 6] = 0.0
+    adr = robot.model.jnt_qposadr[body.jntadr[0]]
+    robot.data.qpos[adr : adr + 3] = [1.5, 0.0, -0.5]
+    robot.step(1)
+    assert "cube fell off the table" in physics_fault(robot)
+    assert np.isfinite(robot.data.qpos).all()
