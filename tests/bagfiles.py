@@ -2,7 +2,8 @@
 
 The end effector goes in as TF (base → flange dynamic on /tf, flange → tool0 static on /tf_static),
 as a PoseStamped topic, or as joint angles only; the gripper as a JointState or a Float64; the
-objects as PoseStamped topics and TF links in a tracker frame (``TRACKER``, not connected to base).
+objects as PoseStamped topics and TF links in a tracker frame (``TRACKER``, not connected to base),
+their rigid bodies Y up (``RIGID_BODY``).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cobt.geometry import Pose
+from cobt.geometry import Pose, quat_multiply
 from cobt.importers.bag import UR_JOINT_NAMES
 from cobt.importers.streams import compose, invert
 from cobt.sim.model import TCP_OFFSET
@@ -22,11 +23,18 @@ TRACKER = Pose.of([0.8, -0.35, -0.12], [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.
 FLANGE_TOOL0 = Pose.of([0.0, 0.0, TCP_OFFSET])
 
 
-def in_tracker(poses: np.ndarray, tracker: Pose = TRACKER) -> np.ndarray:
-    """Base-frame poses (N, 7) expressed in the tracker frame."""
+# Each object's rigid body as a Y-up tracker defines it: its axes those of the tracker when the
+# object stood square on the table (body y up, 90° about the object's x from the simulator's).
+RIGID_BODY = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0])
+
+
+def in_tracker(poses: np.ndarray, tracker: Pose = TRACKER, body=RIGID_BODY) -> np.ndarray:
+    """Base-frame object poses (N, 7) as the tracker reports them: in the tracker frame, each
+    object's frame turned by the rigid body's convention ``body`` (wxyz)."""
     n = len(poses)
     inv = invert((tracker.position[None], tracker.quaternion[None]))
-    p, q = compose((np.repeat(inv[0], n, 0), np.repeat(inv[1], n, 0)), (poses[:, :3], poses[:, 3:]))
+    turned = quat_multiply(poses[:, 3:], body)
+    p, q = compose((np.repeat(inv[0], n, 0), np.repeat(inv[1], n, 0)), (poses[:, :3], turned))
     return np.hstack([p, q])
 
 

@@ -22,6 +22,7 @@ from cobt.importers.bag import bag_contents, read_bag
 from cobt.importers.cobt_memory import load_memory, memory_joints, read_cobt_memory
 from cobt.kinematics import fk
 from cobt.sim.recorder import record, write_csv
+from cobt.sim.trial import run_trial
 
 EVERY = 2  # bags carry every second sample (250 Hz) to keep the tests fast
 KINDS = {"ros1": "demo.bag", "sqlite3": "demo_db3", "mcap": "demo_mcap"}
@@ -453,3 +454,32 @@ def test_cobt_import_cobt_memory_and_learn_a_pickle(rec, csv_table, tmp_path, ca
 
     learned = table(KnowledgeBase(tmp_path / "kb").load("from_pickle"))
     assert learned == ("target", "goal", csv_table[2])
+
+
+@pytest.fixture(scope="module")
+def csv_trials(rec, tmp_path_factory):
+    path = tmp_path_factory.mktemp("csv_run") / "demo.csv"
+    write_csv(rec, path)
+    skill = pipeline.learn(read_csv(path), "cube_to_tray")
+    return [run_trial(skill, "pick_place", seed, reverse=seed % 2 == 1).success for seed in TRIALS]
+
+
+TRIALS = (300, 301)  # a normal and a reverse trial
+
+
+@pytest.mark.parametrize("source", ["mcap-joints-held", "pickle-held"])
+def test_a_skill_from_a_y_up_tracker_runs_with_the_same_success_as_from_the_csv(
+    rec, bags, csv_trials, tmp_path, source
+):
+    # The tracker's frame is Y up and offset from the base, its rigid bodies Y up: the skill is
+    # learned in each object's upright frame and runs against the simulator's own frames.
+    if source == "pickle-held":
+        path = tmp_path / "demo.pkl"
+        path.write_bytes(pickle.dumps(memory(rec, "array")))
+        demo = read_cobt_memory(path, names={"target": "cube", "goal": "tray"})
+    else:
+        demo = read(bags, "mcap", ee=None, joints="/joint_states")
+    demo = calibration.apply(demo, calibration.calibrate_held(demo).tracker_to_base)
+    skill = pipeline.learn(demo, "cube_to_tray")
+    results = [run_trial(skill, "pick_place", s, reverse=s % 2 == 1) for s in TRIALS]
+    assert [r.success for r in results] == csv_trials == [True, True], [r.reason for r in results]
