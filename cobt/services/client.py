@@ -9,10 +9,11 @@
         c.execute("kit", robot="r2")                     # the composite, on another robot
 
     Client(connect=["tcp/10.0.0.2:7447"])                # through a zenoh router
+    Client(credentials=read_credentials("alice.cred"))    # as a user of an access-controlled planner
 
 Every call waits at most ``timeout`` seconds and raises a :class:`~services.protocol.ServiceError`:
 ``RemoteError`` (the service's error reply; ``.code`` names it), ``Unreachable`` (no such service
-is alive), ``Timeout`` or ``Gone`` (the service's liveliness token vanished while waiting, e.g. its
+is alive), ``NotAuthorized`` (alive, but the query went unanswered: access control), ``Timeout`` or ``Gone`` (the service's liveliness token vanished while waiting, e.g. its
 process died). Nothing blocks longer than the timeout. The protocol is in ``services/README.md``.
 """
 
@@ -34,6 +35,7 @@ import zenoh
 from cobt.knowledge_base import skill_from_record
 
 from . import protocol as p
+from .access import Credentials
 from .config import Network, open_session
 
 DEFAULT_TIMEOUT_S = 10.0
@@ -47,7 +49,7 @@ SHORT_CALL_S = 30.0
 execute) also watches the service's liveliness token and fails as soon as it vanishes."""
 GONE_GRACE_S = 1.0
 """How long a call whose query ended without a reply waits for the service's token to vanish
-(then it is ``Gone``, else ``Unreachable``)."""
+(then it is ``Gone``, else ``NotAuthorized``)."""
 
 _DONE = object()
 _GONE = object()
@@ -183,6 +185,13 @@ def _unanswered(key: str, liveliness: Liveliness | None, alive_key: str | None):
     if liveliness is not None and alive_key is not None:
         if liveliness.wait_gone(alive_key, GONE_GRACE_S):
             raise p.Gone(p.GONE, f"{key}: the service went away before answering", key)
+        raise p.NotAuthorized(
+            p.NOT_AUTHORIZED,
+            f"{key}: not authorized or not reachable: the service is alive but no reply came "
+            "(an access-controlled service drops, unanswered, a query its user's role does not "
+            "allow: see `cobt serve credentials --help`)",
+            key,
+        )
     raise p.Unreachable(
         p.UNREACHABLE,
         f"{key}: no service answered (nothing serves this key expression on the reachable "
@@ -194,8 +203,9 @@ def _unanswered(key: str, liveliness: Liveliness | None, alive_key: str | None):
 class Client:
     """A session on the zenoh network and one method per RPC of the planner and robot services.
 
-    ``connect``/``listen``/``mode``/``config_file``: see :mod:`services.config`; ``prefix`` the
-    services' key prefix; ``timeout`` seconds per call unless a method says otherwise.
+    ``connect``/``listen``/``mode``/``config_file``: see :mod:`services.config`; ``credentials``
+    the user and password to connect with (:mod:`services.access`); ``prefix`` the services' key
+    prefix; ``timeout`` seconds per call unless a method says otherwise.
     """
 
     def __init__(
@@ -206,10 +216,13 @@ class Client:
         prefix: str = "cobt",
         timeout: float = DEFAULT_TIMEOUT_S,
         config_file: str | None = None,
+        credentials: Credentials | None = None,
     ):
         self.prefix = p.check_prefix(prefix)
         self.timeout = timeout
-        self.network = Network(mode, tuple(listen), tuple(connect), config_file)
+        self.network = Network(
+            mode, tuple(listen), tuple(connect), config_file, credentials, prefix=prefix
+        )
         self.session = open_session(self.network, "caller")
         self.liveliness = Liveliness(self.session, self.prefix)
         self._tag = f"{os.getpid():x}-{id(self) & 0xFFFF:x}"

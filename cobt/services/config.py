@@ -10,16 +10,25 @@ given (``zenohd``, or ``cobt serve router`` where zenohd is not installed). ``--
 the mode, ``--listen`` adds endpoints to accept on, ``--config FILE`` starts from a zenoh JSON5
 configuration file (then only the options given on the command line change it).
 
+With credentials (:mod:`services.access`) every process but the one the others connect to is a
+zenoh client of it: the planner's access-control rules then see every link, and a process whose
+user and password the planner (or router) does not know cannot join at all. A listener on an
+address other than loopback is refused without an access file (``--insecure`` allows it).
+
 The link lease is short (:data:`LEASE_MS`) so that a service whose machine dies or whose network
 goes silent is declared gone — its liveliness token dropped — within 2 s, not zenoh's default 10 s.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ipaddress
 import json
+import os
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from .access import Access, AccessError, Credentials, acl_config, dictionary_file
 from .protocol import UNREACHABLE, Unreachable
 
 LOCAL_ENDPOINT = "tcp/127.0.0.1:7448"
@@ -47,13 +56,22 @@ class Network:
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     config_file: str | None = None
+    credentials: Credentials | None = None
+    """What this process authenticates with when it connects."""
+    access: Access | None = None
+    """Who may connect to this process and what each may do (the planner or router only)."""
+    prefix: str = "cobt"
+    """The prefix the access-control rules protect."""
+    insecure: bool = False
+    """Allow listening beyond loopback without an access file."""
 
     def effective_mode(self, role: str) -> str:
         if role == "router":
             return "router"
         if self.mode is not None:
             return self.mode
-        return "client" if self.connect else "peer"
+        authenticated = self.credentials is not None and role != "planner"
+        return "client" if self.connect or authenticated else "peer"
 
     def describe(self, role: str) -> str:
         mode = self.effective_mode(role)
@@ -63,7 +81,34 @@ class Network:
             parts.append("listening on " + ", ".join(listen))
         if connect:
             parts.append("connecting to " + ", ".join(connect))
+        if self.credentials is not None:
+            parts.append(f"as user {self.credentials.user}")
+        if self.access is not None:
+            parts.append(f"admitting {len(self.access.users)} users by role, default deny")
+        elif listen and not self.insecure:
+            parts.append("unauthenticated (loopback only)")
+        elif listen:
+            parts.append("OPEN to anyone who reaches it (--insecure)")
         return "; ".join(parts)
+
+    def check_secure(self, role: str) -> None:
+        """Refuse a listener reachable from other machines without an access file."""
+        if self.access is not None and self.effective_mode(role) == "client":
+            raise AccessError(
+                "--access belongs to the process the others connect to (the planner on one "
+                "machine, the router across machines); a client of a router gives --credentials"
+            )
+        if self.access is not None or self.insecure:
+            return
+        exposed = [e for e in self.endpoints(role)[0] if not _loopback(e)]
+        if exposed:
+            raise AccessError(
+                f"refusing to listen on {', '.join(exposed)} without authentication: anyone who "
+                "reaches it could delete skills and run the robots. Create credentials with "
+                "`cobt serve credentials DIR` and pass --access DIR/access.json (with the others "
+                "given --credentials DIR/<user>.cred), listen on 127.0.0.1 only, or pass "
+                "--insecure to run it open"
+            )
 
     def endpoints(self, role: str) -> tuple[list[str], list[str]]:
         """(listen, connect) endpoints for ``role`` (planner, robot, caller or router)."""
@@ -73,6 +118,8 @@ class Network:
         listen, connect = list(self.listen), list(self.connect)
         if mode == "router":
             return (listen or [ROUTER_ENDPOINT]), connect
+        if mode == "client" and not connect and role != "planner":
+            connect = [LOCAL_ENDPOINT]
         if mode == "peer":
             if not listen:
                 listen = (
@@ -83,9 +130,10 @@ class Network:
         return listen, connect
 
 
-def zenoh_config(network: Network, role: str, wait: bool) -> zenoh.Config:
+def zenoh_config(network: Network, role: str, wait: bool, dictionary: str = "") -> zenoh.Config:
     """The zenoh configuration of a ``role`` process. ``wait``: keep trying to connect (services
-    started before their router or planner) rather than failing after a few seconds."""
+    started before their router or planner) rather than failing after a few seconds;
+    ``dictionary``: the usrpwd dictionary file of ``network.access``."""
     import zenoh  # imported here so that `cobt` without zenoh installed still runs the rest
 
     mode = network.effective_mode(role)
@@ -116,24 +164,56 @@ def zenoh_config(network: Network, role: str, wait: bool) -> zenoh.Config:
         if mode == "client":
             put("connect/timeout_ms", -1 if wait else 2000)
             put("connect/exit_on_failure", not wait)
+    usrpwd: dict[str, str] = {}
+    if network.credentials is not None:
+        usrpwd.update(user=network.credentials.user, password=network.credentials.password)
+    if network.access is not None:
+        usrpwd["dictionary_file"] = dictionary
+        put("access_control", acl_config(network.access, network.prefix))
+    if usrpwd:
+        put("transport/auth/usrpwd", usrpwd)
     return cfg
+
+
+def _loopback(endpoint: str) -> bool:
+    """Whether a ``proto/host:port`` endpoint accepts on a loopback address only."""
+    host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]").split("#")[0]
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name, or a unix socket: not known to be loopback
 
 
 def open_session(network: Network, role: str, wait: bool = False) -> zenoh.Session:
     """A zenoh session for ``role``; :class:`Unreachable` when the routers cannot be reached."""
     import zenoh
 
+    network.check_secure(role)
+    dictionary = dictionary_file(network.access) if network.access is not None else ""
     try:
-        cfg = zenoh_config(network, role, wait)
-    except (zenoh.ZError, OSError, ValueError) as exc:
-        raise Unreachable(UNREACHABLE, f"invalid zenoh configuration: {exc}") from None
-    try:
-        return zenoh.open(cfg)
-    except zenoh.ZError as exc:
-        listen, connect = network.endpoints(role)
-        where = ", ".join(connect) or ", ".join(listen)
-        raise Unreachable(
-            UNREACHABLE,
-            f"cannot join the zenoh network ({network.describe(role)}): {str(exc).split(' at ')[0]}"
-            + (f"; is a router or planner running at {where}?" if connect else ""),
-        ) from None
+        try:
+            cfg = zenoh_config(network, role, wait, dictionary)
+        except (zenoh.ZError, OSError, ValueError) as exc:
+            raise Unreachable(UNREACHABLE, f"invalid zenoh configuration: {exc}") from None
+        try:
+            return zenoh.open(cfg)
+        except zenoh.ZError as exc:
+            listen, connect = network.endpoints(role)
+            where = ", ".join(connect) or ", ".join(listen)
+            raise Unreachable(
+                UNREACHABLE,
+                f"cannot join the zenoh network ({network.describe(role)}): "
+                f"{str(exc).split(' at ')[0]}"
+                + (
+                    f"; is a router or planner running at {where}, and does it know this "
+                    "process's --credentials? (a refused user or password looks the same)"
+                    if connect
+                    else ""
+                ),
+            ) from None
+    finally:
+        if dictionary:  # zenoh has read it: no password file is left behind
+            with contextlib.suppress(OSError):
+                os.unlink(dictionary)

@@ -78,6 +78,7 @@ INTERNAL = "internal"
 UNREACHABLE = "unreachable"
 TIMEOUT = "timeout"
 GONE = "gone"
+NOT_AUTHORIZED = "not_authorized"
 BAD_REPLY = "bad_reply"
 
 ERROR_CODES = (
@@ -128,12 +129,26 @@ class Unreachable(ServiceError):
     """No service answered: it is not running, or not reachable through the zenoh network."""
 
 
+class NotAuthorized(Unreachable):
+    """The service is alive but its answer never came: zenoh's access control dropped the query
+    (the user lacks the role), or the service could not be reached."""
+
+
 class Timeout(ServiceError):
     """The service did not answer within the timeout."""
 
 
 class Gone(ServiceError):
     """The service's liveliness token disappeared while a client waited for its answer."""
+
+
+def printable(text: str, newlines: bool = False) -> str:
+    """``text`` from the wire made safe to print: control characters (terminal escapes, carriage
+    returns; line breaks too unless ``newlines``) shown as ``\\x1b``-style escapes."""
+    return "".join(
+        c if c.isprintable() or (newlines and c == "\n") else c.encode("unicode_escape").decode()
+        for c in text
+    )
 
 
 # --- key expressions ----------------------------------------------------------------------------
