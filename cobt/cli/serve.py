@@ -2,13 +2,14 @@
 
     cobt serve planner [--kb DIR] [--prefix cobt] [--listen E] [--connect E]
     cobt serve robot --id r1 --task pick_place [--connect E] [--planner-prefix cobt] [--speed 1]
-    cobt serve router [--listen tcp/0.0.0.0:7447]           # where zenohd is not installed
+    cobt serve router --access auth/access.json              # where zenohd is not installed
+    cobt serve credentials auth                              # users, roles, passwords (0600)
     cobt call ping [--count 1000]
     cobt call learn demo.csv --name cube_to_tray
     cobt call execute cube_to_tray --robot r1 --watch
 
 ``cobt call`` exits 0 on success, 1 when an execution ends without success, 2 on an error reply
-or bad input, 3 when the service is not reachable or goes away, 4 on a timeout.
+or bad input, 3 when the service is not reachable, not authorized or goes away, 4 on a timeout.
 
 Long because it holds the parsers and printers of every ``cobt serve`` and ``cobt call`` method, one short function each.
 """
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -31,7 +33,19 @@ EXIT_FAILED, EXIT_ERROR, EXIT_UNREACHABLE, EXIT_TIMEOUT = 1, 2, 3, 4
 
 SERVE_EPILOG = f"""On one machine (no --connect) the services are zenoh peers meeting at {LOCAL_ENDPOINT},
 where the planner listens. Across machines, run a zenoh router (zenohd, or `cobt serve router`) and
-give every service and caller --connect tcp/ROUTER_HOST:7447."""
+give every service and caller --connect tcp/ROUTER_HOST:7447.
+
+credentials (zenoh user/password authentication and access control, default deny):
+  cobt serve credentials auth          # auth/access.json + planner.cred robot.cred operator.cred reader.cred
+  cobt serve planner --kb kb --access auth/access.json
+  cobt serve robot --id r1 --task pick_place --credentials auth/robot.cred
+  cobt call --credentials auth/operator.cred execute cube_to_tray --robot r1
+The process the others connect to (the planner, or the router across machines) takes --access and
+refuses at the handshake any user or password not in it; each role (read, teach, operate, planner,
+robot) may use only its own methods, and a denied call gets no reply, reported as
+"not authorized or not reachable". Without --access nothing listens beyond 127.0.0.1 unless
+--insecure is given.
+COBT_CREDENTIALS and COBT_ACCESS name the files when the options are not given."""
 
 CALL_EPILOG = """examples:
   cobt call ping --count 1000
@@ -42,7 +56,7 @@ CALL_EPILOG = """examples:
   cobt call --connect tcp/10.0.0.2:7447 robots
 
 exit status: 0 ok, 1 execution without success, 2 error reply or bad input,
-3 service unreachable or gone, 4 timeout"""
+3 service unreachable, gone or not authorized, 4 timeout"""
 
 
 def register(sub, add, kb_arg) -> None:
@@ -73,6 +87,7 @@ def register(sub, add, kb_arg) -> None:
         "--workers", type=positive_int, default=4, help="requests served at once (default 4)"
     )
     add_network_args(sp)
+    _access_args(sp)
 
     sp = services.add_parser(
         "robot",
@@ -123,6 +138,30 @@ def register(sub, add, kb_arg) -> None:
         default=None,
         help="another router to connect to; repeatable",
     )
+    _prefix_arg(sp)
+    _credentials_arg(sp)
+    _access_args(sp)
+
+    sp = services.add_parser(
+        "credentials",
+        help="create users, roles and passwords for authenticated services",
+        description="Create DIR/access.json (every user's password and roles, for the process "
+        "the others connect to) and DIR/<user>.cred (one user's 'user:password', for "
+        "--credentials), readable by their owner only, with random passwords.",
+        epilog=SERVE_EPILOG,
+        formatter_class=fmt,
+    )
+    sp.set_defaults(fn=_serve_credentials)
+    sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
+    sp.add_argument(
+        "--user",
+        action="append",
+        metavar="NAME=ROLE[,ROLE]",
+        type=_user_roles,
+        default=None,
+        help="a user and its roles (read, teach, operate, planner, robot); repeatable; default: "
+        "planner=planner robot=robot operator=read,teach,operate reader=read",
+    )
 
     call = add(
         "call",
@@ -154,12 +193,7 @@ def register(sub, add, kb_arg) -> None:
     mp.add_argument("--target", metavar="OBJ")
     mp.add_argument("--goal", metavar="OBJ")
     mp.add_argument("--threshold", type=float, metavar="M", help="near threshold in metres")
-    mp.add_argument(
-        "--no-store",
-        dest="store",
-        action="store_false",
-        help="learn and report, but do not store the skill",
-    )
+    _no_store_arg(mp, "learn and report, but do not store the skill")
     mp.add_argument(
         "--no-replace",
         dest="replace",
@@ -187,13 +221,7 @@ def register(sub, add, kb_arg) -> None:
     mp = method("compose", _call_compose, "compose a goal scene (cobt-scene JSON) from the skills")
     mp.add_argument("scene", metavar="SCENE.json")
     mp.add_argument("--name", required=True, help="the composite's name")
-    # argparse declarations of off-switches, alike by nature (as learn's above).
-    mp.add_argument(
-        "--no-store",
-        dest="store",
-        action="store_false",
-        help="compose and report, but do not store the composite",
-    )
+    _no_store_arg(mp, "compose and report, but do not store the composite")
     method("robots", _call_robots, "the robots alive on the network")
     mp = method("execute", _call_execute, "execute a skill on a robot and wait for the outcome")
     mp.add_argument("name", metavar="SKILL")
@@ -222,6 +250,42 @@ def register(sub, add, kb_arg) -> None:
 
 
 # --- argument helpers ---------------------------------------------------------------------------
+
+
+def _no_store_arg(parser, help_: str) -> None:
+    parser.add_argument("--no-store", dest="store", action="store_false", help=help_)
+
+
+def _credentials_arg(parser, suppress: bool = False) -> None:
+    parser.add_argument(
+        "--credentials",
+        metavar="FILE",
+        default=argparse.SUPPRESS if suppress else os.environ.get("COBT_CREDENTIALS"),
+        help="a 'user:password' file (from `cobt serve credentials`) to authenticate with "
+        "(default: $COBT_CREDENTIALS)",
+    )
+
+
+def _access_args(parser) -> None:
+    parser.add_argument(
+        "--access",
+        metavar="FILE",
+        default=os.environ.get("COBT_ACCESS"),
+        help="admit only the users of this access.json (from `cobt serve credentials`), each "
+        "to its roles' methods (default: $COBT_ACCESS)",
+    )
+    parser.add_argument(
+        "--insecure",
+        action="store_true",
+        help="listen beyond 127.0.0.1 without --access: anyone who reaches it may do anything",
+    )
+
+
+def _user_roles(text: str) -> tuple[str, tuple[str, ...]]:
+    user, sep, roles = text.partition("=")
+    if not sep or not roles:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=ROLE[,ROLE], e.g. alice=read")
+    return user, tuple(r.strip() for r in roles.split(","))
 
 
 def add_network_args(parser, suppress: bool = False) -> None:
@@ -257,14 +321,23 @@ def add_network_args(parser, suppress: bool = False) -> None:
         default=d(None),
         help="start from this zenoh JSON5 configuration file",
     )
+    _credentials_arg(parser, suppress)
 
 
-def network_from_args(args) -> Network:
+def network_from_args(args, mode: str | None = None) -> Network:
+    from ..services.access import read_access, read_credentials
+
+    credentials = getattr(args, "credentials", None)
+    access = getattr(args, "access", None)
     return Network(
-        mode=getattr(args, "mode", None),
+        mode=mode or getattr(args, "mode", None),
         listen=tuple(getattr(args, "listen", None) or ()),
         connect=tuple(getattr(args, "connect", None) or ()),
         config_file=getattr(args, "zenoh_config", None),
+        credentials=read_credentials(credentials) if credentials else None,
+        access=read_access(access) if access else None,
+        prefix=getattr(args, "prefix", "cobt"),
+        insecure=getattr(args, "insecure", False),
     )
 
 
@@ -380,7 +453,7 @@ def _serve_robot(args) -> int:
 def _serve_router(args) -> int:
     from ..services.config import open_session
 
-    network = Network("router", tuple(args.listen or ()), tuple(args.connect or ()))
+    network = network_from_args(args, mode="router")
     stop = _stop_event()
     session = open_session(network, "router", wait=True)
     try:
@@ -388,6 +461,17 @@ def _serve_router(args) -> int:
         stop.wait()
     finally:
         session.close()
+    return 0
+
+
+def _serve_credentials(args) -> int:
+    from ..services.access import DEFAULT_USERS, write_credentials
+
+    users = dict(args.user) if args.user else DEFAULT_USERS
+    files = write_credentials(args.directory, users)
+    print(f"wrote {files[0]} (every user's password and roles: give it to the planner or router)")
+    for path, (user, roles) in zip(files[1:], users.items(), strict=True):
+        print(f"wrote {path} (user {user}, roles {', '.join(roles)}: --credentials {path})")
     return 0
 
 
@@ -404,18 +488,24 @@ def _calling(fn):
         try:
             net = network_from_args(args)
             client = Client(
-                net.connect, net.listen, net.mode, args.prefix, config_file=net.config_file
+                net.connect,
+                net.listen,
+                net.mode,
+                args.prefix,
+                config_file=net.config_file,
+                credentials=net.credentials,
             )
             return fn(client, args)
         except p.ServiceError as exc:
             code = {
                 p.UNREACHABLE: EXIT_UNREACHABLE,
                 p.GONE: EXIT_UNREACHABLE,
+                p.NOT_AUTHORIZED: EXIT_UNREACHABLE,
                 p.TIMEOUT: EXIT_TIMEOUT,
             }.get(exc.code, EXIT_ERROR)
             if args.json:
                 print(json.dumps({"ok": False, "error": exc.as_dict()}))
-            print(f"cobt: error [{exc.code}]: {exc.message}", file=sys.stderr)
+            print(f"cobt: error [{exc.code}]: {p.printable(exc.message)}", file=sys.stderr)
             return code
         finally:
             if client is not None:
@@ -429,10 +519,12 @@ def _timeout_of(args, default: float) -> float:
 
 
 def _out(args, result, text: str | None = None) -> None:
+    """Print the answer: JSON, or ``text`` with the control characters it may carry from the
+    request or the knowledge base (a skill's ``source``) escaped."""
     if args.json or text is None:
         print(json.dumps(result, indent=2))
     else:
-        print(text)
+        print(p.printable(text, newlines=True))
 
 
 def _call_ping(client, args) -> int:
@@ -513,11 +605,14 @@ def _call_learn(client, args) -> int:
 def _call_skills(client, args) -> int:
     r = client.planner("skills/list", timeout=_timeout_of(args, 10.0))
     lines = [
-        f"{s['skill']:<24} {s['target']} -> {s['goal']}  {s['actions']} actions  {s['source']}"
+        f"{s['skill']:<24} {s['target']} -> {s['goal']}  {s['actions']} actions  "
+        + p.printable(str(s["source"]))
         + (f"  {s['conflicts']} conflict(s)" if s["conflicts"] else "")
         for s in r["skills"]
     ]
-    lines += [f"{u['skill']:<24} UNREADABLE: {u['error']}" for u in r["unreadable"]]
+    lines += [
+        f"{u['skill']:<24} UNREADABLE: {p.printable(str(u['error']))}" for u in r["unreadable"]
+    ]
     lines += [f"{c:<24} composite" for c in r.get("composites", ())]
     _out(args, r, "\n".join(lines) if lines else "no skills on the planner")
     return 0
@@ -526,10 +621,8 @@ def _call_skills(client, args) -> int:
 def _call_show(client, args) -> int:
     s = client.planner("skills/show", {"name": args.name}, _timeout_of(args, 10.0))
     text = (
-        f"skill {s['skill']}: target {s['target']}, goal {s['goal']}, from {s['source']}\n\n"
-        + _summary_table(s)
-        + "\n\n"
-        + s["tree"]
+        f"skill {s['skill']}: target {s['target']}, goal {s['goal']}, "
+        f"from {p.printable(str(s['source']))}\n\n" + _summary_table(s) + "\n\n" + s["tree"]
     )
     _out(args, s, text)
     return 0
