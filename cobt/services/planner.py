@@ -16,7 +16,7 @@ import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
-from typing import Any, cast
+from typing import Any
 
 import zenoh
 
@@ -67,19 +67,6 @@ class _ReadWriteLock:
             with self._cond:
                 self._writer = False
                 self._cond.notify_all()
-
-
-class _StageTimer:
-    """Seconds per pipeline stage (what ``cobt learn --json`` reports as ``timing_s``)."""
-
-    def __init__(self) -> None:
-        self.timing: dict[str, float] = {}
-
-    @contextmanager
-    def stage(self, name: str):
-        t0 = time.perf_counter()
-        yield
-        self.timing[name] = round(self.timing.get(name, 0.0) + time.perf_counter() - t0, 5)
 
 
 def _encoded(skill) -> dict:
@@ -209,7 +196,7 @@ class Planner:
 
     def _learn(self, args: dict) -> dict:
         name = args["name"]
-        timer = _StageTimer()
+        timer = pipeline._Timer()  # the stage timer of `cobt learn`, with read and store added
         t0 = time.perf_counter()
         with timer.stage("read"):
             if "csv" in args:
@@ -232,8 +219,7 @@ class Planner:
                     json.dumps(args["arrays"], separators=(",", ":")).encode()
                 ).hexdigest()
         kw = {k: args[k] for k in ("target", "goal", "threshold") if k in args}
-        # learn() types its timer as pipeline's own _Timer; _StageTimer has the same stage/timing.
-        skill = pipeline.learn(demo, name, timer=cast("pipeline._Timer", timer), **kw)
+        skill = pipeline.learn(demo, name, timer=timer, **kw)
         skill = dataclasses.replace(skill, source_sha256=digest)
         if args["store"]:
             with self.kb_lock.write():

@@ -220,6 +220,13 @@ def _bad(where: str, expected: str, value: Any) -> RequestError:
     return RequestError(BAD_REQUEST, f"{where}: expected {expected}, got {_shown(value)}")
 
 
+def _at_most(where: str, value: Any, hi: float, unit: str) -> Any:
+    """``value`` if its length is at most ``hi``, else a ``too_large`` RequestError."""
+    if len(value) > hi:
+        raise RequestError(TOO_LARGE, f"{where}: {len(value)} {unit}; at most {int(hi)}")
+    return value
+
+
 @dataclass(frozen=True)
 class Arg:
     """One argument of a method: ``kind`` one of name, text, int, number, bool, list, object,
@@ -248,12 +255,9 @@ class Arg:
         if kind == "text":
             if not isinstance(value, str):
                 raise _bad(where, "a string", value)
-            hi = self.hi if self.hi is not None else MAX_TEXT
-            if len(value) > hi:
-                raise RequestError(
-                    TOO_LARGE, f"{where}: {len(value)} characters; at most {int(hi)}"
-                )
-            return value
+            return _at_most(
+                where, value, self.hi if self.hi is not None else MAX_TEXT, "characters"
+            )
         if kind == "bool":
             if not isinstance(value, bool):
                 raise _bad(where, "true or false", value)
@@ -276,11 +280,7 @@ class Arg:
         if kind == "list":
             if not isinstance(value, list):
                 raise _bad(where, "an array", value)
-            if self.hi is not None and len(value) > self.hi:
-                raise RequestError(
-                    TOO_LARGE, f"{where}: {len(value)} items; at most {int(self.hi)}"
-                )
-            return value
+            return value if self.hi is None else _at_most(where, value, self.hi, "items")
         if kind == "object":
             if not isinstance(value, dict):
                 raise _bad(where, "an object", value)

@@ -135,10 +135,16 @@ class RobotService:
             run = self._run
         return {
             "service": p.ROBOT,
-            "robot": self.id,
             "task": self.task,
             "protocol": p.VERSION,
             "busy": run is not None,
+            **self._run_fields(run),
+        }
+
+    def _run_fields(self, run: _Run | None) -> dict:
+        """The robot and what it is executing (``run``, ``skill``; None when idle)."""
+        return {
+            "robot": self.id,
             "run": run.number if run else None,
             "skill": run.skill if run else None,
         }
@@ -152,12 +158,7 @@ class RobotService:
             run = self._run
             if run is not None:
                 run.stop.set()
-        return {
-            "robot": self.id,
-            "stopping": run is not None,
-            "run": run.number if run else None,
-            "skill": run.skill if run else None,
-        }
+        return {"stopping": run is not None, **self._run_fields(run)}
 
     def _execute(self, args: dict) -> dict:
         with self._lock:
