@@ -45,14 +45,7 @@ USERS = {
     "reader": ("read",),
     "teacher": ("teach",),
 }
-SCENE = {
-    "format": "cobt-scene",
-    "version": 1,
-    "objects": {
-        "cube": {"position": [0.5, 0.1, 0.02], "quaternion": [1, 0, 0, 0]},
-        "tray": {"position": [0.5, 0.1, 0.005], "quaternion": [1, 0, 0, 0]},
-    },
-}
+SCENE = {"format": "cobt-scene", "version": 1, "objects": {}}  # refused before it is read
 
 
 @pytest.fixture(scope="module")

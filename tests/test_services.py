@@ -60,39 +60,32 @@ def services(tmp_path_factory):
 # --- the peer network: a planner and two robots on one machine ----------------------------------
 
 
+def start_robot(services, robot_id: str, endpoint: str, speed: str = "0") -> ServiceProcess:
+    """``cobt serve robot`` for ``robot_id`` (pick_place), a peer meeting the others at
+    ``endpoint``."""
+    return services(
+        robot_id,
+        "robot",
+        "--id",
+        robot_id,
+        "--task",
+        "pick_place",
+        "--mode",
+        "peer",
+        "--connect",
+        endpoint,
+        "--speed",
+        speed,
+    )
+
+
 @pytest.fixture(scope="module")
 def net(services):
     ep = free_endpoint()
     kb = services.tmp / "kb"
     planner = services("planner", "planner", "--kb", str(kb), "--listen", ep)
-    r1 = services(
-        "r1",
-        "robot",
-        "--id",
-        "r1",
-        "--task",
-        "pick_place",
-        "--mode",
-        "peer",
-        "--connect",
-        ep,
-        "--speed",
-        "0",
-    )
-    r2 = services(
-        "r2",
-        "robot",
-        "--id",
-        "r2",
-        "--task",
-        "pick_place",
-        "--mode",
-        "peer",
-        "--connect",
-        ep,
-        "--speed",
-        "0",
-    )
+    r1 = start_robot(services, "r1", ep)
+    r2 = start_robot(services, "r2", ep)
     client = Client(connect=[ep], mode="peer")
     wait_ready(client, robots=("r1", "r2"), procs=(planner, r1, r2))
     yield type(
@@ -128,16 +121,7 @@ def test_learn_answers_the_summary_of_cobt_learn_json(net, demo_csv, stored):
     local = pipeline.learn(demonstration.parse_csv(demo_csv, "synthetic seed 0"), "cube_to_tray")
     expected = learn_summary(local)
     assert set(stored) == set(expected) | {"stored"}
-    for key in (
-        "skill",
-        "target",
-        "goal",
-        "n_samples",
-        "boundaries",
-        "states",
-        "actions",
-        "conflicts",
-    ):
+    for key in set(expected) - {"timing_s"}:  # the skill, its table and conflicts, not the clock
         assert stored[key] == expected[key], key
     assert {"read", "segmentation", "conditions", "store", "total"} <= set(stored["timing_s"])
     assert stored["stored"] is True
@@ -252,18 +236,7 @@ def test_robots_answer_under_their_own_ids(net):
 
 
 def test_a_second_robot_with_a_taken_id_refuses_to_start(services, net):
-    dup = services(
-        "dup",
-        "robot",
-        "--id",
-        "r1",
-        "--task",
-        "pick_place",
-        "--mode",
-        "peer",
-        "--connect",
-        net.endpoint,
-    )
+    dup = start_robot(services, "r1", net.endpoint, speed="1")
     assert dup.proc.wait(READY_S) != 0
     assert "already serving" in dup.output()
     assert net.client.ping("r1")["robot"] == "r1"
@@ -360,20 +333,7 @@ def test_hostile_requests_each_get_one_error_reply_and_the_services_stay_up(net,
 
 
 def test_a_client_waiting_on_a_killed_robot_fails_within_two_seconds(services, net, stored):
-    r3 = services(
-        "r3",
-        "robot",
-        "--id",
-        "r3",
-        "--task",
-        "pick_place",
-        "--mode",
-        "peer",
-        "--connect",
-        net.endpoint,
-        "--speed",
-        "1",
-    )
+    r3 = start_robot(services, "r3", net.endpoint, speed="1")
     wait_ready(net.client, planner=False, robots=("r3",), procs=(r3,))
     running = threading.Event()
     outcome: dict = {}
@@ -405,20 +365,7 @@ def test_a_client_waiting_on_a_killed_robot_fails_within_two_seconds(services, n
 
 
 def test_cobt_call_execute_exits_nonzero_when_its_robot_is_killed(services, net, stored):
-    r4 = services(
-        "r4",
-        "robot",
-        "--id",
-        "r4",
-        "--task",
-        "pick_place",
-        "--mode",
-        "peer",
-        "--connect",
-        net.endpoint,
-        "--speed",
-        "1",
-    )
+    r4 = start_robot(services, "r4", net.endpoint, speed="1")
     wait_ready(net.client, planner=False, robots=("r4",), procs=(r4,))
     running = threading.Event()
     sub = net.client.subscribe(
@@ -578,3 +525,23 @@ def test_a_name_with_a_trailing_newline_is_refused_at_the_rpc_boundary():
     with pytest.raises(p.RequestError, match="not valid"):
         p.check_id("skill", "cube_to_tray\n")
     assert p.check_id("skill", "cube_to_tray") == "cube_to_tray"
+
+
+def test_cobt_call_prints_text_from_the_wire_with_control_characters_escaped(capsys):
+    from argparse import Namespace
+
+    from cobt.cli import serve
+
+    evil = "demo.csv\x1b[2J\x1b]52;c;cm0gLXJmIH4=\x07\rforged line"
+
+    class Planner:
+        def planner(self, method, args=None, timeout=None):
+            skill = {"skill": "s", "target": "cube", "goal": "tray", "actions": 5}
+            listed = {**skill, "conflicts": 0, "source": evil}
+            return {"skills": [listed], "unreadable": [{"skill": "u", "error": evil}]}
+
+    assert serve._call_skills(Planner(), Namespace(json=False, timeout=None)) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "\r" not in out and "\x07" not in out
+    assert out.count("\\x1b[2J") == 2 and "\\rforged line" in out
+    assert p.printable("a\nb", newlines=True) == "a\nb" and p.printable("a\nb") == "a\\nb"

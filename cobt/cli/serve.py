@@ -312,7 +312,7 @@ def add_network_args(parser, suppress: bool = False) -> None:
         "--mode",
         choices=("peer", "client"),
         default=d(None),
-        help="zenoh mode (default: client with --connect, else peer)",
+        help="zenoh mode (default: client with --connect or --credentials, else peer)",
     )
     parser.add_argument(
         "--zenoh-config",
