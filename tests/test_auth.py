@@ -40,6 +40,7 @@ from cobt.services.config import Network, open_session
 
 REPO = Path(__file__).resolve().parent.parent
 USERS = {
+    "planner": ("planner",),
     "robot": ("robot",),
     "operator": ("read", "teach", "operate"),
     "reader": ("read",),
@@ -263,3 +264,28 @@ def test_a_denied_query_from_a_raw_session_ends_with_no_reply_at_once(secured):
     t0 = time.monotonic()
     replies = list(session.get(p.planner_key("cobt", "skills/delete"), timeout=5.0))
     assert replies == [] and time.monotonic() - t0 < 1.0
+
+
+def test_through_a_router_with_the_access_file_the_same_roles_hold(secured, tmp_path):
+    """The README's across-machines set-up on loopback: the router keeps the access file, the
+    planner and the callers are its clients with credentials."""
+    ep = free_endpoint()
+    cred = {u: read_credentials(secured.auth / f"{u}.cred") for u in USERS}
+    access = read_access(secured.auth / "access.json")
+    with open_session(Network(listen=(ep,), access=access), "router"):
+        psession = open_session(Network(connect=(ep,), credentials=cred["planner"]), "planner")
+        planner = planner_service.Planner(psession, KnowledgeBase(tmp_path / "kb"), workers=1)
+        planner.start()
+        try:
+            with (
+                Client(connect=[ep], credentials=cred["operator"]) as operator,
+                Client(connect=[ep], credentials=cred["reader"]) as reader,
+            ):
+                assert operator.wait_for_planner(10)
+                assert operator.learn("routed", csv=pick_place(seed=2).to_csv_text())["stored"]
+                assert [s["skill"] for s in reader.skills()] == ["routed"]
+                with pytest.raises(p.NotAuthorized):
+                    reader.delete("routed")
+        finally:
+            planner.close()
+            psession.close()
