@@ -384,11 +384,20 @@ def _no_service(args) -> int:  # pragma: no cover - argparse requires a sub-comm
     return EXIT_ERROR
 
 
-def _stop_event() -> threading.Event:
+def _open(network: Network, role: str):
+    """``(session, stop)``: the service's zenoh session, and an event set by Ctrl-C or SIGTERM.
+    While the session opens (it waits for its router or planner, in zenoh's native code that
+    Python's signal handlers cannot interrupt), the signals keep their default: they end the
+    process."""
+    from ..services.config import open_session
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+    session = open_session(network, role, wait=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    return stop
+    return session, stop
 
 
 def _logging() -> None:
@@ -405,14 +414,12 @@ def _logging() -> None:
 def _serve_planner(args) -> int:
     from ..knowledge_base import KnowledgeBase
     from ..services import planner
-    from ..services.config import open_session
 
     _logging()
     p.check_prefix(args.prefix)
     kb = KnowledgeBase(args.kb)
     network = network_from_args(args)
-    stop = _stop_event()
-    session = open_session(network, "planner", wait=True)
+    session, stop = _open(network, "planner")
     try:
         print(
             f"planner: prefix {args.prefix}, knowledge base {kb.root} ({len(kb.names())} skills), "
@@ -427,7 +434,6 @@ def _serve_planner(args) -> int:
 
 def _serve_robot(args) -> int:
     from ..services import robot
-    from ..services.config import open_session
     from ..sim.tasks import get_task
 
     _logging()
@@ -435,8 +441,7 @@ def _serve_robot(args) -> int:
     p.check_id("robot id", args.id)
     get_task(args.task)
     network = network_from_args(args)
-    stop = _stop_event()
-    session = open_session(network, "robot", wait=True)
+    session, stop = _open(network, "robot")
     try:
         print(
             f"robot {args.id}: task {args.task}, prefix {args.prefix}, planner prefix "
@@ -451,11 +456,8 @@ def _serve_robot(args) -> int:
 
 
 def _serve_router(args) -> int:
-    from ..services.config import open_session
-
     network = network_from_args(args, mode="router")
-    stop = _stop_event()
-    session = open_session(network, "router", wait=True)
+    session, stop = _open(network, "router")
     try:
         print(f"router: {network.describe('router')}", flush=True)
         stop.wait()

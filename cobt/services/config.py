@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from .access import Access, AccessError, Credentials, acl_config, dictionary_file
-from .protocol import UNREACHABLE, Unreachable
+from .protocol import UNREACHABLE, Unreachable, log
 
 LOCAL_ENDPOINT = "tcp/127.0.0.1:7448"
 """Where the planner listens, and the others connect, on one machine (zenoh's usual 7447 is left
@@ -197,6 +197,12 @@ def open_session(network: Network, role: str, wait: bool = False) -> zenoh.Sessi
             cfg = zenoh_config(network, role, wait, dictionary)
         except (zenoh.ZError, OSError, ValueError) as exc:
             raise Unreachable(UNREACHABLE, f"invalid zenoh configuration: {exc}") from None
+        if wait and network.effective_mode(role) == "client":
+            log.info(
+                "joining the zenoh network (%s); waiting until admitted: a router or planner not "
+                "yet running and one refusing this process's credentials look the same",
+                network.describe(role),
+            )
         try:
             return zenoh.open(cfg)
         except zenoh.ZError as exc:
