@@ -45,6 +45,7 @@ USERS = {
     "operator": ("read", "teach", "operate"),
     "reader": ("read",),
     "teacher": ("teach",),
+    "arm2": ("robot",),  # may serve robot r2 only
 }
 SCENE = {"format": "cobt-scene", "version": 1, "objects": {}}  # refused before it is read
 
@@ -53,7 +54,7 @@ SCENE = {"format": "cobt-scene", "version": 1, "objects": {}}  # refused before 
 def secured(tmp_path_factory):
     """The planner and robot r1 behind access control, a stored skill, a client per user."""
     tmp = tmp_path_factory.mktemp("auth")
-    write_credentials(tmp / "auth", USERS)
+    write_credentials(tmp / "auth", USERS, {"arm2": ["r2"]})
     access = read_access(tmp / "auth" / "access.json")
     ep = free_endpoint()
     kb = KnowledgeBase(tmp / "kb")
@@ -200,6 +201,30 @@ def test_a_user_without_the_robot_role_cannot_take_a_robot_id(secured):
         assert secured.reader.ping("r1")["robot"] == "r1"
     finally:
         claim.undeclare()
+
+
+def test_a_robot_user_bound_to_another_id_cannot_claim_or_serve_this_one(secured):
+    arm2 = read_credentials(secured.auth / "arm2.cred")
+    with open_session(Network(connect=(secured.endpoint,), credentials=arm2), "caller") as s:
+        fake = s.declare_queryable(
+            p.robot_key("cobt", "r1", "**"),
+            lambda q: q.reply(q.key_expr, p.encode_result("ping", {"robot": "fake"}, None)),
+        )
+        claim = s.liveliness().declare_token(p.robot_key("cobt", "r1", "claim/0000000000000000-x"))
+        time.sleep(1.0)
+        replies = list(
+            secured.reader.session.get(
+                p.robot_key("cobt", "r1", "ping"),
+                target=zenoh.QueryTarget.ALL,
+                consolidation=zenoh.ConsolidationMode.NONE,
+                timeout=2.0,
+            )
+        )
+        claim.undeclare()
+        fake.undeclare()
+    assert len(replies) == 1 and replies[0].ok is not None
+    assert json.loads(replies[0].ok.payload.to_bytes())["result"]["robot"] == "r1"
+    assert secured.robot.is_alive() and not secured.failure
 
 
 def test_cobt_call_passes_credentials_and_names_a_refusal(secured, tmp_path):

@@ -162,6 +162,14 @@ def register(sub, add, kb_arg) -> None:
         help="a user and its roles (read, teach, operate, planner, robot); repeatable; default: "
         "planner=planner robot=robot operator=read,teach,operate reader=read",
     )
+    sp.add_argument(
+        "--robot-ids",
+        action="append",
+        metavar="NAME=ID[,ID]",
+        type=_user_roles,
+        default=None,
+        help="the only robot ids user NAME (a robot) may serve and claim; repeatable; default: any",
+    )
 
     call = add(
         "call",
@@ -282,10 +290,11 @@ def _access_args(parser) -> None:
 
 
 def _user_roles(text: str) -> tuple[str, tuple[str, ...]]:
-    user, sep, roles = text.partition("=")
-    if not sep or not roles:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=ROLE[,ROLE], e.g. alice=read")
-    return user, tuple(r.strip() for r in roles.split(","))
+    """``NAME=A,B`` (a user's roles, or a robot user's ids) as ``(NAME, (A, B))``."""
+    user, sep, values = text.partition("=")
+    if not sep or not values:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=VALUE[,VALUE], e.g. alice=read")
+    return user, tuple(v.strip() for v in values.split(","))
 
 
 def add_network_args(parser, suppress: bool = False) -> None:
@@ -470,7 +479,7 @@ def _serve_credentials(args) -> int:
     from ..services.access import DEFAULT_USERS, write_credentials
 
     users = dict(args.user) if args.user else DEFAULT_USERS
-    files = write_credentials(args.directory, users)
+    files = write_credentials(args.directory, users, dict(args.robot_ids or ()))
     print(f"wrote {files[0]} (every user's password and roles: give it to the planner or router)")
     for path, (user, roles) in zip(files[1:], users.items(), strict=True):
         print(f"wrote {path} (user {user}, roles {', '.join(roles)}: --credentials {path})")

@@ -5,7 +5,10 @@ Two files, both written by ``cobt serve credentials DIR``:
 - the **access file** (``access.json``), kept by the process the others connect to (the planner
   on one machine, the router across machines)::
 
-      {"users": {"alice": {"password": "…", "roles": ["read", "teach", "operate"]}, …}}
+      {"users": {"alice": {"password": "…", "roles": ["read", "teach", "operate"]},
+                 "arm1": {"password": "…", "roles": ["robot"], "robots": ["r1"]}, …}}
+
+  (``robots``, optional: the only robot ids a ``robot`` user may serve and claim; any without it)
 
 - one **credentials file** per process (``alice.cred``): the single line ``user:password``, what
   zenoh's ``transport/auth/usrpwd`` sends when the process connects.
@@ -24,7 +27,8 @@ ping the planner and the robots):
 - ``teach``: learn, compose, skills/delete;
 - ``operate``: a robot's execute and stop;
 - ``planner``: serve ``<p>/planner/**`` (only it may answer there: nobody can pose as the planner);
-- ``robot``: serve ``<p>/robot/*/**``, publish status and tree, claim a robot id, fetch skills.
+- ``robot``: serve ``<p>/robot/*/**`` (``<p>/robot/<id>/**`` for its ``robots`` only), publish
+  status and tree, claim a robot id, fetch skills.
 """
 
 from __future__ import annotations
@@ -100,6 +104,8 @@ class Access:
     """The users a listening process accepts: name → (password, roles)."""
 
     users: Mapping[str, tuple[str, tuple[str, ...]]]
+    robot_ids: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    """user → the only robot ids it may serve (a ``robot`` user not here may serve any)."""
 
     def with_role(self, role: str) -> list[str]:
         return sorted(u for u, (_, roles) in self.users.items() if role in roles)
@@ -130,28 +136,54 @@ def read_access(path: str | Path) -> Access:
     users = doc.get("users") if isinstance(doc, dict) else None
     if not isinstance(users, dict) or not users:
         raise AccessError(f'{path}: expected {{"users": {{name: {{"password", "roles"}}}}}}')
-    out = {}
+    out, robot_ids = {}, {}
     for user, entry in users.items():
         where = f"{path}: users.{str(user)[:64]}"
         _check_user(user, str(path))
-        if not isinstance(entry, dict) or set(entry) != {"password", "roles"}:
-            raise AccessError(f"{where}: expected exactly the keys password and roles")
+        if not isinstance(entry, dict) or not {"password", "roles"} <= set(entry) <= {
+            "password",
+            "roles",
+            "robots",
+        }:
+            raise AccessError(f"{where}: expected the keys password, roles and (optional) robots")
         roles = entry["roles"]
         if not isinstance(roles, list) or not all(r in ROLES for r in roles):
             raise AccessError(f"{where}.roles: expected a list of {', '.join(ROLES)}")
         out[user] = (_check_password(entry["password"], where), tuple(roles))
-    return Access(out)
+        if "robots" in entry:
+            robot_ids[user] = _check_robot_ids(user, tuple(roles), entry["robots"], where)
+    return Access(out, robot_ids)
 
 
-def write_credentials(directory: str | Path, users: Mapping[str, Sequence[str]]) -> list[Path]:
+def _check_robot_ids(user: str, roles: tuple[str, ...], ids: Any, where: str) -> tuple[str, ...]:
+    if "robot" not in roles:
+        raise AccessError(f"{where}.robots: only a user with the robot role serves robot ids")
+    if not isinstance(ids, list) or not ids:
+        raise AccessError(f"{where}.robots: expected a list of robot ids")
+    for robot_id in ids:
+        _check_user(robot_id, f"{where}.robots")
+    return tuple(ids)
+
+
+def write_credentials(
+    directory: str | Path,
+    users: Mapping[str, Sequence[str]],
+    robot_ids: Mapping[str, Sequence[str]] | None = None,
+) -> list[Path]:
     """Create ``access.json`` and one ``<user>.cred`` per user in ``directory`` (readable by
-    the owner only), with random passwords; refuses to overwrite. Returns the files written."""
+    the owner only), with random passwords; refuses to overwrite. ``robot_ids``: user → the only
+    robot ids it may serve. Returns the files written."""
     root = Path(directory)
+    robot_ids = dict(robot_ids or {})
     for user, roles in users.items():
         _check_user(user, "--user")
         bad = [r for r in roles if r not in ROLES]
         if bad or not roles:
             raise AccessError(f"user {user}: roles {list(roles)}; choose from {', '.join(ROLES)}")
+    for user, ids in robot_ids.items():
+        if user not in users:
+            raise AccessError(f"robot ids for {user!r}, who is not among the users")
+        _check_robot_ids(user, tuple(users[user]), list(ids), f"user {user}")
     files = [root / "access.json"] + [root / f"{u}.cred" for u in users]
     existing = [f for f in files if f.exists()]
     if existing:
@@ -160,6 +192,8 @@ def write_credentials(directory: str | Path, users: Mapping[str, Sequence[str]])
         root.mkdir(parents=True, exist_ok=True, mode=0o700)
         passwords = {u: secrets.token_urlsafe(24) for u in users}
         doc = {"users": {u: {"password": passwords[u], "roles": list(r)} for u, r in users.items()}}
+        for user, ids in robot_ids.items():
+            doc["users"][user]["robots"] = list(ids)
         _write_private(files[0], json.dumps(doc, indent=2) + "\n")
         for user in users:
             _write_private(root / f"{user}.cred", f"{user}:{passwords[user]}\n")
@@ -213,6 +247,20 @@ def _call_rules(role: str, keys: Sequence[str]) -> list[dict[str, Any]]:
     ]
 
 
+def _robot_rules(rid: str, prefix: str, robot_id: str) -> list[dict[str, Any]]:
+    """What a robot serving ``robot_id`` (``*``: any) needs: its queryable, its streams and
+    tokens, and fetching skills from the planner."""
+    robot = f"{prefix}/robot/{robot_id}"
+    return [
+        *_serve_rules(rid, [f"{robot}/**"]),
+        *_call_rules(f"{rid}-fetch", [f"{prefix}/planner/skills/get"]),
+        _rule(f"{rid}-streams", ["put"], "ingress", [f"{robot}/status", f"{robot}/tree"]),
+        _rule(
+            f"{rid}-tokens", ["liveliness_token"], "ingress", [f"{robot}/alive", f"{robot}/claim/*"]
+        ),
+    ]
+
+
 def acl_config(access: Access, prefix: str) -> dict[str, Any]:
     """zenoh's ``access_control`` section for ``access`` on ``prefix``: default deny, one
     policy per role (see the module docstring)."""
@@ -240,19 +288,17 @@ def acl_config(access: Access, prefix: str) -> dict[str, Any]:
             *_serve_rules("planner", [f"{planner}/**"]),
             _rule("planner-alive", ["liveliness_token"], "ingress", [f"{planner}/alive"]),
         ],
-        "robot": [
-            *_serve_rules("robot", [f"{robot}/**"]),
-            *_call_rules("robot-fetch", [f"{planner}/skills/get"]),
-            _rule("robot-streams", ["put"], "ingress", streams),
-            _rule(
-                "robot-tokens",
-                ["liveliness_token"],
-                "ingress",
-                [f"{robot}/alive", f"{robot}/claim/*"],
-            ),
-        ],
+        "robot": _robot_rules("robot", prefix, "*"),
     }
     holders = {"everyone": sorted(access.users), **{r: access.with_role(r) for r in ROLES}}
+    holders["robot"] = [u for u in holders["robot"] if u not in access.robot_ids]
+    for user, ids in access.robot_ids.items():  # a subject of its own, its ids only
+        rules[f"robot-{user}"] = [
+            r
+            for i, robot_id in enumerate(ids)
+            for r in _robot_rules(f"robot-{user}-{i}", prefix, robot_id)
+        ]
+        holders[f"robot-{user}"] = [user]
     used = [group for group in rules if holders[group]]
     return {
         "enabled": True,
