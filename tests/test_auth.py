@@ -255,6 +255,8 @@ def test_listening_beyond_loopback_without_an_access_file_is_refused(tmp_path, c
     Network(listen=("tcp/0.0.0.0:7447",), insecure=True).check_secure("planner")
     Network(listen=("tcp/127.0.0.1:7447",)).check_secure("planner")
     Network(listen=("tcp/localhost:7447",)).check_secure("router")
+    with pytest.raises(AccessError, match="drop --mode peer"):
+        Network(mode="peer", credentials=Credentials("reader", "x" * 12)).check_secure("caller")
 
 
 def test_serve_help_teaches_how_to_set_credentials(capsys):

@@ -54,6 +54,8 @@ CALL_EPILOG = """examples:
   cobt call explain cube_to_tray --action 3
   cobt call execute cube_to_tray --robot r1 --watch
   cobt call --connect tcp/10.0.0.2:7447 robots
+  cobt call --credentials auth/operator.cred learn demo.csv --name cube_to_tray
+                                   # as a user of an access-controlled planner (cobt serve --help)
 
 exit status: 0 ok, 1 execution without success, 2 error reply or bad input,
 3 service unreachable, gone or not authorized, 4 timeout"""

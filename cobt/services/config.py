@@ -98,6 +98,15 @@ class Network:
                 "--access belongs to the process the others connect to (the planner on one "
                 "machine, the router across machines); a client of a router gives --credentials"
             )
+        if (
+            self.credentials is not None
+            and self.effective_mode(role) == "peer"
+            and role != "planner"
+        ):
+            raise AccessError(
+                "with --credentials a robot or caller is a zenoh client of the planner or router "
+                "(peers would link to each other, past its access control): drop --mode peer"
+            )
         if self.access is not None or self.insecure:
             return
         exposed = [e for e in self.endpoints(role)[0] if not _loopback(e)]
