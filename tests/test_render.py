@@ -1,6 +1,7 @@
 """Offscreen rendering of a trial (cobt.render), in a fresh process so that MUJOCO_GL is read
 before mujoco loads. Skipped, naming why, on a machine without an offscreen GL back end."""
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -55,3 +56,27 @@ def test_render_wants_a_png_or_mp4_file():
 
     with pytest.raises(SimulationError, match=r"\.mp4.*\.png"):
         TrialRecorder(None, "trial.gif")
+
+
+def test_eval_draws_the_key_frames_of_a_failed_trial(tmp_path, monkeypatch):
+    # The trial is judged failed whatever happens (a stand-in for a real failure); the sheet is
+    # drawn by re-running it with rendering on.
+    from cobt.sim import evaluation
+
+    real = evaluation.run_trial
+
+    def judged_failed(*args, **kwargs):
+        r = real(*args, **kwargs)
+        if kwargs.get("render"):
+            return r
+        return dataclasses.replace(r, success=False, reason="judged failed by the test")
+
+    monkeypatch.setattr(evaluation, "run_trial", judged_failed)
+    lines: list[str] = []
+    result = evaluation.evaluate_task("pick_place", 1, 0, 0, tmp_path, progress=lines.append)
+    assert result.normal_success == 0 and len(result.failures) == 1
+    if not result.failure_sheet:
+        pytest.skip(next(line for line in lines if "could not draw" in line))
+    sheet = Path(result.failure_sheet)
+    assert sheet.name == "failed_trial_0.png" and sheet.stat().st_size > 10_000
+    assert any(f"-> {sheet}" in line for line in lines)

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..composition import compose_from_kb, load_composite, save_composite, save_scene
+from ..errors import SimulationError
 from ..knowledge_base import KnowledgeBase
 from ..pipeline import learn_file
 from .reactive import ReactiveHarness
@@ -42,6 +43,7 @@ class TaskResult:
     demo_time_s: float = 0.0
     programming_time_s: float = 0.0
     failures: list[dict] = field(default_factory=list)
+    failure_sheet: str = ""  # key frames of the first failed trial, when one failed
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -91,16 +93,18 @@ COMPOSITE_EVALUATIONS: dict[str, CompositeEvaluation] = {
 }
 
 
-def _trial_job(args: tuple) -> TrialResult:
+def _trial_job(args: tuple, render: str | None = None) -> TrialResult:
     """One trial of the evaluation, in a worker process: (kb dir, skill or composite name, task,
-    seed, reverse, reactive, perturbation level)."""
+    seed, reverse, reactive, perturbation level); ``render`` a file to draw it in."""
     kb_dir, name, task, seed, reverse, reactive, cell = args
     kb = KnowledgeBase(kb_dir)
     spec = COMPOSITE_EVALUATIONS.get(task)
     if spec is None:
         skill = kb.load(name)
         perturb = ReactiveHarness(skill, task, seed) if reactive else None
-        return run_trial(skill, task, seed, reverse=reverse, perturb=perturb, cell=cell)
+        return run_trial(
+            skill, task, seed, reverse=reverse, perturb=perturb, cell=cell, render=render
+        )
     composite = load_composite(kb, name)
     perturb = (
         ReactiveHarness(
@@ -118,6 +122,7 @@ def _trial_job(args: tuple) -> TrialResult:
         judge_task=True,
         judge_places=spec.judge_places,
         cell=cell,
+        render=render,
     )
 
 
@@ -197,6 +202,18 @@ def evaluate_task(
     run_trials(
         result, _trial_job, jobs_list, [job[5] for job in jobs_list], kb.root, jobs, progress
     )
+    if result.failures:
+        first = result.failures[0]
+        job = next(
+            j for j in jobs_list if j[3] == first["seed"] and j[5] == (first["kind"] == "reactive")
+        )
+        sheet = out_dir / f"failed_trial_{first['seed']}.png"
+        try:
+            _trial_job(job, render=str(sheet))
+            result.failure_sheet = str(sheet)
+            progress(f"{task}: key frames of the failed trial {first['seed']} -> {sheet}")
+        except SimulationError as exc:  # no offscreen GL: the figures stand without the sheet
+            progress(f"{task}: could not draw the failed trial {first['seed']}: {exc}")
     return result
 
 
