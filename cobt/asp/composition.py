@@ -18,7 +18,7 @@ from clorm import (
 )
 
 from .knowledge import KbSkill
-from .solver import NameField, solve, typed
+from .solver import NameField, fact_lines, solve, typed
 
 COMPOSITION_PROGRAMS = ("composition.lp",)
 """The program that matches a goal scene to skills, picks references and orders them."""
@@ -279,12 +279,7 @@ COMPOSITION_HEADER = "% cobt composition facts, schema 1"
 def composition_text(facts: Iterable[Predicate]) -> str:
     """Composition input facts as ASP text: the header line, then a line per skill and per
     scene object."""
-    lines: list[list[str]] = [[COMPOSITION_HEADER], []]
-    for fact in facts:
-        if isinstance(fact, (KbSkill, SceneObject)):
-            lines.append([])
-        lines[-1].append(f"{fact.raw}.")
-    return "\n".join(" ".join(line) for line in lines if line) + "\n"
+    return fact_lines(facts, lambda f: isinstance(f, (KbSkill, SceneObject)), COMPOSITION_HEADER)
 
 
 def solve_composition(

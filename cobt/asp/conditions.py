@@ -26,7 +26,7 @@ from clorm import (
 
 from cobt.grounding import VARIABLES, GroundedState
 
-from .solver import milliseconds, solve, solve_optimal, typed
+from .solver import fact_lines, milliseconds, solve, solve_optimal, typed
 
 CONDITION_PROGRAMS = ("conditions.lp", "conflicts.lp", "explanations.lp", "output.lp")
 """The programs that derive conditions, conflicts and reasons, in load order."""
@@ -538,13 +538,9 @@ def condition_facts(
 
 def facts_text(facts: Iterable[Predicate]) -> str:
     """The facts as ASP text: a line per boundary (with its time), a line per segment interior."""
-    lines: list[list[str]] = [[]]
-    for fact in facts:
-        starts_line = isinstance(fact, Boundary) or (isinstance(fact, Sample) and fact.s == 1)
-        if starts_line:
-            lines.append([])
-        lines[-1].append(f"{fact.raw}.")
-    return "\n".join(" ".join(line) for line in lines if line) + "\n"
+    return fact_lines(
+        facts, lambda f: isinstance(f, Boundary) or (isinstance(f, Sample) and f.s == 1)
+    )
 
 
 def solve_conditions(facts: Iterable[Predicate] = (), texts: Sequence[str] = ()) -> ConditionAtoms:

@@ -16,7 +16,7 @@ from clorm import (
 )
 
 from .conditions import WhyChanged, WhyHoldsBefore, WhyNeededBy, WhyTaskGoal
-from .solver import NameField
+from .solver import NameField, fact_lines
 
 
 def _scoped(name: str, doc: str, **fields) -> type[Predicate]:
@@ -146,9 +146,4 @@ DERIVED_HEADER = "% cobt derived facts, schema 1"
 def derived_text(facts: Iterable[Predicate]) -> str:
     """Skill-scoped facts (of :data:`QUERY_SCHEMA`) as ASP text: the header line, then a line
     per skill, action and boundary."""
-    lines: list[list[str]] = [[DERIVED_HEADER], []]
-    for fact in facts:
-        if isinstance(fact, (KbAction, KbBoundary)):
-            lines.append([])
-        lines[-1].append(f"{fact.raw}.")
-    return "\n".join(" ".join(line) for line in lines if line) + "\n"
+    return fact_lines(facts, lambda f: isinstance(f, (KbAction, KbBoundary)), DERIVED_HEADER)

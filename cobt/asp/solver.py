@@ -11,7 +11,7 @@ import functools
 import importlib.resources
 import math
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 import clingo
 from clingo import ast
@@ -52,6 +52,19 @@ def typed(symbols: Iterable[clingo.Symbol], kinds: Sequence[type[Predicate]]) ->
     for fact in unify(kinds, symbols):
         by_type[type(fact)].append(fact)
     return {kind: tuple(sorted(facts)) for kind, facts in by_type.items()}
+
+
+def fact_lines(
+    facts: Iterable[Predicate], starts_line: Callable[[Predicate], bool], header: str | None = None
+) -> str:
+    """Facts as ASP text: the ``header`` line (if any), then the facts, a new line before each fact
+    that ``starts_line`` accepts."""
+    lines: list[list[str]] = [[header] if header is not None else [], []]
+    for fact in facts:
+        if starts_line(fact):
+            lines.append([])
+        lines[-1].append(f"{fact.raw}.")
+    return "\n".join(" ".join(line) for line in lines if line) + "\n"
 
 
 def milliseconds(seconds: float) -> int:
