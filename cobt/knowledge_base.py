@@ -158,6 +158,28 @@ class VersionRecord:
         }
 
 
+def _record(
+    kind: str, name: str, path: Path, fmt: str, newest: int, file_label: str | None = None
+) -> dict:
+    """The JSON record of the ``kind`` (skill or composite) ``name`` at ``path``, checked to be a
+    ``fmt`` record of a version up to ``newest``; ``file_label`` names the file in the message of
+    an unreadable one."""
+    try:
+        record = json.loads(_read_text(path))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        why = f"{file_label} unreadable ({exc})" if file_label else str(exc)
+        raise KnowledgeBaseError(f"{kind} {name!r} in {path.parent} is corrupt: {why}") from None
+    if not isinstance(record, dict) or record.get("format") != fmt:
+        raise KnowledgeBaseError(f"{kind} {name!r} in {path.parent} is corrupt: not a {fmt} record")
+    version = record.get("version")
+    if not isinstance(version, int) or version > newest:
+        raise KnowledgeBaseError(
+            f"{kind} {name!r} was written by a newer CoBT (format version {version}); this CoBT "
+            f"reads versions up to {newest}: upgrade CoBT"
+        )
+    return record
+
+
 class KnowledgeBase:
     """Skills and composite skills stored under ``root`` (default :func:`default_kb_dir`).
 
@@ -454,38 +476,10 @@ class KnowledgeBase:
         return sorted(out, key=lambda v: (v[1], v[0]))
 
     def _skill_record(self, name: str, d: Path) -> dict:
-        try:
-            meta = json.loads(_read_text(d / SKILL_FILE))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise KnowledgeBaseError(
-                f"skill {name!r} in {d} is corrupt: skill.json unreadable ({exc})"
-            ) from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise KnowledgeBaseError(f"skill {name!r} in {d} is corrupt: not a {FORMAT} record")
-        version = meta.get("version")
-        if not isinstance(version, int) or version > FORMAT_VERSION:
-            raise KnowledgeBaseError(
-                f"skill {name!r} was written by a newer CoBT (format version {version}); this CoBT "
-                f"reads versions up to {FORMAT_VERSION}: upgrade CoBT"
-            )
-        return meta
+        return _record("skill", name, d / SKILL_FILE, FORMAT, FORMAT_VERSION, "skill.json")
 
     def _composite_record(self, name: str, d: Path) -> dict:
-        try:
-            record = json.loads(_read_text(d / COMPOSITE_FILE))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise KnowledgeBaseError(f"composite {name!r} in {d} is corrupt: {exc}") from None
-        if not isinstance(record, dict) or record.get("format") != COMPOSITE_FORMAT:
-            raise KnowledgeBaseError(
-                f"composite {name!r} in {d} is corrupt: not a {COMPOSITE_FORMAT} record"
-            )
-        version = record.get("version")
-        if not isinstance(version, int) or version > COMPOSITE_VERSION:
-            raise KnowledgeBaseError(
-                f"composite {name!r} was written by a newer CoBT (format version {version}); this "
-                f"CoBT reads versions up to {COMPOSITE_VERSION}: upgrade CoBT"
-            )
-        return record
+        return _record("composite", name, d / COMPOSITE_FILE, COMPOSITE_FORMAT, COMPOSITE_VERSION)
 
     # -- writes ----------------------------------------------------------------------------------
     @contextlib.contextmanager
