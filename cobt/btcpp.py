@@ -56,9 +56,8 @@ from .tree import (
     Action,
     Completed,
     Condition,
-    FinishSkill,
+    MarkSkill,
     SkillCompleted,
-    StartSkill,
     TreeMemory,
     World,
     build_tree,
@@ -163,8 +162,8 @@ def to_xml(root: py_trees.behaviour.Behaviour, tree_id: str) -> str:
         if isinstance(node, SkillCompleted):
             leaf(pad, "ScriptCondition", node.name, code=f"{prefix[node.skill]}finished")
             return
-        if isinstance(node, (StartSkill, FinishSkill)):
-            flag = "true" if isinstance(node, FinishSkill) else "false"
+        if isinstance(node, MarkSkill):
+            flag = "true" if node.completed else "false"
             leaf(pad, "Script", node.name, code=f"{prefix[node.skill]}finished := {flag}")
             return
         if isinstance(node, py_trees.composites.Parallel):

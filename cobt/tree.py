@@ -227,27 +227,16 @@ class SkillCompleted(py_trees.behaviour.Behaviour):
         return Status.SUCCESS if self.memory.finished.get(self.skill) else Status.FAILURE
 
 
-class StartSkill(py_trees.behaviour.Behaviour):
-    """Forgets that ``skill`` completed: it is being run (again)."""
+class MarkSkill(py_trees.behaviour.Behaviour):
+    """Records whether ``skill`` has completed: ``completed`` False where its chained tree starts
+    (it is being run, again), True where that tree has ended."""
 
-    def __init__(self, skill: str, memory: CompositeMemory):
-        super().__init__(name=f"start {skill}")
-        self.skill, self.memory = skill, memory
-
-    def update(self) -> Status:
-        self.memory.finished[self.skill] = False
-        return Status.SUCCESS
-
-
-class FinishSkill(py_trees.behaviour.Behaviour):
-    """Records that the chained tree of ``skill`` has ended."""
-
-    def __init__(self, skill: str, memory: CompositeMemory):
-        super().__init__(name=f"{skill} completed")
-        self.skill, self.memory = skill, memory
+    def __init__(self, skill: str, memory: CompositeMemory, completed: bool):
+        super().__init__(name=f"{skill} completed" if completed else f"start {skill}")
+        self.skill, self.memory, self.completed = skill, memory, completed
 
     def update(self) -> Status:
-        self.memory.finished[self.skill] = True
+        self.memory.finished[self.skill] = self.completed
         return Status.SUCCESS
 
 
@@ -267,9 +256,9 @@ def skill_subtree(
         name=f"run {skill.name}",
         memory=False,
         children=[
-            StartSkill(skill.name, memory),
+            MarkSkill(skill.name, memory, completed=False),
             build_tree(skill, memory),
-            FinishSkill(skill.name, memory),
+            MarkSkill(skill.name, memory, completed=True),
         ],
     )
     return py_trees.composites.Selector(
