@@ -11,14 +11,8 @@ carries (its target) is matched to a skill. Its new goal is the object's scene p
 the frame of a *reference* object: the skill's memorised goal object when that is in the scene,
 else the nearest scene object its demonstration did not involve (possibly one another skill
 moves: that skill then runs first). The logic decides matches, references, order
-and conflicts; this module computes the distances the logic compares (integer millimetres) and
-the adapted transforms:
-
-- the grounder's goal offset becomes P_t in R's frame (P_t the target's scene pose, R the
-  reference's scene pose), and its goal object becomes R;
-- an action whose relative object was the memorised goal object G gets relative object R and
-  T' = new_goal_offset ∘ old_goal_offset⁻¹ ∘ T: the end effector keeps its pose relative to
-  where the target ends. Actions relative to the target (or to any other object) stay.
+and conflicts; this package computes the distances the logic compares (integer millimetres,
+:mod:`.plan`) and the adapted transforms (:mod:`.adapt` says how each is re-expressed).
 """
 
 from __future__ import annotations
