@@ -393,6 +393,33 @@ def reach_from_above(
     )
 
 
+def reach_square(
+    plan: Plan,
+    t: float,
+    rng: np.random.Generator,
+    obj: Pose,
+    top: float,
+    above: float | tuple[float, float] = (0.0, 0.004),
+    facing: float | None = None,
+    **search,
+) -> tuple[Move, np.ndarray]:
+    """The reach (:func:`reach_from_above`) to grasp ``obj`` (its pose) from above at its frame's
+    origin, give or take 1 mm sideways, and ``above`` m up (drawn from that range if a pair), the
+    fingers turning square to two of its faces, those nearest the heading ``facing`` (rad; default
+    the plan's start); and the grasp point (m, from the plan's start). Draws, in order: the
+    sideways offset, the height, then the reach's."""
+    grasp_yaw = nearest_equivalent(
+        yaw_of(obj.quaternion), plan.start_yaw if facing is None else facing, np.pi / 2
+    )
+    aside = rng.normal(0, 0.001, 2)
+    up = rng.uniform(*above) if isinstance(above, tuple) else above
+    grasp = obj.position + [*aside, up] - plan.start
+    reach = reach_from_above(
+        plan, t, rng, grasp, top, obj.position, turn=grasp_yaw - plan.start_yaw, **search
+    )
+    return reach, grasp
+
+
 def lift_and_carry(
     plan: Plan,
     t: float,
@@ -479,16 +506,23 @@ def _demo_layout(task: str, rng: np.random.Generator) -> dict[str, tuple[float, 
 # from the robot's initial state; draws for the expert come from ``rng``, those for a novice's
 # mistakes from ``mistake_rng``, so that a novice's demonstration differs from the expert's only there.
 Planner = Callable[[SimRobot, np.random.Generator, frozenset, np.random.Generator], Plan]
+ExpertScript = Callable[[SimRobot, np.random.Generator], Plan]
+"""A script without mistakes: (robot, rng) -> Plan."""
 _PLANNERS: dict[str, Planner] = {}
 _NOVICE: set[str] = set()  # the tasks whose script makes every one of NOVICE_MISTAKES
 
 
-def register_demonstrator(task: str, planner: Planner, novice: bool = False) -> None:
-    """Make ``cobt record TASK`` use ``planner`` (task modules under ``cobt.sim.demonstrators``);
-    ``novice``: the script makes every one of NOVICE_MISTAKES it is given."""
+def register_demonstrator(task: str, script: ExpertScript) -> None:
+    """Make ``cobt record TASK`` use ``script``, an expert's (task modules under
+    ``cobt.sim.demonstrators``); there is no novice of the task."""
+    _PLANNERS[task] = lambda robot, rng, mistakes, mistake_rng: script(robot, rng)
+
+
+def register_novice_demonstrator(task: str, planner: Planner) -> None:
+    """Make ``cobt record TASK [--novice]`` use ``planner``, which makes every one of
+    NOVICE_MISTAKES it is given."""
     _PLANNERS[task] = planner
-    if novice:
-        _NOVICE.add(task)
+    _NOVICE.add(task)
 
 
 def demonstrators() -> tuple[str, ...]:

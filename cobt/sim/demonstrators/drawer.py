@@ -31,15 +31,10 @@ PULL_WANDER = 0.0015
 
 
 def _drawer_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng=None,
+    robot: SimRobot, rng: np.random.Generator, mistakes: frozenset[str], mrng: np.random.Generator
 ) -> Plan:
-    """The expert's script, with ``mistakes`` drawn from ``mistake_rng`` (the expert's own draws
-    stay the same, so a novice's demonstration differs only there)."""
+    """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mrng``."""
     plan = rec.start_plan(robot)
-    mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
     handle = robot.object_pose("drawer").position
     cabinet_yaw = yaw_of(robot.object_pose("cabinet").quaternion)
     inward = np.array([np.cos(cabinet_yaw), np.sin(cabinet_yaw), 0.0])  # the cabinet's x
@@ -122,4 +117,4 @@ def _drawer_plan(
     return rec.finish(plan, t, rng)
 
 
-rec.register_demonstrator("drawer", _drawer_plan, novice=True)
+rec.register_novice_demonstrator("drawer", _drawer_plan)

@@ -59,14 +59,8 @@ def _clears_board(start: np.ndarray, transport: Move, held: np.ndarray, board: P
     )
 
 
-def plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng=None,
-) -> Plan:
-    """The expert's script (``mistakes`` are not modelled for this task)."""
-    del mistakes, mistake_rng
+def plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
+    """The expert's script (there is no novice erasing)."""
     plan = rec.start_plan(robot)
     duster, board = robot.object_pose("duster"), robot.object_pose("board")
     board_rot = quat_to_matrix(board.quaternion)

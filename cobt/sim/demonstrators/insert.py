@@ -48,14 +48,8 @@ def _clears_slot(plan: Plan, transport: Move, slot: Pose, peg_below_tcp: float) 
     return bool(np.all(bottom >= SLOT_DEPTH + SLOT_CLEARANCE))
 
 
-def plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng=None,
-) -> Plan:
-    """The expert's insert script (``mistakes`` is ignored: there is no novice insert)."""
-    del mistakes, mistake_rng
+def plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
+    """The expert's insert script (there is no novice insert)."""
     plan = rec.start_plan(robot)
     peg, slot = robot.object_pose("peg"), robot.object_pose("slot")
 
@@ -63,19 +57,9 @@ def plan(
 
     # Reach: over the peg and down to grasp height in one motion, arriving from above, the fingers
     # turning square to two of the peg's faces.
-    grasp_yaw = nearest_equivalent(yaw_of(peg.quaternion), plan.start_yaw, np.pi / 2)
     above_centre = rng.uniform(*GRASP_ABOVE_CENTRE)
-    grasp = peg.position + [*rng.normal(0, 0.001, 2), above_centre] - plan.start
-    reach = rec.reach_from_above(
-        plan,
-        t,
-        rng,
-        grasp,
-        peg.position[2] + PEG_HALF,
-        peg.position,
-        turn=grasp_yaw - plan.start_yaw,
-        turn_sd=0.02,
-        skew_once=True,
+    reach, grasp = rec.reach_square(
+        plan, t, rng, peg, peg.position[2] + PEG_HALF, above_centre, turn_sd=0.02, skew_once=True
     )
     t = reach.end
 

@@ -4,7 +4,7 @@
 The script is the pick-and-place expert's (cobt.sim.recorder): reach over the piece and down to its
 centre from above, rest while the gripper closes, lift-carry-lower in one motion to just above the
 tray floor, rest while it opens, retreat upwards; speeds, pauses, paths and the whole length drawn
-from the seed. Novice mistakes are not modelled here (``mistakes`` is ignored).
+from the seed. Novice mistakes are not modelled here.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 from ...geometry import Pose
 from .. import model as mdl
 from .. import recorder as rec
-from ..recorder import Move, Plan, nearest_equivalent, yaw_of
+from ..recorder import Move, Plan
 from ..robot import SimRobot
 from ..scenes.kitting import (
     BLOCK_HALF,
@@ -50,28 +50,15 @@ def _clears_tray(plan: Plan, transport: Move, piece: str, tray: Pose) -> bool:
 
 
 def _planner(piece: str):
-    def plan_kit(
-        robot: SimRobot, rng: np.random.Generator, mistakes=frozenset(), mistake_rng=None
-    ) -> Plan:
+    def plan_kit(robot: SimRobot, rng: np.random.Generator) -> Plan:
         plan = rec.start_plan(robot)
         where, tray = robot.object_pose(piece), robot.object_pose(TRAY)
         t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
 
         # Reach: over the piece and down to its centre from above, the fingers turning square to
         # two of its faces.
-        grasp_yaw = nearest_equivalent(yaw_of(where.quaternion), plan.start_yaw, np.pi / 2)
-        grasp = where.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-        reach = rec.reach_from_above(
-            plan,
-            t,
-            rng,
-            grasp,
-            where.position[2] + PIECE_HALF_HEIGHT[piece],
-            where.position,
-            turn=grasp_yaw - plan.start_yaw,
-            turn_sd=0.03,
-            turn_each_try=True,
-        )
+        top = where.position[2] + PIECE_HALF_HEIGHT[piece]
+        reach, _ = rec.reach_square(plan, t, rng, where, top, turn_sd=0.03, turn_each_try=True)
         t = reach.end
 
         # Grasp: rest, close, rest while the fingers settle.

@@ -10,40 +10,25 @@ import numpy as np
 from ...geometry import Pose, quat_multiply, quat_to_matrix
 from .. import model as mdl
 from .. import recorder as rec
-from ..recorder import DOWN, Move, Plan, lift_controls, nearest_equivalent, paced, yaw_of
+from ..recorder import DOWN, Move, Plan, lift_controls, paced
 from ..robot import SimRobot
 
 TRAY_MARGIN = 0.006  # m between the carried cube's corners and the tray walls
 
 
 def _pick_place_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng=None,
+    robot: SimRobot, rng: np.random.Generator, mistakes: frozenset[str], mrng: np.random.Generator
 ) -> Plan:
-    """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mistake_rng``
-    (the expert's own draws stay the same, so a novice's demonstration differs only there)."""
+    """The expert's script, with ``mistakes`` (from NOVICE_MISTAKES) drawn from ``mrng``."""
     plan = rec.start_plan(robot)
-    mrng = mistake_rng if mistake_rng is not None else np.random.default_rng(0)
     cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
 
     t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
 
     # Reach: one motion over the cube and down to grasp height, arriving from above, the fingers
     # turning square to two of the cube's faces.
-    grasp_yaw = nearest_equivalent(yaw_of(cube.quaternion), plan.start_yaw, np.pi / 2)
-    grasp = cube.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.004)] - plan.start
-    reach = rec.reach_from_above(
-        plan,
-        t,
-        rng,
-        grasp,
-        cube.position[2] + mdl.CUBE_HALF,
-        cube.position,
-        turn=grasp_yaw - plan.start_yaw,
-        turn_sd=0.03,
-        turn_each_try=True,
+    reach, _ = rec.reach_square(
+        plan, t, rng, cube, cube.position[2] + mdl.CUBE_HALF, turn_sd=0.03, turn_each_try=True
     )
     t = reach.end
 
@@ -123,4 +108,4 @@ def _clears_tray(plan: Plan, transport: Move, tray: Pose) -> bool:
     )
 
 
-rec.register_demonstrator("pick_place", _pick_place_plan, novice=True)
+rec.register_novice_demonstrator("pick_place", _pick_place_plan)

@@ -22,7 +22,7 @@ import numpy as np
 from ...geometry import Pose, quat_to_matrix
 from .. import model as mdl
 from .. import recorder as rec
-from ..recorder import DURATION_RANGE, Move, Plan, duration_for, nearest_equivalent, yaw_of
+from ..recorder import DURATION_RANGE, Move, Plan, duration_for, yaw_of
 from ..robot import SimRobot
 from ..scenes import pouring as scene
 
@@ -73,13 +73,8 @@ def _path(plan: Plan, move: Move) -> np.ndarray:
     return plan.end_position() + move.displacement(t)
 
 
-def pouring_plan(
-    robot: SimRobot,
-    rng: np.random.Generator,
-    mistakes: frozenset[str] = frozenset(),
-    mistake_rng=None,
-) -> Plan:
-    """The expert's script (``mistakes`` are not modelled for pouring and are ignored)."""
+def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
+    """The expert's script (there is no novice pouring)."""
     plan = rec.start_plan(robot)
     cup, bowl = robot.object_pose("cup"), robot.object_pose("bowl")
     towards = bowl.position[:2] - cup.position[:2]
@@ -90,18 +85,14 @@ def pouring_plan(
     # Reach: over the cup and down, the fingers turning square to two of its faces and across the
     # pouring direction (fingers close along the TCP y axis, (sin ψ, −cos ψ, 0) at yaw ψ).
     across = np.array([-towards[1], towards[0]])  # ẑ × towards: the tilt axis
-    grasp_yaw = nearest_equivalent(
-        yaw_of(cup.quaternion), float(np.arctan2(across[0], -across[1])), np.pi / 2
-    )
-    grasp = cup.position + [*rng.normal(0, 0.001, 2), rng.uniform(0.0, 0.003)] - plan.start
-    reach = rec.reach_from_above(
+    reach, _ = rec.reach_square(
         plan,
         t,
         rng,
-        grasp,
+        cup,
         cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
-        cup.position,
-        turn=grasp_yaw - plan.start_yaw,
+        (0.0, 0.003),
+        facing=float(np.arctan2(across[0], -across[1])),
         turn_sd=0.03,
     )
     t = reach.end
