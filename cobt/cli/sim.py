@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from .. import bench
@@ -21,7 +22,7 @@ from ..sim.evaluation import (
 from ..sim.reactive import ReactiveHarness
 from ..sim.recorder import record, write_csv
 from ..sim.tasks import TASKS, goal_scene
-from ..sim.trial import run_trial
+from ..sim.trial import TrialResult, run_trial
 from . import build_parser, common
 from . import skills as skills_cli
 
@@ -45,22 +46,16 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if (kb := skills_cli._composite(args)) is not None:
         if args.engine != "py_trees" or args.groot:
-            print(
-                f"cobt: {args.name!r} is a composite skill; composites run in py_trees only (their "
-                "XML loads in BehaviorTree.CPP, `cobt show NAME --xml FILE`)",
-                file=sys.stderr,
+            return _refused(
+                f"{args.name!r} is a composite skill; composites run in py_trees only (their "
+                "XML loads in BehaviorTree.CPP, `cobt show NAME --xml FILE`)"
             )
-            return 2
         return _run_composite(args, kb)
     skill = common.kb(args).load(args.name)
     groot_port = None
     if args.groot:
         if args.engine != "btcpp":
-            print(
-                "cobt: --groot publishes the BehaviorTree.CPP tree: add --engine btcpp",
-                file=sys.stderr,
-            )
-            return 2
+            return _refused("--groot publishes the BehaviorTree.CPP tree: add --engine btcpp")
         from ..btcpp import GROOT_PORT, probe_groot  # BT.CPP's bindings only when asked for
 
         why_not = probe_groot(GROOT_PORT)
@@ -75,29 +70,54 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"Groot2: NOT publishing: {why_not}; running without Groot2", flush=True)
     if skill.conflicted and not args.force:
         kinds = ", ".join(sorted({c.kind for c in skill.conflicts}))
-        print(
-            f"cobt: skill {skill.name!r} has conflicts ({kinds}); its tree may loop. "
-            "Re-learn it, or pass --force to run it anyway.",
-            file=sys.stderr,
+        return _refused(
+            f"skill {skill.name!r} has conflicts ({kinds}); its tree may loop. "
+            "Re-learn it, or pass --force to run it anyway."
         )
-        return 2
-    ok = 0
-    for k in range(args.trials):
-        seed = args.seed + k
-        render = args.render if k == 0 else None
-        perturb = None
-        if args.reactive:
-            perturb = ReactiveHarness(skill, args.task, seed)
-        r = run_trial(
+
+    def trial(k: int, seed: int) -> TrialResult:
+        perturb = ReactiveHarness(skill, args.task, seed) if args.reactive else None
+        return run_trial(
             skill,
             args.task,
             seed,
             reverse=args.reverse,
-            render=render,
+            render=args.render if k == 0 else None,
             perturb=perturb,
             engine=args.engine,
             groot_port=groot_port,
         )
+
+    kb_flag = f" --kb {args.kb}" if args.kb else ""
+    kb_flag += " --engine btcpp" if args.engine == "btcpp" else ""
+    options = f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
+    return _trials(
+        args,
+        trial,
+        lambda seed: (
+            f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} "
+            f"--seed {seed}{options} --render trial.mp4"
+        ),
+    )
+
+
+def _refused(message: str) -> int:
+    """``cobt run`` refusing to run: ``cobt: message`` on stderr, exit status 2."""
+    print(f"cobt: {message}", file=sys.stderr)
+    return 2
+
+
+def _trials(
+    args: argparse.Namespace,
+    trial: Callable[[int, int], TrialResult],
+    replay: Callable[[int], str] | None = None,
+) -> int:
+    """Run ``args.trials`` trials, trial k (from 0) as ``trial(k, args.seed + k)``, a line each
+    (and, for a failed one, ``replay(seed)``), then the tally; the exit status."""
+    ok = 0
+    for k in range(args.trials):
+        seed = args.seed + k
+        r = trial(k, seed)
         ok += r.success
         mark = "ok  " if r.success else "FAIL"
         print(
@@ -105,15 +125,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"{r.wall_time_s:5.1f} s wall  {r.reason}",
             flush=True,
         )
-        if not r.success:
-            kb_flag = f" --kb {args.kb}" if args.kb else ""
-            kb_flag += " --engine btcpp" if args.engine == "btcpp" else ""
-            print(
-                f"    replay it alone: cobt run {skill.name}{kb_flag} --task {args.task} --seed {seed}"
-                f"{' --reverse' if args.reverse else ''}{' --reactive' if args.reactive else ''}"
-                " --render trial.mp4",
-                flush=True,
-            )
+        if not r.success and replay is not None:
+            print(replay(seed), flush=True)
     if args.render:
         print(f"trial 1 drawn in {args.render}")
     print(f"{ok}/{args.trials} succeeded")
@@ -224,30 +237,24 @@ def _run_composite(args: argparse.Namespace, kb: KnowledgeBase) -> int:
     """``cobt run NAME --task TASK`` for a composite: trials in fresh simulated scenes."""
     composite = load_composite(kb, args.name)
     if args.reverse:
-        print(
-            f"cobt: error: --reverse applies to single skills; {args.name!r} is a composite "
-            "(its trials place every object at random)",
-            file=sys.stderr,
+        return _refused(
+            f"error: --reverse applies to single skills; {args.name!r} is a composite "
+            "(its trials place every object at random)"
         )
-        return 2
     if args.reactive and args.task not in COMPOSITE_EVALUATIONS:
-        print(
-            f"cobt: error: --reactive for a composite needs a task with composite reactive "
-            f"moves ({', '.join(COMPOSITE_EVALUATIONS)}), not {args.task!r}",
-            file=sys.stderr,
+        return _refused(
+            f"error: --reactive for a composite needs a task with composite reactive "
+            f"moves ({', '.join(COMPOSITE_EVALUATIONS)}), not {args.task!r}"
         )
-        return 2
     conflicted = [s.name for s in composite.skills if s.conflicted]
     if conflicted and not args.force:
-        print(
-            f"cobt: composite {args.name!r} uses skill(s) with conflicts ({', '.join(conflicted)}); "
-            "its tree may loop. Re-learn them, or pass --force to run it anyway.",
-            file=sys.stderr,
+        return _refused(
+            f"composite {args.name!r} uses skill(s) with conflicts ({', '.join(conflicted)}); "
+            "its tree may loop. Re-learn them, or pass --force to run it anyway."
         )
-        return 2
-    ok = 0
-    for k in range(args.trials):
-        seed = args.seed + k
+    evaluation = COMPOSITE_EVALUATIONS.get(args.task)
+
+    def trial(k: int, seed: int) -> TrialResult:
         perturb = None
         if args.reactive:
             spec = COMPOSITE_EVALUATIONS[args.task]
@@ -259,8 +266,7 @@ def _run_composite(args: argparse.Namespace, kb: KnowledgeBase) -> int:
                 spec.layout_rule(),
                 composite=True,
             )
-        evaluation = COMPOSITE_EVALUATIONS.get(args.task)
-        r = run_trial(
+        return run_trial(
             composite.skills,
             args.task,
             seed,
@@ -270,14 +276,5 @@ def _run_composite(args: argparse.Namespace, kb: KnowledgeBase) -> int:
             judge_task=evaluation is not None,
             judge_places=evaluation is None or evaluation.judge_places,
         )
-        ok += r.success
-        mark = "ok  " if r.success else "FAIL"
-        print(
-            f"trial {k + 1:>3}/{args.trials} seed {seed:<5} {mark} {r.sim_time_s:6.1f} s sim "
-            f"{r.wall_time_s:5.1f} s wall  {r.reason}",
-            flush=True,
-        )
-    if args.render:
-        print(f"trial 1 drawn in {args.render}")
-    print(f"{ok}/{args.trials} succeeded")
-    return 0 if ok == args.trials else 1
+
+    return _trials(args, trial)
