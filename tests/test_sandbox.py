@@ -27,6 +27,12 @@ RUNAWAY = {
 }
 
 
+def _refused(text: str, message: str) -> None:
+    """The query ``text`` is refused (before it runs) with an error matching ``message``."""
+    with pytest.raises(QueryError, match=message):
+        asp.run_query(text, [])
+
+
 @pytest.fixture(scope="module")
 def sandbox():
     """Two workers with short limits (1 s, 256 MB), started before the tests time anything."""
@@ -97,8 +103,7 @@ def test_a_refused_include_says_nothing_of_the_file(tmp_path) -> None:
     ],
 )
 def test_a_script_is_refused_with_its_position(text, directive, position) -> None:
-    with pytest.raises(QueryError, match=f"uses #{directive} at {position}: a query may not run"):
-        asp.run_query(text, [])
+    _refused(text, f"uses #{directive} at {position}: a query may not run")
 
 
 @pytest.mark.parametrize(
@@ -113,8 +118,7 @@ def test_a_script_is_refused_with_its_position(text, directive, position) -> Non
     ],
 )
 def test_directives_that_direct_the_solver_are_refused(text, directive) -> None:
-    with pytest.raises(QueryError, match=f"uses #{directive} at query:1:"):
-        asp.run_query(text, [])
+    _refused(text, f"uses #{directive} at query:1:")
 
 
 @pytest.mark.parametrize(
@@ -126,8 +130,7 @@ def test_directives_that_direct_the_solver_are_refused(text, directive) -> None:
     ],
 )
 def test_statements_the_scanner_lets_through_are_checked_after_parsing(text, message) -> None:
-    with pytest.raises(QueryError, match=message):
-        asp.run_query(text, [])
+    _refused(text, message)
 
 
 def test_include_inside_a_string_or_a_comment_is_text() -> None:
@@ -158,8 +161,7 @@ def test_the_allowed_directives_answer() -> None:
     ],
 )
 def test_text_clingo_might_read_otherwise_is_refused(text, message) -> None:
-    with pytest.raises(QueryError, match=message):
-        asp.run_query(text, [])
+    _refused(text, message)
 
 
 def test_the_scanner_refuses_every_text_in_which_clingo_reads_a_file(tmp_path) -> None:
