@@ -30,6 +30,8 @@ NEAR_GOAL_STATES = [
     "(open,on_goal,near)",
     "(open,on_goal,not_near)",
 ]
+# The actions between those states: the extra boundary splits off a place.
+NEAR_GOAL_LABELS = ["reach", "grasp", "transport", "place", "release", "retreat"]
 
 
 def _min_jerk(n: int) -> np.ndarray:

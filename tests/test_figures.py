@@ -8,7 +8,7 @@ from collections import Counter
 
 import py_trees
 import pytest
-from synthetic import pick_place
+from synthetic import NEAR_GOAL_LABELS, pick_place
 
 from cobt import figures, pipeline, segmentation
 from cobt.cli import main
@@ -103,14 +103,7 @@ def test_segmentation_svg_has_a_line_per_change_point_and_boundary_and_a_label_p
 
 def test_the_six_action_figure_names_the_place_action_and_its_o_near_boundary(six, tmp_path):
     demo, skill = six
-    assert [a.label for a in skill.actions] == [
-        "reach",
-        "grasp",
-        "transport",
-        "place",
-        "release",
-        "retreat",
-    ]
+    assert [a.label for a in skill.actions] == NEAR_GOAL_LABELS
     svg = figures.segmentation_figure(demo, skill, tmp_path / "seg.svg").path.read_text()
     assert re.search(r'id="state-3-o">\s*<!-- near -->', svg)
     assert re.search(r'id="state-4-o">\s*<!-- on_goal -->', svg)

@@ -4,7 +4,7 @@ demonstration's six actions, and record → learn → run (design §10)."""
 import mujoco
 import numpy as np
 import pytest
-from synthetic import NEAR_GOAL_STATES
+from synthetic import NEAR_GOAL_LABELS, NEAR_GOAL_STATES
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
@@ -15,8 +15,6 @@ from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import erasing
 from cobt.sim.tasks import get_task, sample_placements, success
 from cobt.sim.trial import run_trial
-
-ERASING_LABELS = ["reach", "grasp", "transport", "place", "release", "retreat"]
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +107,7 @@ def test_trial_placements_keep_the_duster_off_the_board():
 
 def test_a_recorded_demonstration_gives_the_six_action_table(skill):
     assert [str(s) for s in skill.states] == NEAR_GOAL_STATES
-    assert [a.label for a in skill.actions] == ERASING_LABELS
+    assert [a.label for a in skill.actions] == NEAR_GOAL_LABELS
     assert not skill.conflicts
     # The wipe runs relative to the board, so it follows the board wherever it lies.
     assert skill.actions[3].primitive.relative_object == "board"

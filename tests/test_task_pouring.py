@@ -3,6 +3,7 @@ and the whole path from one recorded demonstration to a successful trial."""
 
 import numpy as np
 import pytest
+from synthetic import NEAR_GOAL_LABELS, NEAR_GOAL_STATES
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
@@ -103,24 +104,8 @@ def test_a_move_tilts_about_its_horizontal_axis_within_its_span_and_plans_withou
 
 
 def test_a_recorded_pour_gives_the_six_action_table_and_tilts_the_cup(skill):
-    states = [str(s) for s in skill.states]
-    assert states == [
-        "(_,_,not_near)",
-        "(_,_,near)",
-        "(close,_,near)",
-        "(close,near,near)",
-        "(close,on_goal,near)",
-        "(open,on_goal,near)",
-        "(open,on_goal,not_near)",
-    ]
-    assert [a.label for a in skill.actions] == [
-        "reach",
-        "grasp",
-        "transport",
-        "place",
-        "release",
-        "retreat",
-    ]
+    assert [str(s) for s in skill.states] == NEAR_GOAL_STATES
+    assert [a.label for a in skill.actions] == NEAR_GOAL_LABELS
     assert not skill.conflicts
     pour = skill.actions[3]
     assert pour.primitive.relative_object == "bowl"
