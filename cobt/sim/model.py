@@ -188,13 +188,24 @@ def _arm_xml(with_gripper: bool) -> str:
     </body>"""
 
 
-def _cube_xml(name: str) -> str:
+def free_body_xml(name: str, x: float, y: float, half_height: float, geom: str) -> str:
+    """The MJCF of a free body ``name`` resting on the table at (``x``, ``y``) m, its centre
+    ``half_height`` m up: one geom, ``geom`` its type, size, mass and look attributes."""
     return f"""
-    <body name="{name}" pos="0.4 0.2 {TABLE_TOP_Z + CUBE_HALF:.6g}">
+    <body name="{name}" pos="{x} {y} {TABLE_TOP_Z + half_height:.6g}">
       <freejoint name="{name}"/>
-      <geom name="{name}" type="box" size="{CUBE_HALF} {CUBE_HALF} {CUBE_HALF}" mass="{CUBE_MASS}"
-            material="red" friction="0.8 0.01 0.0001" {_WORLD}/>
+      <geom name="{name}" {geom} friction="0.8 0.01 0.0001" {_WORLD}/>
     </body>"""
+
+
+def _cube_xml(name: str) -> str:
+    return free_body_xml(
+        name,
+        0.4,
+        0.2,
+        CUBE_HALF,
+        f'type="box" size="{CUBE_HALF} {CUBE_HALF} {CUBE_HALF}" mass="{CUBE_MASS}" material="red"',
+    )
 
 
 def open_box_xml(

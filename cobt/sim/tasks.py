@@ -89,6 +89,28 @@ class TaskSpec:
         return MIN_SEPARATION if self.min_separation is None else self.min_separation
 
 
+def carry_task(
+    name: str,
+    target: tuple[str, str],
+    goal: tuple[str, str],
+    description: str,
+    target_y: float = 0.22,
+    **more,
+) -> TaskSpec:
+    """The spec of a task that carries ``target`` to ``goal`` ((name, kind) pairs), more fields in
+    ``more``. The demonstrator's layout puts the target on the left (+y, ``target_y`` m) and the
+    goal on the right, both 45 cm out: the demonstration carries towards −y."""
+    return TaskSpec(
+        name=name,
+        target=target[0],
+        goal=goal[0],
+        objects=(target, goal),
+        default_layout=((target[0], (0.45, target_y, 0.0)), (goal[0], (0.45, -0.2, 0.0))),
+        description=description,
+        **more,
+    )
+
+
 TASKS: dict[str, TaskSpec] = {}
 """Every registered task by name; the scene modules under ``cobt.sim.scenes`` fill it."""
 
@@ -177,6 +199,24 @@ def moving_problem(robot: SimRobot, name: str) -> str | None:
     if speed > REST_SPEED or spin > REST_ANGULAR_SPEED:
         return f"{name} still moving ({speed:.3f} m/s, {spin:.2f} rad/s)"
     return None
+
+
+def put_in_verdict(
+    robot: SimRobot, held: str, goal: str, problems: list[str], done: str
+) -> tuple[bool, str]:
+    """The verdict on ``held`` put into ``goal`` and let go: the placement's ``problems``, then the
+    :func:`release_problems` (``goal`` tilted, ``held`` moving, the gripper, the TCP too near
+    ``held``); else ``done``, followed by the gripper open and the TCP's distance."""
+    tcp_distance = float(
+        np.linalg.norm(robot.ee_pose().position - robot.object_pose(held).position)
+    )
+    problems = problems + release_problems(
+        robot,
+        [(tcp_distance, f"the {held}")],
+        tilted=(f"the {goal}", robot.object_pose(goal).quaternion),
+        moving=(held,),
+    )
+    return verdict(problems, f"{done}, gripper open, TCP {tcp_distance * 100:.1f} cm away")
 
 
 def verdict(problems: list[str], done: str) -> tuple[bool, str]:

@@ -204,15 +204,12 @@ def _erasing_success(robot: SimRobot) -> tuple[bool, str]:
     )
 
 
-# A task declaration: keyword data, alike in every scene by nature.
 tasks.register_task(
-    tasks.TaskSpec(
-        name="erasing",
-        target="duster",
-        goal="board",
-        objects=(("duster", "duster"), ("board", "whiteboard")),
-        default_layout=(("duster", (0.45, 0.22, 0.0)), ("board", (0.45, -0.2, 0.0))),
-        description="grasp the duster and wipe the marked strip of the whiteboard",
+    tasks.carry_task(
+        "erasing",
+        ("duster", "duster"),
+        ("board", "whiteboard"),
+        "grasp the duster and wipe the marked strip of the whiteboard",
         reactive_moves=(("reach", "target", 0.4), ("transport", "goal", 0.3)),
         min_separation=TRIAL_SEPARATION,
         observers=(("wiping", WipeTracker),),

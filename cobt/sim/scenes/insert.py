@@ -109,7 +109,6 @@ mdl.register_kind("slot", _slot_xml, SLOT_BASE)
 def _insert_success(robot: SimRobot) -> tuple[bool, str]:
     peg, slot = robot.object_pose("peg"), robot.object_pose("slot")
     in_slot = peg.relative_to(slot).position
-    tcp_distance = float(np.linalg.norm(robot.ee_pose().position - peg.position))
     below_rim = SLOT_DEPTH - in_slot[2]
     problems = []
     # Shaped like pick_place's in-tray check, but against the hole and its rim.
@@ -123,29 +122,23 @@ def _insert_success(robot: SimRobot) -> tuple[bool, str]:
             f"peg centre is {below_rim * 1000:+.1f} mm below the rim, not inserted "
             f"(at least {RIM_MARGIN * 1000:.0f} mm)"
         )
-    problems += tasks.release_problems(
-        robot, [(tcp_distance, "the peg")], tilted=("the slot", slot.quaternion), moving=("peg",)
-    )
-    return tasks.verdict(
+    return tasks.put_in_verdict(
+        robot,
+        "peg",
+        "slot",
         problems,
-        (
-            f"peg inserted, its centre {below_rim * 1000:.1f} mm below the rim at "
-            f"({in_slot[0] * 1000:+.1f}, {in_slot[1] * 1000:+.1f}) mm from the hole's axis, gripper open, "
-            f"TCP {tcp_distance * 100:.1f} cm away"
-        ),
+        f"peg inserted, its centre {below_rim * 1000:.1f} mm below the rim at "
+        f"({in_slot[0] * 1000:+.1f}, {in_slot[1] * 1000:+.1f}) mm from the hole's axis",
     )
 
 
-# A task declaration: keyword data, alike in every scene by nature.
 tasks.register_task(
-    tasks.TaskSpec(
-        name="insert",
-        target="peg",
-        goal="slot",
-        objects=(("peg", "peg"), ("slot", "slot")),
-        # Peg on the left (+y), slot on the right: the demonstration carries towards −y.
-        default_layout=(("peg", (0.45, 0.2, 0.0)), ("slot", (0.45, -0.2, 0.0))),
-        description="insert the 35 mm cube (peg) into the 40 mm square hole of the slotted block",
+    tasks.carry_task(
+        "insert",
+        ("peg", "peg"),
+        ("slot", "slot"),
+        "insert the 35 mm cube (peg) into the 40 mm square hole of the slotted block",
+        target_y=0.2,
         reactive_moves=(
             ("reach", "target", 0.4),
             ("transport", "goal", 0.3),

@@ -70,23 +70,19 @@ ARRANGEMENT_YAW_JITTER = np.radians(3.0)  # rad
 SETTLE_S = 1.0  # s of physics after arranging, before the poses are read
 
 
-# The pieces' MJCF bodies (and model.py's cube): free bodies alike by nature.
 def _cylinder_xml(name: str) -> str:
-    return f"""
-    <body name="{name}" pos="0.45 0.2 {mdl.TABLE_TOP_Z + CYLINDER_HALF_HEIGHT:.6g}">
-      <freejoint name="{name}"/>
-      <geom name="{name}" type="cylinder" size="{CYLINDER_RADIUS} {CYLINDER_HALF_HEIGHT}"
-            mass="{CYLINDER_MASS}" rgba="0.2 0.6 0.3 1" friction="0.8 0.01 0.0001" {mdl._WORLD}/>
-    </body>"""
+    size = f"{CYLINDER_RADIUS} {CYLINDER_HALF_HEIGHT}"
+    look = f'mass="{CYLINDER_MASS}" rgba="0.2 0.6 0.3 1"'
+    return mdl.free_body_xml(
+        name, 0.45, 0.2, CYLINDER_HALF_HEIGHT, f'type="cylinder" size="{size}" {look}'
+    )
 
 
 def _block_xml(name: str) -> str:
-    return f"""
-    <body name="{name}" pos="0.45 0.2 {mdl.TABLE_TOP_Z + BLOCK_HALF[2]:.6g}">
-      <freejoint name="{name}"/>
-      <geom name="{name}" type="box" size="{mdl._f(BLOCK_HALF)}" mass="{BLOCK_MASS}"
-            rgba="0.9 0.75 0.1 1" friction="0.8 0.01 0.0001" {mdl._WORLD}/>
-    </body>"""
+    look = f'mass="{BLOCK_MASS}" rgba="0.9 0.75 0.1 1"'
+    return mdl.free_body_xml(
+        name, 0.45, 0.2, BLOCK_HALF[2], f'type="box" size="{mdl._f(BLOCK_HALF)}" {look}'
+    )
 
 
 def _kit_tray_xml(name: str) -> str:

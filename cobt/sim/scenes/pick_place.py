@@ -15,15 +15,8 @@ from ..robot import SimRobot
 
 SETTLE_CAPTURE_S = 1.0  # s of physics after placing the cube, before the poses are read
 
-# A task declaration: keyword data, alike in every scene by nature.
-SPEC = tasks.TaskSpec(
-    name="pick_place",
-    target="cube",
-    goal="tray",
-    objects=(("cube", "cube"), ("tray", "tray")),
-    # Cube on the left (+y), tray on the right: the demonstration carries towards −y.
-    default_layout=(("cube", (0.45, 0.22, 0.0)), ("tray", (0.45, -0.2, 0.0))),
-    description="pick the 4 cm cube and place it in the tray",
+SPEC = tasks.carry_task(
+    "pick_place", ("cube", "cube"), ("tray", "tray"), "pick the 4 cm cube and place it in the tray"
 )
 
 
@@ -31,7 +24,6 @@ def success(robot: SimRobot) -> tuple[bool, str]:
     cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
     in_tray = cube.relative_to(tray).position
     hx, hy = mdl.TRAY_INNER_HALF
-    tcp_distance = float(np.linalg.norm(robot.ee_pose().position - cube.position))
     problems = []
     if abs(in_tray[0]) > hx or abs(in_tray[1]) > hy:
         problems.append(
@@ -43,15 +35,12 @@ def success(robot: SimRobot) -> tuple[bool, str]:
             f"cube centre is {in_tray[2]:.3f} m above the tray floor, not resting on it "
             f"({mdl.CUBE_HALF:.3f} m)"
         )
-    problems += tasks.release_problems(
-        robot, [(tcp_distance, "the cube")], tilted=("the tray", tray.quaternion), moving=("cube",)
-    )
-    return tasks.verdict(
+    return tasks.put_in_verdict(
+        robot,
+        "cube",
+        "tray",
         problems,
-        (
-            f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre, "
-            f"gripper open, TCP {tcp_distance * 100:.1f} cm away"
-        ),
+        f"cube resting in the tray at ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m from its centre",
     )
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from ...geometry import Pose, quat_to_matrix
 from .. import model as mdl
 from ..model import _WORLD, _f
-from ..tasks import TaskSpec, register_task, release_problems, verdict
+from ..tasks import carry_task, register_task, release_problems, verdict
 
 if TYPE_CHECKING:
     from ..robot import SimRobot
@@ -170,14 +170,11 @@ def _pouring_success(robot: SimRobot) -> tuple[bool, str]:
 
 
 register_task(
-    TaskSpec(
-        name="pouring",
-        target="cup",
-        goal="bowl",
-        objects=(("cup", "cup"), ("bowl", "bowl")),
-        # Cup on the left (+y), bowl on the right: the demonstration carries towards −y.
-        default_layout=(("cup", (0.45, 0.22, 0.0)), ("bowl", (0.45, -0.2, 0.0))),
-        description=f"pour the {N_BALLS} balls of the cup into the bowl and set the cup down beside it",
+    carry_task(
+        "pouring",
+        ("cup", "cup"),
+        ("bowl", "bowl"),
+        f"pour the {N_BALLS} balls of the cup into the bowl and set the cup down beside it",
         # The cup moves while the hand reaches for it, the bowl while the cup is carried to it.
         reactive_moves=(("reach", "target", 0.4), ("transport", "goal", 0.3)),
     ),
