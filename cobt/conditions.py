@@ -22,6 +22,7 @@ from typing import Any
 from cobt import asp
 from cobt.errors import LogicError
 from cobt.grounding import VALUES, VARIABLES, GroundedState
+from cobt.records import as_json_dict
 
 CONFLICT_KINDS = ("livelock", "no_change", "goal_not_reached", "flip_inside")
 """Conflict kinds, in the order they are listed for one action."""
@@ -63,13 +64,7 @@ class Conflict:
     message: str
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "actions": list(self.actions),
-            "variables": list(self.variables),
-            "times": list(self.times),
-            "message": self.message,
-        }
+        return as_json_dict(self)
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from . import asp
 from .conditions import Conflict, Reason, derive_from_facts
 from .errors import LogicError
 from .grounding import VALUES, VARIABLES
+from .records import as_json_dict
 from .skill import AppliedRepair, Skill
 
 
@@ -43,7 +44,7 @@ class Because:
     text: str
 
     def as_dict(self) -> dict[str, str]:
-        return {"kind": self.kind, "atom": self.atom, "text": self.text}
+        return as_json_dict(self)
 
 
 @dataclass(frozen=True)
@@ -59,13 +60,7 @@ class ConditionExplanation:
     reasons: tuple[Because, ...]
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "role": self.role,
-            "variable": self.variable,
-            "value": self.value,
-            "atom": self.atom,
-            "reasons": [r.as_dict() for r in self.reasons],
-        }
+        return as_json_dict(self, skip=("action",))
 
 
 @dataclass(frozen=True)
@@ -81,14 +76,7 @@ class ActionExplanation:
     conflicts: tuple[Conflict, ...]
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "index": self.index,
-            "label": self.label,
-            "t_start": self.t_start,
-            "t_end": self.t_end,
-            "conditions": [c.as_dict() for c in self.conditions],
-            "conflicts": [c.as_dict() for c in self.conflicts],
-        }
+        return as_json_dict(self)
 
 
 @dataclass(frozen=True)
@@ -102,13 +90,7 @@ class SkillExplanation:
     repairs: tuple[AppliedRepair, ...]
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "skill": self.skill,
-            "target": self.target,
-            "goal": self.goal,
-            "actions": [a.as_dict() for a in self.actions],
-            "repairs": [r.as_dict() for r in self.repairs],
-        }
+        return as_json_dict(self)
 
     def text(self) -> str:
         lines = [f"skill {self.skill}: target {self.target}, goal {self.goal}"]
@@ -134,12 +116,7 @@ class WhyNotAnswer:
     reasons: tuple[Because, ...]
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "skill": self.skill,
-            "atom": self.atom,
-            "present": self.present,
-            "reasons": [r.as_dict() for r in self.reasons],
-        }
+        return as_json_dict(self)
 
     def text(self) -> str:
         verdict = "is" if self.present else "is not"

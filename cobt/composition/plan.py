@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import asp
 from ..errors import CobtError
+from ..records import as_json_dict
 from ..skill import Skill
 
 if TYPE_CHECKING:
@@ -151,12 +152,7 @@ class CompositionConflict:
     message: str
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "objects": list(self.objects),
-            "skills": list(self.skills),
-            "message": self.message,
-        }
+        return as_json_dict(self)
 
 
 @dataclass(frozen=True)
