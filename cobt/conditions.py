@@ -22,7 +22,7 @@ from typing import Any
 from cobt import asp
 from cobt.errors import LogicError
 from cobt.grounding import VALUES, VARIABLES, GroundedState
-from cobt.records import as_json_dict
+from cobt.records import JsonRecord
 
 CONFLICT_KINDS = ("livelock", "no_change", "goal_not_reached", "flip_inside")
 """Conflict kinds, in the order they are listed for one action."""
@@ -49,7 +49,7 @@ class ActionConditions:
 
 
 @dataclass(frozen=True)
-class Conflict:
+class Conflict(JsonRecord):
     """A reason the chained tree of these conditions cannot work as demonstrated.
 
     ``kind`` one of :data:`CONFLICT_KINDS`; ``actions`` the 1-based actions involved; ``variables``
@@ -62,9 +62,6 @@ class Conflict:
     variables: tuple[str, ...]
     times: tuple[float, ...]
     message: str
-
-    def as_dict(self) -> dict[str, Any]:
-        return as_json_dict(self)
 
 
 @dataclass(frozen=True)

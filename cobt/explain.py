@@ -20,7 +20,7 @@ from . import asp
 from .conditions import Conflict, Reason, derive_from_facts
 from .errors import LogicError
 from .grounding import VALUES, VARIABLES
-from .records import as_json_dict
+from .records import JsonRecord, as_json_dict
 from .skill import AppliedRepair, Skill
 
 
@@ -30,7 +30,7 @@ class ExplanationError(LogicError):
 
 
 @dataclass(frozen=True)
-class Because:
+class Because(JsonRecord):
     """One reason for a condition, or for its absence.
 
     ``kind`` a reason kind of ``logic/explanations.lp`` (holds_before, changed, needed_by,
@@ -42,9 +42,6 @@ class Because:
     kind: str
     atom: str
     text: str
-
-    def as_dict(self) -> dict[str, str]:
-        return as_json_dict(self)
 
 
 @dataclass(frozen=True)
@@ -64,7 +61,7 @@ class ConditionExplanation:
 
 
 @dataclass(frozen=True)
-class ActionExplanation:
+class ActionExplanation(JsonRecord):
     """The explained conditions of action ``index`` (``t_start``–``t_end`` seconds) and the
     conflicts it takes part in."""
 
@@ -75,12 +72,9 @@ class ActionExplanation:
     conditions: tuple[ConditionExplanation, ...]
     conflicts: tuple[Conflict, ...]
 
-    def as_dict(self) -> dict[str, Any]:
-        return as_json_dict(self)
-
 
 @dataclass(frozen=True)
-class SkillExplanation:
+class SkillExplanation(JsonRecord):
     """Why every condition of a skill (or of one action) is there, and the repairs applied."""
 
     skill: str
@@ -88,9 +82,6 @@ class SkillExplanation:
     goal: str
     actions: tuple[ActionExplanation, ...]
     repairs: tuple[AppliedRepair, ...]
-
-    def as_dict(self) -> dict[str, Any]:
-        return as_json_dict(self)
 
     def text(self) -> str:
         lines = [f"skill {self.skill}: target {self.target}, goal {self.goal}"]
@@ -106,7 +97,7 @@ class SkillExplanation:
 
 
 @dataclass(frozen=True)
-class WhyNotAnswer:
+class WhyNotAnswer(JsonRecord):
     """Why ``atom`` (``pre(A,V,X)`` or ``eff(A,V,X)``) is not a condition of ``skill``;
     ``present`` True when it is one after all (then ``reasons`` say why it is there)."""
 
@@ -114,9 +105,6 @@ class WhyNotAnswer:
     atom: str
     present: bool
     reasons: tuple[Because, ...]
-
-    def as_dict(self) -> dict[str, Any]:
-        return as_json_dict(self)
 
     def text(self) -> str:
         verdict = "is" if self.present else "is not"

@@ -1,5 +1,6 @@
 """JSON-ready dicts of the frozen dataclasses the stages return (``as_dict`` of conflicts and
-explanations): one conversion instead of one hand-written dict per class."""
+explanations): one conversion instead of one hand-written dict per class, inherited from
+:class:`JsonRecord`."""
 
 from __future__ import annotations
 
@@ -21,3 +22,10 @@ def as_json_dict(record: Any, skip: Collection[str] = ()) -> dict[str, Any]:
 
 def _item(value: Any) -> Any:
     return value.as_dict() if hasattr(value, "as_dict") else value
+
+
+class JsonRecord:
+    """A dataclass whose ``as_dict()`` is :func:`as_json_dict` of all its fields."""
+
+    def as_dict(self) -> dict[str, Any]:
+        return as_json_dict(self)

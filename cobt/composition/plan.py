@@ -17,7 +17,7 @@ import numpy as np
 
 from .. import asp
 from ..errors import CobtError
-from ..records import as_json_dict
+from ..records import JsonRecord
 from ..skill import Skill
 
 if TYPE_CHECKING:
@@ -142,7 +142,7 @@ class Step:
 
 
 @dataclass(frozen=True)
-class CompositionConflict:
+class CompositionConflict(JsonRecord):
     """Why a goal scene cannot be composed: ``kind`` (unknown_object, no_skill, collision,
     circular, no_reference, missing_object, nothing_placed), the objects and skills involved."""
 
@@ -150,9 +150,6 @@ class CompositionConflict:
     objects: tuple[str, ...]
     skills: tuple[str, ...]
     message: str
-
-    def as_dict(self) -> dict[str, Any]:
-        return as_json_dict(self)
 
 
 @dataclass(frozen=True)
