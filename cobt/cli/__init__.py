@@ -64,16 +64,15 @@ def _register_compose(add, kb_arg) -> None:
     sp.add_argument("--json", action="store_true", help="print the stored record as JSON")
 
     sp = add("scene", None, "goal scenes: capture one from a simulated arrangement")
-    scene_sub = sp.add_subparsers(dest="scene_command", metavar="ACTION")
-    scene_sub.required = True
-    cap = scene_sub.add_parser(
+    cap = common_args.subcommand(
+        common_args.subcommands(sp, "scene_command", "ACTION"),
         "capture",
-        help="save a goal scene from the simulator's goal arrangement of a task",
-        description="Arrange the task's objects as its goal in simulation (pick_place: the cube "
+        "sim:cmd_scene_capture",
+        "save a goal scene from the simulator's goal arrangement of a task",
+        "Arrange the task's objects as its goal in simulation (pick_place: the cube "
         "dropped into the tray), let physics settle and write their poses as a goal "
         "scene.",
     )
-    cap.set_defaults(fn="sim:cmd_scene_capture")
     cap.add_argument("task", help="the task whose goal arrangement to capture (e.g. pick_place)")
     cap.add_argument(
         "-o", "--output", required=True, metavar="SCENE.json", help="where to write it"
@@ -258,17 +257,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     sp = add("tree", None, "behaviour trees: import one edited in Groot2 or a text editor")
-    tree_sub = sp.add_subparsers(dest="tree_command", metavar="ACTION")
-    tree_sub.required = True
-    imp = tree_sub.add_parser(
+    imp = common_args.subcommand(
+        common_args.subcommands(sp, "tree_command", "ACTION"),
         "import",
-        help="store an edited BehaviorTree.CPP XML of a skill's tree as a new skill",
-        description="Read FILE.xml (as `cobt show SKILL --xml` wrote it, then edited: conditions "
+        "skills:cmd_tree_import",
+        "store an edited BehaviorTree.CPP XML of a skill's tree as a new skill",
+        "Read FILE.xml (as `cobt show SKILL --xml` wrote it, then edited: conditions "
         "removed, fallbacks reordered, actions dropped), check every node against "
         "SKILL's actions and the conditions of its domain, and store SKILL with that "
         "tree as NEW. A refused file is reported with its line and the reason.",
     )
-    imp.set_defaults(fn="skills:cmd_tree_import")
     imp.add_argument("skill", help="the skill whose actions the tree runs")
     imp.add_argument("xml", metavar="FILE.xml", help="the edited tree")
     imp.add_argument("--name", required=True, help="the new skill's name")

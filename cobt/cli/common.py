@@ -1,5 +1,5 @@
-"""What the commands share: argument types, the knowledge base of ``--kb``, and the tables the
-commands print."""
+"""What the commands share: argument types, sub-commands, the knowledge base of ``--kb``, and
+the tables the commands print."""
 
 from __future__ import annotations
 
@@ -15,6 +15,20 @@ from ..skill import Skill
 def kb(args: argparse.Namespace) -> KnowledgeBase:
     """The knowledge base of ``--kb`` (default: $COBT_KB or ./kb)."""
     return KnowledgeBase(args.kb)
+
+
+def subcommands(sp: argparse.ArgumentParser, dest: str, metavar: str):
+    """The required sub-commands of command ``sp`` (``cobt scene capture``), named in ``dest``."""
+    sub = sp.add_subparsers(dest=dest, metavar=metavar)
+    sub.required = True
+    return sub
+
+
+def subcommand(sub, name: str, fn, help_: str, description: str) -> argparse.ArgumentParser:
+    """Sub-command ``name`` of :func:`subcommands` ``sub``, run by ``fn`` (see ``cobt.cli``)."""
+    sp = sub.add_parser(name, help=help_, description=description)
+    sp.set_defaults(fn=fn)
+    return sp
 
 
 def positive_int(text: str) -> int:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CobtError
+from .common import subcommand, subcommands
 
 PICKLE_SUFFIXES = (".pkl", ".pickle")
 
@@ -233,29 +234,30 @@ def learn_recording(args, kb):
 def register(sub, add, kb_arg) -> None:
     """Add ``cobt import bag|cobt-memory`` and the bag options of ``cobt learn``."""
     sp = add("import", None, "convert a ROS bag or a CoBT pickle into a demonstration CSV")
-    kinds = sp.add_subparsers(dest="import_kind", metavar="KIND")
-    kinds.required = True
-    bag = kinds.add_parser(
+    kinds = subcommands(sp, "import_kind", "KIND")
+    bag = subcommand(
+        kinds,
         "bag",
-        help="a ROS 1 bag or a ROS 2 bag (sqlite3 or MCAP)",
-        description="Read the end effector (TF chain, pose topic, or joint angles through UR5e forward "
+        command_import,
+        "a ROS 1 bag or a ROS 2 bag (sqlite3 or MCAP)",
+        "Read the end effector (TF chain, pose topic, or joint angles through UR5e forward "
         "kinematics), the gripper and the tracked objects from a bag, resample them onto the end "
         "effector's clock and write the demonstration CSV. A missing topic or frame is reported with "
         "the bag's topics (and types) and TF links.",
     )
-    bag.set_defaults(fn=command_import)
     bag.add_argument(
         "recording", metavar="BAG", help="a .bag, .db3 or .mcap file, or a ROS 2 bag directory"
     )
     bag.add_argument("-o", "--output", required=True, metavar="CSV", help="where to write the CSV")
     add_bag_options(bag)
-    mem = kinds.add_parser(
+    mem = subcommand(
+        kinds,
         "cobt-memory",
-        help="a pickled CoBT demonstration (Dataset, Target/Goal_Object_dataset)",
-        description="Read a CoBT demonstration pickle with a restricted unpickler (numpy arrays and "
+        command_import,
+        "a pickled CoBT demonstration (Dataset, Target/Goal_Object_dataset)",
+        "Read a CoBT demonstration pickle with a restricted unpickler (numpy arrays and "
         "plain containers only) and write the demonstration CSV; objects are named target and goal.",
     )
-    mem.set_defaults(fn=command_import)
     mem.add_argument("recording", metavar="FILE.pkl")
     mem.add_argument("-o", "--output", required=True, metavar="CSV", help="where to write the CSV")
     add_calibration_options(mem)
