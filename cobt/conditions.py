@@ -11,7 +11,6 @@ Long because it validates the states, calls the logic and reads back four kinds 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import re
 from collections.abc import Sequence
@@ -22,7 +21,7 @@ from typing import Any
 from cobt import asp
 from cobt.errors import LogicError
 from cobt.grounding import VALUES, VARIABLES, GroundedState
-from cobt.records import JsonRecord
+from cobt.records import JsonRecord, read_json
 
 CONFLICT_KINDS = ("livelock", "no_change", "goal_not_reached", "flip_inside")
 """Conflict kinds, in the order they are listed for one action."""
@@ -260,16 +259,7 @@ def load_states_json(path: str | Path) -> list[GroundedState]:
         StatesInputError: the file cannot be read, is not JSON, or a state is malformed.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as error:
-        raise StatesInputError(f"{path}: cannot read the states file: {error.strerror}") from error
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise StatesInputError(
-            f"{path}: not valid JSON: {error.msg} at line {error.lineno} column {error.colno}"
-        ) from error
+    data = read_json(path, StatesInputError, "{path}: cannot read the states file: {why}")
     return states_from_json(data, str(path))
 
 

@@ -1,11 +1,13 @@
-"""JSON-ready dicts of the frozen dataclasses the stages return (``as_dict`` of conflicts and
-explanations): one conversion instead of one hand-written dict per class, inherited from
-:class:`JsonRecord`."""
+"""JSON at the edges: the JSON-ready dicts of the frozen dataclasses the stages return (``as_dict``
+of conflicts and explanations, one conversion instead of one hand-written dict per class,
+inherited from :class:`JsonRecord`), and the JSON input files read at the boundary."""
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Collection
+import json
+from collections.abc import Callable, Collection
+from pathlib import Path
 from typing import Any
 
 
@@ -18,6 +20,27 @@ def as_json_dict(record: Any, skip: Collection[str] = ()) -> dict[str, Any]:
             value = getattr(record, f.name)
             out[f.name] = [_item(v) for v in value] if isinstance(value, tuple) else value
     return out
+
+
+def read_json(
+    path: Path,
+    error: Callable[[str], Exception],
+    unreadable: str,
+    object_pairs_hook: Callable[[list[tuple[str, Any]]], Any] | None = None,
+) -> Any:
+    """The JSON value in the file at ``path``. Raises ``error``: ``unreadable`` (a message with
+    ``{path}`` and ``{why}``) when the file cannot be read, ``PATH: not valid JSON: ...`` with the
+    line and column when it is not JSON."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise error(unreadable.format(path=path, why=exc.strerror or exc)) from None
+    try:
+        return json.loads(text, object_pairs_hook=object_pairs_hook)
+    except json.JSONDecodeError as exc:
+        raise error(
+            f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
 
 
 def _item(value: Any) -> Any:

@@ -17,6 +17,7 @@ import numpy as np
 from ..demonstration import QUATERNION_TOLERANCE
 from ..errors import CobtError
 from ..geometry import Pose
+from ..records import read_json
 
 if TYPE_CHECKING:
     pass
@@ -161,16 +162,9 @@ def scene_to_dict(scene: GoalScene) -> dict[str, Any]:
 def load_scene(path: str | Path) -> GoalScene:
     """Read and validate a goal scene JSON file. Raises SceneError."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise SceneError(f"cannot read goal scene {path}: {exc.strerror or exc}") from None
-    try:
-        data = json.loads(text, object_pairs_hook=_no_duplicates(str(path)))
-    except json.JSONDecodeError as exc:
-        raise SceneError(
-            f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
-        ) from None
+    data = read_json(
+        path, SceneError, "cannot read goal scene {path}: {why}", _no_duplicates(str(path))
+    )
     return scene_from_dict(data, str(path))
 
 
