@@ -20,6 +20,7 @@ from . import asp
 from .conditions import Conflict, Reason, derive_from_facts
 from .errors import LogicError
 from .grounding import VALUES, VARIABLES
+from .records import JsonRecord, as_json_dict
 from .skill import AppliedRepair, Skill
 
 
@@ -29,7 +30,7 @@ class ExplanationError(LogicError):
 
 
 @dataclass(frozen=True)
-class Because:
+class Because(JsonRecord):
     """One reason for a condition, or for its absence.
 
     ``kind`` a reason kind of ``logic/explanations.lp`` (holds_before, changed, needed_by,
@@ -41,9 +42,6 @@ class Because:
     kind: str
     atom: str
     text: str
-
-    def as_dict(self) -> dict[str, str]:
-        return {"kind": self.kind, "atom": self.atom, "text": self.text}
 
 
 @dataclass(frozen=True)
@@ -59,17 +57,11 @@ class ConditionExplanation:
     reasons: tuple[Because, ...]
 
     def as_dict(self) -> dict[str, Any]:
-        return {
-            "role": self.role,
-            "variable": self.variable,
-            "value": self.value,
-            "atom": self.atom,
-            "reasons": [r.as_dict() for r in self.reasons],
-        }
+        return as_json_dict(self, skip=("action",))
 
 
 @dataclass(frozen=True)
-class ActionExplanation:
+class ActionExplanation(JsonRecord):
     """The explained conditions of action ``index`` (``t_start``–``t_end`` seconds) and the
     conflicts it takes part in."""
 
@@ -80,19 +72,9 @@ class ActionExplanation:
     conditions: tuple[ConditionExplanation, ...]
     conflicts: tuple[Conflict, ...]
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "index": self.index,
-            "label": self.label,
-            "t_start": self.t_start,
-            "t_end": self.t_end,
-            "conditions": [c.as_dict() for c in self.conditions],
-            "conflicts": [c.as_dict() for c in self.conflicts],
-        }
-
 
 @dataclass(frozen=True)
-class SkillExplanation:
+class SkillExplanation(JsonRecord):
     """Why every condition of a skill (or of one action) is there, and the repairs applied."""
 
     skill: str
@@ -100,15 +82,6 @@ class SkillExplanation:
     goal: str
     actions: tuple[ActionExplanation, ...]
     repairs: tuple[AppliedRepair, ...]
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "skill": self.skill,
-            "target": self.target,
-            "goal": self.goal,
-            "actions": [a.as_dict() for a in self.actions],
-            "repairs": [r.as_dict() for r in self.repairs],
-        }
 
     def text(self) -> str:
         lines = [f"skill {self.skill}: target {self.target}, goal {self.goal}"]
@@ -124,7 +97,7 @@ class SkillExplanation:
 
 
 @dataclass(frozen=True)
-class WhyNotAnswer:
+class WhyNotAnswer(JsonRecord):
     """Why ``atom`` (``pre(A,V,X)`` or ``eff(A,V,X)``) is not a condition of ``skill``;
     ``present`` True when it is one after all (then ``reasons`` say why it is there)."""
 
@@ -132,14 +105,6 @@ class WhyNotAnswer:
     atom: str
     present: bool
     reasons: tuple[Because, ...]
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "skill": self.skill,
-            "atom": self.atom,
-            "present": self.present,
-            "reasons": [r.as_dict() for r in self.reasons],
-        }
 
     def text(self) -> str:
         verdict = "is" if self.present else "is not"
