@@ -1,18 +1,24 @@
 """``cobt bench``: the performance figures of design §12, printed, never asserted.
 
-- learning: demonstration CSV → stored skill, per stage (median of repeats);
-- tree tick: the cost of one tick of the behaviour tree (conditions + one DMP step), without physics;
-- control step: one 2 ms servo step of the simulated robot (IK + physics);
-- trial: simulated seconds per wall-clock second;
+- learning: the bench recording → stored skill (median of repeats), beside a naive full-rate
+  pipeline timed in the same run, and the whole ``cobt learn`` process;
+- control cycle: tick + primitive step + IK + physics of each 2 ms step, for a six-action tree
+  and the largest composite;
+- the planner's no-op RPC beside a bare zenoh get (:func:`cobt.services.bench.rpc_noop`);
+- ``--json``: all of it as one JSON object; ``--eval``: the evaluation's wall time too;
 - novice (``cobt bench novice``): novice demonstrations over seeds, their conflicts, repairs and
   one trial each;
 - query (``cobt bench query``): ``cobt query`` over a knowledge base of 100 skills.
 - composition: a 20-object goal scene against a 200-skill knowledge base.
+
+Long because each figure needs its own harness and its baseline beside it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import resource
 import statistics
 import subprocess
@@ -26,108 +32,237 @@ from typing import Any
 
 import numpy as np
 
-from .composition import GoalScene, SceneObject, compose_from_kb, renamed
+from .composition import GoalScene, SceneObject, compose, compose_from_kb, renamed
+from .demonstration import read_csv
 from .executor import RobotWorld
 from .geometry import Pose
 from .knowledge_base import KnowledgeBase
-from .pipeline import learn_file
+from .pipeline import Sampling, learn_file
 from .primitives import DMP_DT
 from .query import query
 from .sim.recorder import NOVICE_MISTAKES, record, write_csv
 from .sim.robot import SimRobot
-from .sim.tasks import sample_placements
-from .sim.trial import run_trial
+from .sim.tasks import goal_scene, sample_placements
+from .sim.trial import run_trial, scene_placements
 from .skill import Skill
-from .tree import TreeMemory, build_tree, connect
+from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree, connect
 
-BENCH_DEMO_S = 25.0  # s: the issue's figure is for a 25 s, 500 Hz demonstration
-
-
-def _lasting(rec, seconds: float):
-    """The recording with its closing rest held until it lasts ``seconds`` (the last half second
-    repeated, so tremor and tracker noise go on)."""
-    missing = int(round((seconds - (rec.t[-1] - rec.t[0])) / (rec.t[1] - rec.t[0])))
-    if missing <= 0:
-        return rec
-    tail = min(250, len(rec.t) - 1)
-    idx = len(rec.t) - tail + np.arange(missing) % tail
-    dt = float(np.median(np.diff(rec.t)))
-    t = np.concatenate([rec.t, rec.t[-1] + dt * np.arange(1, missing + 1)])
-    return dataclasses.replace(
-        rec,
-        t=t,
-        ee=np.vstack([rec.ee, rec.ee[idx]]),
-        gripper=np.concatenate([rec.gripper, rec.gripper[idx]]),
-        objects={k: np.vstack([v, v[idx]]) for k, v in rec.objects.items()},
-    )
+BENCH_TASK, BENCH_SEED = "pick_place", 0
+"""The bench recording: the simulated pick-and-place at seed 0 as recorded (10,853 samples,
+21.7 s at 500 Hz), the issue's "20 s, 500 Hz recording"."""
+SIX_ACTION_TASK = "insert"  # a six-action tree (o goes _ → near → on_goal)
+COMPOSITE_TASK = "kitting"  # the largest composite: three pick-and-place skills, 15 actions
+KIT_PIECES = ("cube", "cylinder", "block")
 
 
-def bench(repeats: int = 5, seed: int = 0, out: Callable[[str], None] = lambda line: None) -> dict:
+def naive_sampling(demo) -> Sampling:
+    """The straightforward pipeline the learning time is compared with: ruptures' Pelt with the
+    l2 cost (its defaults otherwise: ``jump=5``) on the speed at the recording's own rate, and
+    the primitives fitted at that rate too."""
+    period = float(np.median(np.diff(demo.t)))
+    return Sampling(grid_hz=1.0 / period, change_points=_pelt_l2, fit_dt=period)
 
-    figures: dict = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        csv = Path(tmp) / "demo.csv"
-        t0 = time.perf_counter()
-        rec = _lasting(record("pick_place", seed=seed), BENCH_DEMO_S)
-        write_csv(rec, csv)
-        figures["record_wall_s"] = round(time.perf_counter() - t0, 3)
-        duration = float(rec.t[-1] - rec.t[0])
-        out(
-            f"demonstration: {len(rec.t)} samples, {duration:.1f} s (recorded in "
-            f"{figures['record_wall_s']:.1f} s wall)"
-        )
-        kb = KnowledgeBase(Path(tmp) / "kb")
-        runs = [learn_file(csv, "bench", kb).timing_s for _ in range(repeats)]
-        stages = list(runs[0])
-        med = {s: statistics.median(r[s] for r in runs) for s in stages}
-        figures["learn_s"] = med
-        out(
-            f"learning (median of {repeats}): "
-            + ", ".join(f"{s} {v * 1000:.1f} ms" for s, v in med.items())
-        )
-        skill = kb.load("bench")
-        figures["composition_s"] = bench_composition(skill, Path(tmp) / "kb200", out=out)
 
-    rng = np.random.default_rng(seed)
-    robot = SimRobot("pick_place", sample_placements("pick_place", rng), seed=seed)
-    world = RobotWorld(robot, [skill])
-    root = connect(build_tree(skill, TreeMemory()), world)
+def _pelt_l2(speed: np.ndarray, penalty: float, min_size: int) -> list[int]:
+    import ruptures as rpt
+
+    return list(rpt.Pelt(model="l2", min_size=min_size).fit(speed[:, None]).predict(pen=penalty))
+
+
+def _same_table(a: Skill, b: Skill) -> bool:
+    return a.boundaries == b.boundaries and [(x.pre, x.eff) for x in a.actions] == [
+        (x.pre, x.eff) for x in b.actions
+    ]
+
+
+def _percentiles(seconds: list[float]) -> dict[str, float]:
+    return {
+        "median": round(1e3 * statistics.median(seconds), 4),
+        "p99": round(1e3 * float(np.percentile(seconds, 99)), 4),
+        "max": round(1e3 * max(seconds), 4),
+    }
+
+
+def control_cycle(robot: SimRobot, root, max_ticks: int) -> dict[str, Any]:
+    """Tick ``root`` (connected to ``robot``) every DMP_DT and servo the robot step by step until
+    the tree succeeds or ``max_ticks`` ticks: the time of each 2 ms control cycle (the tick, with
+    its condition checks and primitive step, counted in the cycle it starts; then the IK and the
+    physics of that step), ms."""
     steps = int(round(DMP_DT / robot.dt))
-    tick_t, step_t = [], []
+    ticks, cycles = [], []
     wall0, sim0 = time.perf_counter(), robot.time
-    for _ in range(1500):
+    for _ in range(max_ticks):
         a = time.perf_counter()
         root.tick_once()
-        b = time.perf_counter()
-        robot.step(steps)
-        c = time.perf_counter()
-        tick_t.append(b - a)
-        step_t.append((c - b) / steps)
+        tick = time.perf_counter() - a
+        ticks.append(tick)
         if root.status.name == "SUCCESS":
             break
+        for k in range(steps):
+            b = time.perf_counter()
+            robot.step(1)
+            cycles.append(time.perf_counter() - b + (tick if k == 0 else 0.0))
     wall = time.perf_counter() - wall0
-    figures["tick_ms"] = {
-        "median": 1e3 * statistics.median(tick_t),
-        "p99": 1e3 * float(np.percentile(tick_t, 99)),
+    return {
+        "ticks": len(ticks),
+        "outcome": root.status.name,
+        "tick_ms": _percentiles(ticks),
+        "cycle_ms": _percentiles(cycles),
+        "real_time_factor": round((robot.time - sim0) / wall, 2),
     }
-    figures["control_step_ms"] = {
-        "median": 1e3 * statistics.median(step_t),
-        "p99": 1e3 * float(np.percentile(step_t, 99)),
-    }
-    figures["real_time_factor"] = round((robot.time - sim0) / wall, 2)
-    out(
-        f"tree tick: median {figures['tick_ms']['median']:.3f} ms, p99 {figures['tick_ms']['p99']:.3f} ms "
-        "(budget: one 2 ms control cycle)"
-    )
-    out(
-        f"control step (IK + physics, 2 ms simulated): median {figures['control_step_ms']['median']:.3f} ms, "
-        f"p99 {figures['control_step_ms']['p99']:.3f} ms"
-    )
-    out(
-        f"trial: {robot.time - sim0:.1f} s simulated in {wall:.1f} s wall = "
-        f"{figures['real_time_factor']:.1f}× real time"
-    )
+
+
+def bench(
+    repeats: int = 5,
+    seed: int = BENCH_SEED,
+    quick: bool = False,
+    with_eval: bool = False,
+    out: Callable[[str], None] = lambda line: None,
+) -> dict[str, Any]:
+    """The figures of design §12 and issue 14, each beside a baseline measured in the same run:
+    learning against the naive pipeline, the no-op RPC against a bare zenoh get. ``quick``: fewer
+    repeats, ticks and calls, no composition benchmark (a smoke test of the figures' shape, not a
+    measurement). ``with_eval``: also time ``cobt eval --tasks all --trials 20 --reactive 5
+    --jobs 2`` (about 7 minutes)."""
+    naive_repeats, process_repeats = (1, 1) if quick else (3, 3)
+    max_ticks = 200 if quick else 20000
+    pings = 100 if quick else 1000
+    figures: dict[str, Any] = {"cores": os.cpu_count(), "quick": quick}
+    with tempfile.TemporaryDirectory() as tmp:
+        csv = Path(tmp) / "demo.csv"
+        rec = record(BENCH_TASK, seed=seed)
+        write_csv(rec, csv)
+        demo = read_csv(csv)
+        figures["recording"] = {
+            "task": BENCH_TASK,
+            "seed": seed,
+            "samples": demo.n_samples,
+            "duration_s": round(demo.duration, 2),
+        }
+        out(
+            f"bench recording: simulated {BENCH_TASK} at seed {seed}, {demo.n_samples} samples, "
+            f"{demo.duration:.1f} s at {demo.n_samples / demo.duration:.0f} Hz; {os.cpu_count()} "
+            "cores (figures are medians; a shared machine makes them noisy)"
+        )
+        kb = KnowledgeBase(Path(tmp) / "kb")
+        skill = learn_file(csv, "bench", kb)  # warm-up: lazy imports are not learning
+        runs = [learn_file(csv, "bench", kb).timing_s for _ in range(repeats)]
+        figures["learn_s"] = round(statistics.median(r["total"] for r in runs), 5)
+        figures["learn_stages_s"] = {
+            s: round(statistics.median(r[s] for r in runs), 5) for s in runs[0] if s != "total"
+        }
+        naive = naive_sampling(demo)
+        naive_runs = [
+            learn_file(csv, "bench_naive", kb, sampling=naive) for _ in range(naive_repeats)
+        ]
+        figures["learn_naive_s"] = round(
+            statistics.median(r.timing_s["total"] for r in naive_runs), 5
+        )
+        figures["learn_ratio"] = round(figures["learn_naive_s"] / figures["learn_s"], 1)
+        figures["naive_same_table"] = _same_table(skill, naive_runs[0])
+        out(
+            f"learning (read → stored skill, median of {repeats}): {figures['learn_s'] * 1e3:.1f} ms ("
+            + ", ".join(f"{s} {v * 1e3:.1f}" for s, v in figures["learn_stages_s"].items())
+            + " ms)"
+        )
+        out(
+            f"naive pipeline (ruptures Pelt, l2 cost, on the {naive.grid_hz:.0f} Hz speed; "
+            f"primitives fitted every {naive.fit_dt * 1e3:.0f} ms; median of {naive_repeats}): "
+            f"{figures['learn_naive_s'] * 1e3:.0f} ms = {figures['learn_ratio']:.1f}× the learning "
+            f"time; same table: {'yes' if figures['naive_same_table'] else 'NO'}"
+        )
+        figures["learn_process_s"] = learn_process(csv, Path(tmp) / "kb_cli", process_repeats)
+        p = figures["learn_process_s"]
+        out(
+            f"the whole `cobt learn` process (median of {process_repeats}): {p['wall']:.2f} s "
+            f"wall, of which learning {p['learn']:.3f} s, the rest interpreter start and imports"
+        )
+        if not quick:
+            figures["composition_s"] = bench_composition(skill, Path(tmp) / "kb200", out=out)
+
+        six = Path(tmp) / "six.csv"
+        write_csv(record(SIX_ACTION_TASK, seed=seed), six)
+        six_skill = learn_file(six, "six", kb, store=False)
+        robot = SimRobot(
+            SIX_ACTION_TASK,
+            sample_placements(SIX_ACTION_TASK, np.random.default_rng(seed)),
+            seed=seed,
+        )
+        root = connect(build_tree(six_skill, TreeMemory()), RobotWorld(robot, [six_skill]))
+        cyc = control_cycle(robot, root, max_ticks)
+        figures["control_cycle"] = {SIX_ACTION_TASK: {**cyc, "actions": len(six_skill.actions)}}
+
+        pieces = [
+            renamed(skill, f"kit_{o}", {skill.target: o, skill.goal: "kit_tray"})
+            for o in KIT_PIECES
+        ]
+        composite = compose(goal_scene(COMPOSITE_TASK, seed), "kit", pieces)
+        rng = np.random.default_rng(seed)
+        robot = SimRobot(COMPOSITE_TASK, scene_placements(COMPOSITE_TASK, rng), seed=seed)
+        root = connect(
+            build_composite_tree("kit", composite.skills, CompositeMemory()),
+            RobotWorld(robot, composite.skills),
+        )
+        comp = control_cycle(robot, root, max_ticks)
+        n_comp = sum(len(s.actions) for s in composite.skills)
+    figures["control_cycle"]["composite"] = {**comp, "actions": n_comp}
+    figures["control_cycle_p99_ms"] = cyc["cycle_ms"]["p99"]
+    figures["control_cycle_composite_p99_ms"] = comp["cycle_ms"]["p99"]
+    figures["tick_p99_ms"] = cyc["tick_ms"]["p99"]
+    figures["tick_composite_p99_ms"] = comp["tick_ms"]["p99"]
+    for label, c in (
+        (f"{SIX_ACTION_TASK} ({len(six_skill.actions)} actions)", cyc),
+        (f"{COMPOSITE_TASK} composite ({n_comp} actions)", comp),
+    ):
+        out(
+            f"control cycle, {label}, {c['ticks']} ticks ({c['outcome'].lower()}): tick median "
+            f"{c['tick_ms']['median']:.3f} ms, p99 {c['tick_ms']['p99']:.3f} ms; tick + primitive "
+            f"step + IK + physics per 2 ms step: median {c['cycle_ms']['median']:.3f} ms, p99 "
+            f"{c['cycle_ms']['p99']:.3f} ms = {c['cycle_ms']['p99'] / 2.0:.0%} of the period; "
+            f"{c['real_time_factor']:.1f}× real time"
+        )
+
+    from .services.bench import rpc_noop  # zenoh only where the services are timed
+
+    rpc = rpc_noop(pings, out=out)
+    figures.update({k: rpc[k] for k in ("rpc_noop_ms", "bare_zenoh_ms", "rpc_ratio")})
+    figures["rpc"] = rpc
+    if with_eval:
+        figures["eval_s"] = bench_eval(out=out)
     return figures
+
+
+def learn_process(csv: Path, kb_dir: Path, repeats: int) -> dict[str, float]:
+    """``cobt learn CSV --json`` as a user runs it, ``repeats`` times: the median wall time of
+    the process and its in-process learning (``timing_s.total``), s."""
+    walls, learns = [], []
+    for k in range(repeats):
+        command = [sys.executable, "-m", "cobt.cli", "learn", str(csv), "--name", f"p{k}"]
+        t0 = time.perf_counter()
+        done = subprocess.run(
+            [*command, "--kb", str(kb_dir), "--json"], check=True, capture_output=True, text=True
+        )
+        walls.append(time.perf_counter() - t0)
+        learns.append(json.loads(done.stdout)["timing_s"]["total"])
+    return {
+        "wall": round(statistics.median(walls), 3),
+        "learn": round(statistics.median(learns), 4),
+    }
+
+
+def bench_eval(out: Callable[[str], None] = lambda line: None) -> float:
+    """Wall seconds of ``cobt eval --tasks all --trials 20 --reactive 5 --jobs 2``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "cobt.cli", "eval", "--tasks", "all", "--trials", "20"]
+            + ["--reactive", "5", "--jobs", "2", "--out", tmp],
+            check=False,
+            capture_output=True,
+        )
+        wall = round(time.perf_counter() - t0, 1)
+    out(f"evaluation (cobt eval --tasks all --trials 20 --reactive 5 --jobs 2): {wall:.0f} s")
+    return wall
 
 
 # --- novice demonstrations ----------------------------------------------------------------------

@@ -22,6 +22,17 @@ from .knowledge_base import KnowledgeBase, check_name
 from .skill import AppliedRepair, LearnedAction, Skill
 
 
+@dataclasses.dataclass(frozen=True)
+class Sampling:
+    """How finely the stages look at the demonstration: segmentation's speed grid ``grid_hz``
+    (Hz) and its change-point detector ``change_points``; the primitives' fitting grid ``fit_dt``
+    (s). The defaults are what learning uses; ``cobt bench`` times a full-rate baseline too."""
+
+    grid_hz: float = segmentation.GRID_HZ
+    change_points: segmentation.ChangePoints = segmentation.kernel_change_points
+    fit_dt: float = primitives.FIT_DT
+
+
 class _Timer:
     def __init__(self):
         self.timing: dict[str, float] = {}
@@ -42,6 +53,7 @@ def learn(
     gripper_threshold: float | None = None,
     timer: _Timer | None = None,
     repair: bool = False,
+    sampling: Sampling = Sampling(),
 ) -> Skill:
     """Learn a skill from a validated demonstration (nothing is stored here). With ``repair``,
     a conflicted demonstration gets the smallest repair the logic proposes (recorded in
@@ -49,7 +61,9 @@ def learn(
     check_name(name)
     timer = timer or _Timer()
     with timer.stage("segmentation"):
-        seg = segmentation.segment(demo, gripper_threshold)
+        seg = segmentation.segment(
+            demo, gripper_threshold, sampling.grid_hz, sampling.change_points
+        )
     with timer.stage("grounding"):
         grounded = grounding.ground(demo, seg, target, goal, threshold)
     with timer.stage("conditions"):
@@ -69,7 +83,9 @@ def learn(
         actions = []
         for ac in cset.actions:
             s, e = grounded.boundaries[ac.index - 1], grounded.boundaries[ac.index]
-            prim = primitives.learn_primitive(demo, ac.index, s, e, grounded.closed)
+            prim = primitives.learn_primitive(
+                demo, ac.index, s, e, grounded.closed, sampling.fit_dt
+            )
             actions.append(
                 LearnedAction(
                     ac.index,
@@ -116,6 +132,7 @@ def learn_file(
     threshold: float = grounding.NEAR_THRESHOLD_M,
     store: bool = True,
     repair: bool = False,
+    sampling: Sampling = Sampling(),
 ) -> Skill:
     """Read, validate, learn and store a demonstration CSV; returns the stored skill with timings."""
     timer = _Timer()
@@ -123,7 +140,9 @@ def learn_file(
     with timer.stage("read"):
         demo = demonstration.read_csv(path)
         digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    skill = learn(demo, name, target, goal, threshold, timer=timer, repair=repair)
+    skill = learn(
+        demo, name, target, goal, threshold, timer=timer, repair=repair, sampling=sampling
+    )
     if store:
         with timer.stage("store"):
             kb.save(dataclasses.replace(skill, source_sha256=digest, timing_s=dict(timer.timing)))

@@ -84,12 +84,18 @@ def relative_object(demo: Demonstration, start: int, end: int, held: str | None 
 
 
 def learn_primitive(
-    demo: Demonstration, action: int, start: int, end: int, gripper_closed: np.ndarray
+    demo: Demonstration,
+    action: int,
+    start: int,
+    end: int,
+    gripper_closed: np.ndarray,
+    fit_dt: float = FIT_DT,
 ) -> Primitive:
-    """Fit the DMP of action ``action`` over samples ``start..end``; ``gripper_closed`` (N,) bool."""
+    """Fit the DMP of action ``action`` over samples ``start..end`` on a ``fit_dt`` (s) grid;
+    ``gripper_closed`` (N,) bool."""
     t0, t1 = demo.t[start], demo.t[end]
     duration = max(float(t1 - t0), 4 * FIT_DT)
-    grid = np.linspace(0.0, duration, max(int(round(duration / FIT_DT)), 4) + 1)
+    grid = np.linspace(0.0, duration, max(int(round(duration / fit_dt)), 4) + 1)
     ts = demo.t[start : end + 1] - t0
     ts, uniq = np.unique(ts, return_index=True)
     pos = demo.ee_positions[start : end + 1][uniq]

@@ -11,6 +11,7 @@ any speed change, adds one. Grounding then keeps only the candidates across whic
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,8 +81,25 @@ def speed_profile(demo: Demonstration, grid_hz: float = GRID_HZ) -> SpeedProfile
     return SpeedProfile(grid, np.linalg.norm(vel, axis=1))
 
 
-def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segmentation:
-    """Candidate boundaries of ``demo``.
+ChangePoints = Callable[[np.ndarray, float, int], list[int]]
+"""A change-point detector: (speed (M,) m/s, penalty, minimum segment length in grid samples) →
+the grid indices where a piece ends, the last one M, as ruptures' ``predict`` returns them."""
+
+
+def kernel_change_points(speed: np.ndarray, penalty: float, min_size: int) -> list[int]:
+    """ruptures' kernel change-point detection with the linear kernel (the l2 cost, in C)."""
+    algo = rpt.KernelCPD(kernel="linear", min_size=min_size, jump=1).fit(speed[:, None])
+    return list(algo.predict(pen=penalty))
+
+
+def segment(
+    demo: Demonstration,
+    gripper_threshold: float | None = None,
+    grid_hz: float = GRID_HZ,
+    change_points: ChangePoints = kernel_change_points,
+) -> Segmentation:
+    """Candidate boundaries of ``demo``, from its speed on a ``grid_hz`` grid and the change
+    points ``change_points`` finds there.
 
     The gripper's events (its signal split into two levels at ``gripper_threshold``, default
     midway between its levels) that fall inside a continuous motion with no onset or offset nearby
@@ -90,15 +108,14 @@ def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segm
     """
     events = gripper_events(demo.gripper, gripper_threshold)
     state_changes = events.indices
-    prof = speed_profile(demo)
+    prof = speed_profile(demo, grid_hz)
     v = prof.speed
     n = v.shape[0]
     # Noise of the speed signal from the median absolute first difference: robust to the motions.
     sigma = max(1.4826 * np.median(np.abs(np.diff(v))) / np.sqrt(2.0), 1e-4)
     penalty = 2.0 * sigma**2 * np.log(n) * 10.0
-    min_size = max(2, int(MIN_SEGMENT_S * GRID_HZ))
-    algo = rpt.KernelCPD(kernel="linear", min_size=min_size, jump=1).fit(v[:, None])
-    bkps = [b for b in algo.predict(pen=penalty) if b < n]
+    min_size = max(2, int(MIN_SEGMENT_S * grid_hz))
+    bkps = [b for b in change_points(v, penalty, min_size) if b < n]
 
     rest = float(np.percentile(v, 10))
     peak = float(np.percentile(v, 98))

@@ -438,6 +438,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=100,
         help="query: skills in the knowledge base (default 100)",
     )
+    sp.add_argument(
+        "--quick",
+        action="store_true",
+        help="learning: fewer repeats, ticks and calls (a smoke test)",
+    )
+    sp.add_argument(
+        "--eval", action="store_true", help="learning: also time cobt eval --tasks all (~7 min)"
+    )
     add_bench_args(sp)
     return p
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -202,7 +203,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         run_from_args(args)
         return 0
-    bench.bench(repeats=args.repeats, seed=args.seed, out=print)
+    figures = bench.bench(
+        repeats=args.repeats,
+        seed=args.seed,
+        quick=args.quick,
+        with_eval=args.eval,
+        out=(lambda line: None) if args.json else print,
+    )
+    if args.json:
+        print(json.dumps(figures))
     return 0
 
 

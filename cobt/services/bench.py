@@ -510,6 +510,87 @@ def kill_detection(client: Client, robot: ServiceProcess, robot_id: str, skill: 
     return outcome["at"] - killed
 
 
+# --- the no-op round trip beside a bare zenoh get -------------------------------------------------
+
+BARE_KEY = "cobt/bench/bare"
+_BARE_QUERYABLE = """
+import sys, threading
+from cobt.services.config import Network, open_session
+import zenoh
+session = open_session(Network("peer", (sys.argv[1],)), "planner")
+queryable = session.declare_queryable(
+    sys.argv[2], zenoh.handlers.Callback(lambda q: q.reply(q.key_expr, b"{}"), indirect=False)
+)
+print("ready", flush=True)
+threading.Event().wait()
+"""
+"""A process with nothing but a zenoh session of the planner's kind (peer, listening on one
+loopback endpoint, multicast scouting off) and a queryable that answers ``{}`` at once."""
+
+
+def rpc_noop(pings: int = 1000, out: Callable[[str], None] = lambda line: None) -> dict:
+    """The planner's no-op RPC (``ping`` through :class:`Client`) and a bare ``session.get`` on a
+    bare queryable (:data:`_BARE_QUERYABLE`), both services separate processes of the same
+    session kind on 127.0.0.1, called from one client session, interleaved call by call so that
+    both see the same load. Returns median and p99 of each (ms) and their ratio."""
+    procs: list[ServiceProcess] = []
+    bare: subprocess.Popen | None = None
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
+        ep, bare_ep = free_endpoint(), free_endpoint()
+        try:
+            procs.append(
+                ServiceProcess("planner", ("planner", "--kb", str(tmp / "kb"), "--listen", ep), tmp)
+            )
+            bare = subprocess.Popen(
+                [sys.executable, "-c", _BARE_QUERYABLE, bare_ep, BARE_KEY],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            assert bare.stdout is not None
+            bare.stdout.readline()
+            wait_listening(bare_ep, procs)
+            with Client(connect=[ep, bare_ep], mode="peer") as c:
+                wait_ready(c, procs=procs)
+                deadline = time.monotonic() + READY_S
+                while not list(c.session.get(BARE_KEY, payload=b"{}", express=True)):
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(f"the bare queryable at {bare_ep} never answered")
+                c.ping()
+                rpc, raw = [], []
+                for _ in range(pings):
+                    t0 = time.perf_counter()
+                    c.ping()
+                    t1 = time.perf_counter()
+                    replies = list(c.session.get(BARE_KEY, payload=b"{}", express=True))
+                    t2 = time.perf_counter()
+                    if len(replies) != 1:
+                        raise RuntimeError(f"the bare queryable gave {len(replies)} replies")
+                    rpc.append(1e3 * (t1 - t0))
+                    raw.append(1e3 * (t2 - t1))
+        finally:
+            for proc in procs:
+                proc.kill()
+            if bare is not None:
+                bare.kill()
+                bare.wait(10)
+    figures = {
+        "n": pings,
+        "rpc_noop_ms": round(statistics.median(rpc), 4),
+        "rpc_noop_p99_ms": round(float(np.percentile(rpc, 99)), 4),
+        "bare_zenoh_ms": round(statistics.median(raw), 4),
+        "bare_zenoh_p99_ms": round(float(np.percentile(raw, 99)), 4),
+    }
+    figures["rpc_ratio"] = round(figures["rpc_noop_ms"] / figures["bare_zenoh_ms"], 3)
+    out(
+        f"no-op RPC (planner ping, {pings} calls, peer mode on 127.0.0.1, multicast scouting off): "
+        f"median {figures['rpc_noop_ms']:.3f} ms, p99 {figures['rpc_noop_p99_ms']:.3f} ms; bare "
+        f"zenoh get on a bare queryable, interleaved: median {figures['bare_zenoh_ms']:.3f} ms, "
+        f"p99 {figures['bare_zenoh_p99_ms']:.3f} ms; ratio {figures['rpc_ratio']:.2f}×"
+    )
+    return figures
+
+
 # --- the benchmark ------------------------------------------------------------------------------
 
 
