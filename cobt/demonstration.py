@@ -121,15 +121,17 @@ def gripper_events(gripper: np.ndarray, threshold: float | None = None) -> Gripp
             return GripperEvents(0.5 if hi < 0.5 else lo - 0.1, np.zeros(0, int), ())
         threshold = (lo + hi) / 2.0
     band = 0.1 * max(hi - lo, 0.05)
-    closed = gripper[0] > threshold
-    idx, vals = [], []
-    for i in np.flatnonzero(np.abs(gripper - threshold) >= band / 2):
-        now = gripper[i] > threshold
-        if now != closed:
-            closed = now
-            idx.append(int(i))
-            vals.append("close" if now else "open")
-    return GripperEvents(float(threshold), np.asarray(idx, int), tuple(vals))
+    # Outside the hysteresis band the level is the side of the threshold; an event is where it
+    # differs from the level at the previous sample outside the band (at first: sample 0's side).
+    outside = np.flatnonzero(np.abs(gripper - threshold) >= band / 2)
+    level = gripper[outside] > threshold
+    before = np.concatenate([[gripper[0] > threshold], level[:-1]])
+    changes = level != before
+    return GripperEvents(
+        float(threshold),
+        outside[changes].astype(int),
+        tuple("close" if c else "open" for c in level[changes]),
+    )
 
 
 def read_csv(path: str | Path) -> Demonstration:

@@ -20,6 +20,7 @@ from .grounding import NEAR_THRESHOLD_M
 DMP_DT = 0.01  # s; the tree ticks and the DMP advances at 100 Hz, the servo runs at 500 Hz
 FIT_DT = 0.04  # s; the forcing term lives on the phase, so a coarse fitting grid loses nothing
 N_WEIGHTS = 12
+REGULARIZATION = 1e-6  # ridge coefficient of the forcing-term regression
 MIN_HEADING_TRAVEL_M = 0.02
 DECREASE_M = 0.025  # the end effector "approaches" an object when its distance falls by this much
 
@@ -117,7 +118,7 @@ def learn_primitive(
         n_weights_per_dim=N_WEIGHTS,
         int_dt=float(grid[1]),
     )
-    dmp.imitate(grid, np.hstack([p_task, q]), regularization_coefficient=1e-6)
+    _imitate(dmp, grid, np.hstack([p_task, q]), REGULARIZATION)
 
     rel = relative_object(demo, start, end, held_object(demo, start, gripper_closed))
     obj = demo.object(rel)
@@ -142,6 +143,90 @@ def learn_primitive(
         after,
         switch,
     )
+
+
+def _imitate(dmp, grid: np.ndarray, y: np.ndarray, regularization: float) -> None:
+    """``dmp.imitate(grid, y, regularization)`` of movement_primitives' CartesianDMP: the same
+    position fit, and the same orientation fit with its forces computed for all samples at once
+    instead of sample by sample (the per-sample loop was most of the learning time).
+    ``y`` (M, 7): task-frame position, metres, then the unit quaternion (w, x, y, z)."""
+    from movement_primitives.dmp._cartesian_dmp import dmp_imitate
+    from movement_primitives.dmp._forcing_term import ForcingTerm
+
+    term_pos, term_rot = dmp.forcing_term_pos, dmp.forcing_term_rot
+    term_pos.weights_[:, :] = dmp_imitate(
+        grid,
+        y[:, :3],
+        n_weights_per_dim=dmp.n_weights_per_dim,
+        regularization_coefficient=regularization,
+        alpha_y=dmp.alpha_y[:3],
+        beta_y=dmp.beta_y[:3],
+        overlap=term_pos.overlap,
+        alpha_z=term_pos.alpha_z,
+        allow_final_velocity=False,
+        smooth_scaling=dmp.smooth_scaling,
+    )[0]
+    if dmp.smooth_scaling:
+        raise NotImplementedError("smooth scaling is not used by CoBT's primitives")
+    alpha_y, beta_y = dmp.alpha_y[3:], dmp.beta_y[3:]
+    quat = y[:, 3:] / np.linalg.norm(y[:, 3:], axis=1)[:, None]  # pytransform3d normalises
+    steps = np.gradient(grid)
+    velocity = np.empty((quat.shape[0], 3))
+    velocity[0] = _rotation_vector(quat[1:2], quat[0:1])[0]
+    velocity[1:-1] = _rotation_vector(quat[2:], quat[:-2]) / 2.0
+    velocity[-1] = _rotation_vector(quat[-1:], quat[-2:-1])[0]
+    velocity /= steps[:, None]
+    velocity[-1] = 0.0  # no final velocity
+    acceleration = np.gradient(velocity, axis=0) / steps[:, None]
+    acceleration[-1] = 0.0
+    duration = grid[-1] - grid[0]
+    to_goal = _rotation_vector(np.broadcast_to(y[-1, 3:], quat.shape), y[:, 3:])
+    forces = duration**2 * acceleration - alpha_y * (beta_y * to_goal - duration * velocity)
+    term = ForcingTerm(
+        3, dmp.n_weights_per_dim, grid[-1], grid[0], term_rot.overlap, term_rot.alpha_z
+    )
+    x = term.design_matrix(grid)
+    term_rot.weights_[:, :] = (
+        np.linalg.pinv(x.dot(x.T) + regularization * np.eye(x.shape[0])).dot(x).dot(forces).T
+    )
+    dmp.configure(start_y=y[0], goal_y=y[-1])
+
+
+def _rotation_vector(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Row by row, the compact axis-angle (rad, (M, 3)) of ``q1 ∘ conj(q2)`` for unit quaternions
+    (M, 4) wxyz, as pytransform3d's compact_axis_angle_from_quaternion(concatenate_quaternions(
+    q1, q_conj(q2))) computes it: angles in [0, π], the axis of a π turn with its first non-zero
+    component positive."""
+    w1, v1, w2, v2 = q1[:, :1], q1[:, 1:], q2[:, :1], -q2[:, 1:]
+    w = w1[:, 0] * w2[:, 0] - np.einsum("ij,ij->i", v1, v2)
+    v = w1 * v2 + w2 * v1 + np.cross(v1, v2)
+    q = np.column_stack([w, v])
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    p = q[:, 1:]
+    p_norm = np.linalg.norm(p, axis=1)
+    out = np.zeros((q.shape[0], 3))
+    ok = p_norm >= np.finfo(float).eps
+    axis = p[ok] / p_norm[ok][:, None]
+    angle = 2.0 * np.arctan2(p_norm[ok], q[ok, 0])
+    for _ in range(2):  # axis_angle_from_quaternion normalises it, compact_axis_angle again
+        axis, angle, zero = _normalized_axis_angle(axis, angle)
+    out[ok] = np.where(zero[:, None], 0.0, axis * angle[:, None])
+    return out
+
+
+def _normalized_axis_angle(axis: np.ndarray, angle: np.ndarray):
+    """pytransform3d's norm_axis_angle, row by row: (unit axis, angle in [0, π], zero rotation)."""
+    norm = np.linalg.norm(axis, axis=1)
+    zero = (angle == 0.0) | (norm == 0.0)
+    axis = np.where(zero[:, None], [1.0, 0.0, 0.0], axis / np.where(zero, 1.0, norm)[:, None])
+    two_pi = 2.0 * np.pi
+    angle = np.where(zero, 0.0, angle - (np.ceil((angle + np.pi) / two_pi) - 1.0) * two_pi)
+    flip = angle < 0.0
+    axis = np.where(flip[:, None], -axis, axis)
+    angle = np.where(flip, -angle, angle)
+    first = axis[np.arange(axis.shape[0]), np.argmax(axis != 0.0, axis=1)]
+    axis = np.where(((angle == np.pi) & (first < 0.0))[:, None], -axis, axis)
+    return axis, angle, zero
 
 
 class PrimitiveRunner:

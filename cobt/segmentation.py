@@ -11,11 +11,14 @@ any speed change, adds one. Grounding then keeps only the candidates across whic
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-import ruptures as rpt
 from scipy.ndimage import gaussian_filter1d
 
 from .demonstration import Demonstration, GripperEvents, gripper_events
@@ -87,9 +90,41 @@ the grid indices where a piece ends, the last one M, as ruptures' ``predict`` re
 
 
 def kernel_change_points(speed: np.ndarray, penalty: float, min_size: int) -> list[int]:
-    """ruptures' kernel change-point detection with the linear kernel (the l2 cost, in C)."""
-    algo = rpt.KernelCPD(kernel="linear", min_size=min_size, jump=1).fit(speed[:, None])
-    return list(algo.predict(pen=penalty))
+    """ruptures' kernel change-point detection with the linear kernel (the l2 cost, in C), as
+    ``KernelCPD(kernel="linear", min_size=min_size).fit(speed).predict(pen=penalty)`` returns it."""
+    path = _ekcpd().ekcpd_pelt_L2(np.ascontiguousarray(speed[:, None], float), penalty, min_size)
+    ends, end = [], speed.shape[0]
+    while end > 0:
+        ends.append(int(end))
+        end = path[end]
+    return ends[::-1]
+
+
+_EKCPD = "ruptures.detection._detection.ekcpd"
+
+
+def _ekcpd():
+    """ruptures' compiled kernel change-point module, the one KernelCPD calls. Loaded by itself:
+    ``import ruptures`` imports every detector and cost of the package and with them
+    scipy.stats, scipy.signal and scipy.spatial, which took most of a ``cobt learn`` process
+    (seconds on a loaded machine) and none of which segmentation uses."""
+    if _EKCPD in sys.modules:
+        return sys.modules[_EKCPD]
+    package = importlib.util.find_spec("ruptures")  # locates the package without running it
+    if package is not None and package.origin is not None:
+        folder = Path(package.origin).parent / "detection" / "_detection"
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            spec = importlib.util.spec_from_file_location(_EKCPD, folder / f"ekcpd{suffix}")
+            if (
+                spec is not None
+                and spec.loader is not None
+                and (folder / f"ekcpd{suffix}").exists()
+            ):
+                module = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(module)
+                sys.modules[_EKCPD] = module
+                return module
+    return importlib.import_module(_EKCPD)  # another layout: through the package after all
 
 
 def segment(

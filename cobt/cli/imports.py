@@ -26,6 +26,8 @@ PICKLE_SUFFIXES = (".pkl", ".pickle")
 
 def is_recording(path: str) -> bool:
     """True for a path ``cobt learn`` imports first: a bag or a CoBT pickle."""
+    if Path(path).suffix == ".csv" and not Path(path).is_dir():
+        return False  # the bag reader (and the simulator's model with it) loads only for bags
     from ..importers.bag import is_bag
 
     return is_bag(path) or Path(path).suffix in PICKLE_SUFFIXES

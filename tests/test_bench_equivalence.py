@@ -1,0 +1,42 @@
+"""The speed-ups of issue 14 compute what the libraries compute: the change points of ruptures'
+KernelCPD and the weights of movement_primitives' CartesianDMP.imitate."""
+
+import numpy as np
+import ruptures as rpt
+from movement_primitives.dmp import CartesianDMP
+from synthetic import pick_place
+
+from cobt import pipeline, primitives, segmentation
+
+
+def test_kernel_change_points_are_ruptures_kernel_cpd_to_the_index():
+    demo = pick_place(seed=3, realistic=True)
+    speed = segmentation.speed_profile(demo).speed
+    for penalty in (1e-3, 1e-2, 1e-1):
+        for min_size in (2, 8):
+            expected = rpt.KernelCPD(kernel="linear", min_size=min_size, jump=1)
+            assert segmentation.kernel_change_points(speed, penalty, min_size) == list(
+                expected.fit(speed[:, None]).predict(pen=penalty)
+            )
+
+
+def test_primitive_weights_are_cartesian_dmp_imitate_to_rounding(monkeypatch):
+    fitted = []
+    original = primitives._imitate
+
+    def both(dmp, grid, y, regularization):
+        reference = CartesianDMP(
+            execution_time=float(grid[-1]),
+            dt=float(grid[1]),
+            n_weights_per_dim=dmp.n_weights_per_dim,
+            int_dt=float(grid[1]),
+        )
+        reference.imitate(grid, y, regularization_coefficient=regularization)
+        original(dmp, grid, y, regularization)
+        fitted.append((reference.get_weights(), dmp.get_weights()))
+
+    monkeypatch.setattr(primitives, "_imitate", both)
+    pipeline.learn(pick_place(seed=3, realistic=True), "p")
+    assert len(fitted) == 5
+    for expected, got in fitted:
+        np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-9)
