@@ -27,6 +27,7 @@ from .errors import SegmentationError
 GRID_HZ = 50.0  # speed grid; 20 ms resolves 0.5 s gripper pauses and keeps ruptures fast
 SMOOTHING_S = 0.06  # Gaussian sigma on positions before differencing (hand tremor is ~1 mm)
 MIN_SEGMENT_S = 0.16
+LONG_REST_S = 20.0  # change points are sought on either side of a rest this long, not across it
 
 
 @dataclass(frozen=True)
@@ -150,10 +151,15 @@ def segment(
     sigma = max(1.4826 * np.median(np.abs(np.diff(v))) / np.sqrt(2.0), 1e-4)
     penalty = 2.0 * sigma**2 * np.log(n) * 10.0
     min_size = max(2, int(MIN_SEGMENT_S * grid_hz))
-    bkps = [b for b in change_points(v, penalty, min_size) if b < n]
-
     rest = float(np.percentile(v, 10))
     peak = float(np.percentile(v, 98))
+    rest_band = rest + 0.08 * (peak - rest)
+    bkps = [
+        b
+        for b in _between_long_rests(v, penalty, min_size, change_points, rest_band, grid_hz)
+        if b < n
+    ]
+
     if peak < 3.0 * max(rest, 1e-3) or peak < 0.02:
         raise SegmentationError(
             f"{demo.source}: the end effector never moves (speed {rest:.3f}–{peak:.3f} m/s)"
@@ -165,7 +171,6 @@ def segment(
         moving[a:b] = v[a:b].mean() > threshold
     # The pieces' classification is coarse where ruptures staircases a ramp: refine each onset and
     # offset to where the speed leaves the rest band, searching outwards from the motion.
-    rest_band = rest + 0.08 * (peak - rest)
     runs = _runs(moving)
     if not runs:
         raise SegmentationError(f"{demo.source}: no motion found (threshold {threshold:.3f} m/s)")
@@ -206,6 +211,37 @@ def segment(
         penalty_=float(penalty),
         change_points_=tuple(int(b) for b in bkps),
     )
+
+
+def _between_long_rests(
+    v: np.ndarray,
+    penalty: float,
+    min_size: int,
+    change_points: ChangePoints,
+    rest_band: float,
+    grid_hz: float,
+) -> list[int]:
+    """``change_points(v, penalty, min_size)``, with the inside of every rest (speed within
+    ``rest_band``) longer than LONG_REST_S taken as one piece: the detector's cost grows with the
+    square of the span since its last change point, so a long pause made segmentation quadratic
+    in the recording's length. Each side of such a rest keeps LONG_REST_S / 2 of it for the
+    detector; the rest piece between is no motion, so it adds no candidate. Where no rest is
+    that long, nothing changes."""
+    keep = int(LONG_REST_S * grid_hz / 2)
+    skipped = [
+        (a + keep, b + 1 - keep) for a, b in _runs(v < rest_band) if b + 1 - a >= 2 * keep + 1
+    ]
+    if not skipped:
+        return change_points(v, penalty, min_size)
+    found: list[int] = []
+    start = 0
+    for skip_from, skip_to in [*skipped, (v.shape[0], v.shape[0])]:
+        if skip_from > start:
+            found += [start + e for e in change_points(v[start:skip_from], penalty, min_size)]
+        if skip_to > skip_from:
+            found.append(skip_to)
+        start = skip_to
+    return found
 
 
 def select_boundaries(candidates: tuple[Candidate, ...], states: list) -> list[int]:

@@ -7,6 +7,7 @@ from movement_primitives.dmp import CartesianDMP
 from synthetic import pick_place
 
 from cobt import pipeline, primitives, segmentation
+from cobt.demonstration import from_arrays
 
 
 def test_kernel_change_points_are_ruptures_kernel_cpd_to_the_index():
@@ -40,3 +41,23 @@ def test_primitive_weights_are_cartesian_dmp_imitate_to_rounding(monkeypatch):
     assert len(fitted) == 5
     for expected, got in fitted:
         np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-9)
+
+
+def _with_rests(demo, seconds: float):
+    """``demo`` with its first and last 0.5 s repeated to add ``seconds`` of rest at each end."""
+    n = int(seconds / float(np.median(np.diff(demo.t))))
+    head = np.arange(n) % 250
+    tail = demo.n_samples - 250 + np.arange(n) % 250
+    idx = np.concatenate([head, np.arange(demo.n_samples), tail])
+    dt = float(np.median(np.diff(demo.t)))
+    objects = {o.name: np.hstack([o.positions, o.quaternions])[idx] for o in demo.objects}
+    ee = np.hstack([demo.ee_positions, demo.ee_quaternions])[idx]
+    return from_arrays(dt * np.arange(idx.shape[0]), ee, demo.gripper[idx], objects)
+
+
+def test_long_rests_do_not_change_the_candidates(monkeypatch):
+    demo = _with_rests(pick_place(seed=3, realistic=True), 60.0)
+    split = segmentation.segment(demo)
+    monkeypatch.setattr(segmentation, "LONG_REST_S", 1e7)
+    assert segmentation.segment(demo).candidates == split.candidates
+    assert len(split.candidates) >= 6
