@@ -142,15 +142,25 @@ def read_csv(path: str | Path) -> Demonstration:
     if path.is_dir():
         raise DemonstrationError(f"{path}: is a directory, expected a CSV file")
     try:
-        text = path.read_text()
+        lines = path.read_text().splitlines()  # the text itself is not kept: memory
     except UnicodeDecodeError as exc:
         raise DemonstrationError(f"{path}: not a text CSV file ({exc.reason})") from None
-    return parse_csv(text, source=str(path))
+    return _parse_lines(lines, str(path))
 
 
 def parse_csv(text: str, source: str = "<csv>") -> Demonstration:
     """Parse and validate demonstration CSV text."""
-    first, _, rest = text.partition("\n")
+    return _parse_lines(text.splitlines(), source)
+
+
+def _parse_lines(lines: list[str], source: str) -> Demonstration:
+    """Parse and validate the lines of a CSV text; empties ``lines`` once they are parsed.
+
+    Lines, not one io.StringIO of the text: StringIO holds 4 bytes a character, and with the
+    text and its lines kept while the arrays are built, reading was a 10-minute recording's
+    peak memory."""
+    first = lines.pop(0) if lines else ""
+    rest = lines
     if not first.strip():
         raise DemonstrationError(
             f"{source}: empty file, expected a header row {','.join(EE_COLUMNS)},..."
@@ -158,9 +168,9 @@ def parse_csv(text: str, source: str = "<csv>") -> Demonstration:
     header = [c.strip() for c in first.split(",")]
     _check_header(header, source)
     try:
-        table = np.loadtxt(io.StringIO(rest), delimiter=",", ndmin=2)
+        table = np.loadtxt(rest, delimiter=",", ndmin=2)
     except ValueError as exc:
-        body = [ln for ln in rest.splitlines() if ln.strip()]
+        body = [ln for ln in rest if ln.strip()]
         raise DemonstrationError(f"{source}: {_locate_bad_cell(body, header)} ({exc})") from None
     if table.shape[0] < MIN_SAMPLES:
         raise DemonstrationError(
@@ -170,6 +180,7 @@ def parse_csv(text: str, source: str = "<csv>") -> Demonstration:
         raise DemonstrationError(
             f"{source}: rows have {table.shape[1]} values but the header has {len(header)} columns"
         )
+    rest.clear()
     return from_table(header, table, source)
 
 
