@@ -125,7 +125,7 @@ def bench(
     measurement). ``with_eval``: also time ``cobt eval --tasks all --trials 20 --reactive 5
     --jobs 2`` (about 7 minutes)."""
     naive_repeats, process_repeats = (1, 1) if quick else (3, 3)
-    max_ticks = 200 if quick else 20000
+    max_ticks = 200 if quick else 6000  # 60 s simulated at most
     pings = 100 if quick else 1000
     figures: dict[str, Any] = {"cores": os.cpu_count(), "quick": quick}
     with tempfile.TemporaryDirectory() as tmp:

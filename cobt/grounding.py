@@ -65,8 +65,20 @@ class Grounder:
     gripper_threshold: float
 
     def goal_position(self, goal_pose: Pose) -> np.ndarray:
-        """The target's goal position (3,) m for the goal object at ``goal_pose``."""
-        return self.goal_positions(goal_pose.position[None], goal_pose.quaternion[None])[0]
+        """The target's goal position (3,) m for the goal object at ``goal_pose``: what
+        :meth:`goal_positions` gives for one pose, to the bit, with the rotation built from
+        scalars (the executor asks once or twice a tick; the stacked arrays cost ten times more)."""
+        w, x, y, z = goal_pose.quaternion.tolist()
+        rot = np.array(
+            [
+                [
+                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+                ]
+            ]
+        )
+        return (goal_pose.position[None] + rot @ self.goal_offset.position)[0]
 
     def goal_positions(
         self, goal_positions: np.ndarray, goal_quaternions: np.ndarray
@@ -103,11 +115,8 @@ class Grounder:
     ) -> GroundedState:
         """One grounded state. ``start_distance``: the target's distance to its goal position at the
         start (design §4: ``near`` means at least the threshold closer than that)."""
-        d = float(
-            self.target_goal_distance(
-                target_position[None], goal_pose.position[None], goal_pose.quaternion[None]
-            )[0]
-        )
+        gap = target_position[None] - self.goal_position(goal_pose)[None]
+        d = float(np.linalg.norm(gap, axis=-1)[0])  # = target_goal_distance, for one pose
         if d <= self.threshold:
             o = "on_goal"
         elif d <= start_distance - self.threshold:
