@@ -89,12 +89,13 @@ def control_cycle(robot: SimRobot, root, max_ticks: int) -> dict[str, Any]:
     its condition checks and primitive step, counted in the cycle it starts; then the IK and the
     physics of that step), ms."""
     steps = int(round(DMP_DT / robot.dt))
-    ticks, cycles = [], []
+    ticks, cycles, cpu = [], [], []
     wall0, sim0 = time.perf_counter(), robot.time
     for _ in range(max_ticks):
-        a = time.perf_counter()
+        a, c = time.perf_counter(), time.thread_time()
         root.tick_once()
         tick = time.perf_counter() - a
+        cpu.append(time.thread_time() - c)
         ticks.append(tick)
         if root.status.name == "SUCCESS":
             break
@@ -107,6 +108,7 @@ def control_cycle(robot: SimRobot, root, max_ticks: int) -> dict[str, Any]:
         "ticks": len(ticks),
         "outcome": root.status.name,
         "tick_ms": _percentiles(ticks),
+        "tick_cpu_ms": _percentiles(cpu),
         "cycle_ms": _percentiles(cycles),
         "real_time_factor": round((robot.time - sim0) / wall, 2),
     }
@@ -146,19 +148,29 @@ def bench(
         )
         kb = KnowledgeBase(Path(tmp) / "kb")
         skill = learn_file(csv, "bench", kb)  # warm-up: lazy imports are not learning
-        runs = [learn_file(csv, "bench", kb).timing_s for _ in range(repeats)]
+        runs, cpu = [], []
+        for _ in range(repeats):
+            cpu0 = time.process_time()
+            runs.append(learn_file(csv, "bench", kb).timing_s)
+            cpu.append(time.process_time() - cpu0)
         figures["learn_s"] = round(statistics.median(r["total"] for r in runs), 5)
+        # CPU seconds beside wall seconds: on a shared machine the wall clock also counts waiting
+        figures["learn_cpu_s"] = round(statistics.median(cpu), 5)
         figures["learn_stages_s"] = {
             s: round(statistics.median(r[s] for r in runs), 5) for s in runs[0] if s != "total"
         }
         naive = naive_sampling(demo)
-        naive_runs = [
-            learn_file(csv, "bench_naive", kb, sampling=naive) for _ in range(naive_repeats)
-        ]
+        naive_runs, naive_cpu = [], []
+        for _ in range(naive_repeats):
+            cpu0 = time.process_time()
+            naive_runs.append(learn_file(csv, "bench_naive", kb, sampling=naive))
+            naive_cpu.append(time.process_time() - cpu0)
         figures["learn_naive_s"] = round(
             statistics.median(r.timing_s["total"] for r in naive_runs), 5
         )
+        figures["learn_naive_cpu_s"] = round(statistics.median(naive_cpu), 5)
         figures["learn_ratio"] = round(figures["learn_naive_s"] / figures["learn_s"], 1)
+        figures["learn_cpu_ratio"] = round(figures["learn_naive_cpu_s"] / figures["learn_cpu_s"], 1)
         figures["naive_same_table"] = _same_table(skill, naive_runs[0])
         out(
             f"learning (read → stored skill, median of {repeats}): {figures['learn_s'] * 1e3:.1f} ms ("
@@ -169,7 +181,9 @@ def bench(
             f"naive pipeline (ruptures Pelt, l2 cost, on the {naive.grid_hz:.0f} Hz speed; "
             f"primitives fitted every {naive.fit_dt * 1e3:.0f} ms; median of {naive_repeats}): "
             f"{figures['learn_naive_s'] * 1e3:.0f} ms = {figures['learn_ratio']:.1f}× the learning "
-            f"time; same table: {'yes' if figures['naive_same_table'] else 'NO'}"
+            f"time; CPU {figures['learn_naive_cpu_s'] * 1e3:.0f} ms against "
+            f"{figures['learn_cpu_s'] * 1e3:.0f} ms = {figures['learn_cpu_ratio']:.1f}×; same table: "
+            f"{'yes' if figures['naive_same_table'] else 'NO'}"
         )
         figures["learn_process_s"] = learn_process(csv, Path(tmp) / "kb_cli", process_repeats)
         p = figures["learn_process_s"]
@@ -216,7 +230,8 @@ def bench(
     ):
         out(
             f"control cycle, {label}, {c['ticks']} ticks ({c['outcome'].lower()}): tick median "
-            f"{c['tick_ms']['median']:.3f} ms, p99 {c['tick_ms']['p99']:.3f} ms; tick + primitive "
+            f"{c['tick_ms']['median']:.3f} ms, p99 {c['tick_ms']['p99']:.3f} ms (CPU median "
+            f"{c['tick_cpu_ms']['median']:.3f} ms, p99 {c['tick_cpu_ms']['p99']:.3f} ms); tick + primitive "
             f"step + IK + physics per 2 ms step: median {c['cycle_ms']['median']:.3f} ms, p99 "
             f"{c['cycle_ms']['p99']:.3f} ms = {c['cycle_ms']['p99'] / 2.0:.0%} of the period; "
             f"{c['real_time_factor']:.1f}× real time"
