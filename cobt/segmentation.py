@@ -11,10 +11,14 @@ any speed change, adds one. Grounding then keeps only the candidates across whic
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
-import ruptures as rpt
 from scipy.ndimage import gaussian_filter1d
 
 from .demonstration import Demonstration, GripperEvents, gripper_events
@@ -23,6 +27,7 @@ from .errors import SegmentationError
 GRID_HZ = 50.0  # speed grid; 20 ms resolves 0.5 s gripper pauses and keeps ruptures fast
 SMOOTHING_S = 0.06  # Gaussian sigma on positions before differencing (hand tremor is ~1 mm)
 MIN_SEGMENT_S = 0.16
+LONG_REST_S = 20.0  # change points are sought on either side of a rest this long, not across it
 
 
 @dataclass(frozen=True)
@@ -80,8 +85,57 @@ def speed_profile(demo: Demonstration, grid_hz: float = GRID_HZ) -> SpeedProfile
     return SpeedProfile(grid, np.linalg.norm(vel, axis=1))
 
 
-def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segmentation:
-    """Candidate boundaries of ``demo``.
+ChangePoints = Callable[[np.ndarray, float, int], list[int]]
+"""A change-point detector: (speed (M,) m/s, penalty, minimum segment length in grid samples) →
+the grid indices where a piece ends, the last one M, as ruptures' ``predict`` returns them."""
+
+
+def kernel_change_points(speed: np.ndarray, penalty: float, min_size: int) -> list[int]:
+    """ruptures' kernel change-point detection with the linear kernel (the l2 cost, in C), as
+    ``KernelCPD(kernel="linear", min_size=min_size).fit(speed).predict(pen=penalty)`` returns it."""
+    path = _ekcpd().ekcpd_pelt_L2(np.ascontiguousarray(speed[:, None], float), penalty, min_size)
+    ends, end = [], speed.shape[0]
+    while end > 0:
+        ends.append(int(end))
+        end = path[end]
+    return ends[::-1]
+
+
+_EKCPD = "ruptures.detection._detection.ekcpd"
+
+
+def _ekcpd():
+    """ruptures' compiled kernel change-point module, the one KernelCPD calls. Loaded by itself:
+    ``import ruptures`` imports every detector and cost of the package and with them
+    scipy.stats, scipy.signal and scipy.spatial, which took most of a ``cobt learn`` process
+    (seconds on a loaded machine) and none of which segmentation uses."""
+    if _EKCPD in sys.modules:
+        return sys.modules[_EKCPD]
+    package = importlib.util.find_spec("ruptures")  # locates the package without running it
+    if package is not None and package.origin is not None:
+        folder = Path(package.origin).parent / "detection" / "_detection"
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            spec = importlib.util.spec_from_file_location(_EKCPD, folder / f"ekcpd{suffix}")
+            if (
+                spec is not None
+                and spec.loader is not None
+                and (folder / f"ekcpd{suffix}").exists()
+            ):
+                module = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(module)
+                sys.modules[_EKCPD] = module
+                return module
+    return importlib.import_module(_EKCPD)  # another layout: through the package after all
+
+
+def segment(
+    demo: Demonstration,
+    gripper_threshold: float | None = None,
+    grid_hz: float = GRID_HZ,
+    change_points: ChangePoints = kernel_change_points,
+) -> Segmentation:
+    """Candidate boundaries of ``demo``, from its speed on a ``grid_hz`` grid and the change
+    points ``change_points`` finds there.
 
     The gripper's events (its signal split into two levels at ``gripper_threshold``, default
     midway between its levels) that fall inside a continuous motion with no onset or offset nearby
@@ -90,18 +144,22 @@ def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segm
     """
     events = gripper_events(demo.gripper, gripper_threshold)
     state_changes = events.indices
-    prof = speed_profile(demo)
+    prof = speed_profile(demo, grid_hz)
     v = prof.speed
     n = v.shape[0]
     # Noise of the speed signal from the median absolute first difference: robust to the motions.
     sigma = max(1.4826 * np.median(np.abs(np.diff(v))) / np.sqrt(2.0), 1e-4)
     penalty = 2.0 * sigma**2 * np.log(n) * 10.0
-    min_size = max(2, int(MIN_SEGMENT_S * GRID_HZ))
-    algo = rpt.KernelCPD(kernel="linear", min_size=min_size, jump=1).fit(v[:, None])
-    bkps = [b for b in algo.predict(pen=penalty) if b < n]
-
+    min_size = max(2, int(MIN_SEGMENT_S * grid_hz))
     rest = float(np.percentile(v, 10))
     peak = float(np.percentile(v, 98))
+    rest_band = rest + 0.08 * (peak - rest)
+    bkps = [
+        b
+        for b in _between_long_rests(v, penalty, min_size, change_points, rest_band, grid_hz)
+        if b < n
+    ]
+
     if peak < 3.0 * max(rest, 1e-3) or peak < 0.02:
         raise SegmentationError(
             f"{demo.source}: the end effector never moves (speed {rest:.3f}–{peak:.3f} m/s)"
@@ -113,7 +171,6 @@ def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segm
         moving[a:b] = v[a:b].mean() > threshold
     # The pieces' classification is coarse where ruptures staircases a ramp: refine each onset and
     # offset to where the speed leaves the rest band, searching outwards from the motion.
-    rest_band = rest + 0.08 * (peak - rest)
     runs = _runs(moving)
     if not runs:
         raise SegmentationError(f"{demo.source}: no motion found (threshold {threshold:.3f} m/s)")
@@ -154,6 +211,37 @@ def segment(demo: Demonstration, gripper_threshold: float | None = None) -> Segm
         penalty_=float(penalty),
         change_points_=tuple(int(b) for b in bkps),
     )
+
+
+def _between_long_rests(
+    v: np.ndarray,
+    penalty: float,
+    min_size: int,
+    change_points: ChangePoints,
+    rest_band: float,
+    grid_hz: float,
+) -> list[int]:
+    """``change_points(v, penalty, min_size)``, with the inside of every rest (speed within
+    ``rest_band``) longer than LONG_REST_S taken as one piece: the detector's cost grows with the
+    square of the span since its last change point, so a long pause made segmentation quadratic
+    in the recording's length. Each side of such a rest keeps LONG_REST_S / 2 of it for the
+    detector; the rest piece between is no motion, so it adds no candidate. Where no rest is
+    that long, nothing changes."""
+    keep = int(LONG_REST_S * grid_hz / 2)
+    skipped = [
+        (a + keep, b + 1 - keep) for a, b in _runs(v < rest_band) if b + 1 - a >= 2 * keep + 1
+    ]
+    if not skipped:
+        return change_points(v, penalty, min_size)
+    found: list[int] = []
+    start = 0
+    for skip_from, skip_to in [*skipped, (v.shape[0], v.shape[0])]:
+        if skip_from > start:
+            found += [start + e for e in change_points(v[start:skip_from], penalty, min_size)]
+        if skip_to > skip_from:
+            found.append(skip_to)
+        start = skip_to
+    return found
 
 
 def select_boundaries(candidates: tuple[Candidate, ...], states: list) -> list[int]:
