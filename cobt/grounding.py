@@ -66,19 +66,13 @@ class Grounder:
 
     def goal_position(self, goal_pose: Pose) -> np.ndarray:
         """The target's goal position (3,) m for the goal object at ``goal_pose``: what
-        :meth:`goal_positions` gives for one pose, to the bit, with the rotation built from
-        scalars (the executor asks once or twice a tick; the stacked arrays cost ten times more)."""
-        w, x, y, z = goal_pose.quaternion.tolist()
-        rot = np.array(
-            [
-                [
-                    [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-                ]
-            ]
-        )
-        return (goal_pose.position[None] + rot @ self.goal_offset.position)[0]
+        :meth:`goal_positions` gives for one pose, by the same arithmetic on scalars (the
+        executor asks once or twice a tick; the stacked arrays cost ten times more)."""
+        yaw = float(upright_yaw(goal_pose.quaternion))
+        c, s = np.cos(yaw), np.sin(yaw)
+        ox, oy, oz = self.goal_offset.position.tolist()
+        px, py, pz = goal_pose.position.tolist()
+        return np.array([px + (c * ox - s * oy), py + (s * ox + c * oy), pz + oz])
 
     def goal_positions(
         self, goal_positions: np.ndarray, goal_quaternions: np.ndarray
