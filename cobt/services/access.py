@@ -22,8 +22,8 @@ machine every other process is a zenoh client of the planner (no direct links be
 Roles and what they allow (``<p>`` is the prefix; every authenticated user sees liveliness and may
 ping the planner and the robots):
 
-- ``read``: skills/list, skills/show, skills/get, conditions, query, explain; robot status and the
-  status and tree streams;
+- ``read``: skills/list, skills/show, skills/get, skills/figure, conditions, query, explain;
+  robot status and the status and tree streams;
 - ``teach``: learn, compose, skills/delete;
 - ``operate``: a robot's execute and stop;
 - ``planner``: serve ``<p>/planner/**`` (only it may answer there: nobody can pose as the planner);
@@ -47,7 +47,15 @@ from .protocol import NAME_RE, RequestError
 BAD_ACCESS = "bad_access"
 
 ROLES = ("read", "teach", "operate", "planner", "robot")
-READ_METHODS = ("skills/list", "skills/show", "skills/get", "conditions", "query", "explain")
+READ_METHODS = (
+    "skills/list",
+    "skills/show",
+    "skills/get",
+    "skills/figure",
+    "conditions",
+    "query",
+    "explain",
+)
 TEACH_METHODS = ("learn", "compose", "skills/delete")
 OPERATE_METHODS = ("execute", "stop")
 

@@ -364,6 +364,19 @@ class Client:
         """The stored skill as a :class:`cobt.skill.Skill`."""
         return p.decode_skill(self.get_record(name), skill_from_record)
 
+    def figure(self, name: str, figure: str = "tree", format: str = "svg") -> bytes:
+        """A skill's segmentation figure or tree picture (a composite's tree) as the bytes of an
+        SVG or PNG file, drawn by the planner."""
+        import base64
+
+        r = self.planner(
+            "skills/figure", {"name": name, "figure": figure, "format": format}, LEARN_TIMEOUT_S
+        )
+        try:
+            return base64.b64decode(r["data"], validate=True)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise p.ServiceError(p.BAD_REPLY, f"skills/figure: malformed data ({exc})") from None
+
     def delete(self, name: str) -> dict:
         return self.planner("skills/delete", {"name": name})
 

@@ -9,13 +9,16 @@ half-way by a concurrent request of this process.
 
 from __future__ import annotations
 
+import base64
 import dataclasses
 import hashlib
 import json
+import tempfile
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -24,7 +27,7 @@ from cobt import __version__ as cobt_version
 from cobt import composition, demonstration, pipeline
 from cobt import explain as explanations
 from cobt.conditions import conditions_to_json, derive_conditions, states_from_json
-from cobt.errors import CobtError
+from cobt.errors import CobtError, FigureError
 from cobt.knowledge_base import KnowledgeBase, skill_to_record
 from cobt.query import query
 from cobt.sandbox import QueryLimits, QuerySandbox
@@ -34,6 +37,8 @@ from cobt.tree import build_tree, render_text
 from . import protocol as p
 
 WORKERS = 4
+_FIGURE_LOCK = threading.Lock()
+"""matplotlib's pyplot is not thread-safe: the workers draw one figure at a time."""
 
 
 class _ReadWriteLock:
@@ -114,6 +119,59 @@ def _compose(planner: Planner, args: dict) -> dict:
     }
 
 
+def _figure(planner: Planner, args: dict) -> dict:
+    """``skills/figure``: the file :mod:`cobt.figures` draws (``cobt show NAME --plot/--tree``),
+    base64. The segmentation figure re-reads the demonstration from the skill's ``source`` file,
+    which only the planner's machine may have."""
+    from cobt import figures  # matplotlib only once a figure is asked for
+
+    name, kind, fmt = args["name"], args["figure"], args["format"]
+    if kind not in p.FIGURES:
+        raise p.RequestError(
+            p.BAD_REQUEST, f"args.figure: {kind!r} is not a figure; use {' or '.join(p.FIGURES)}"
+        )
+    if fmt not in p.FIGURE_TYPES:
+        raise p.RequestError(
+            p.BAD_REQUEST,
+            f"args.format: {fmt!r} is not a format; use {' or '.join(p.FIGURE_TYPES)}",
+        )
+    with planner.kb_lock.read():
+        if name not in planner.kb and planner.kb.has_composite(name):
+            composite, skill = composition.load_composite(planner.kb, name), None
+        else:
+            composite, skill = None, planner.kb.load(name)
+    with tempfile.TemporaryDirectory(prefix="cobt-figure-") as tmp, _FIGURE_LOCK:
+        path = Path(tmp) / f"{name}.{fmt}"
+        try:
+            if composite is not None and kind == "tree":
+                title = f"composite {name}: {', '.join(s.name for s in composite.skills)}"
+                drawn: Any = figures.tree_figure(composite.tree(), path, title=title)
+            elif composite is not None:
+                raise p.RequestError(
+                    p.NOT_AVAILABLE,
+                    f"{name!r} is a composite: it has no demonstration of its own; ask for the "
+                    f"segmentation figure of a component ({', '.join(s.name for s in composite.skills)})",
+                )
+            elif kind == "tree":
+                title = f"skill {skill.name}: {skill.target} → {skill.goal}"
+                drawn = figures.tree_figure(build_tree(skill), path, title=title)
+            else:
+                demo = figures.source_demonstration(skill)
+                drawn = figures.segmentation_figure(demo, skill, path)
+        except FigureError as exc:
+            raise p.RequestError(p.NOT_AVAILABLE, str(exc)) from None
+        data = path.read_bytes()
+    return {
+        "skill": name,
+        "figure": kind,
+        "format": fmt,
+        "media_type": p.FIGURE_TYPES[fmt],
+        "encoding": "base64",
+        "data": base64.b64encode(data).decode("ascii"),
+        "drawn": {k: v for k, v in dataclasses.asdict(drawn).items() if k != "path"},
+    }
+
+
 class Planner:
     """Serves the planner RPCs of ``kb`` on ``session`` under ``prefix``."""
 
@@ -143,6 +201,7 @@ class Planner:
             "skills/show": self._show,
             "skills/get": self._get,
             "skills/delete": self._delete,
+            "skills/figure": lambda a: _figure(self, a),
             "conditions": self._conditions,
             "query": lambda a: _query(self, a),
             "explain": lambda a: _explain(self, a),

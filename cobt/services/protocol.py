@@ -160,6 +160,10 @@ TREE = "tree"
 # what skills/get answers: one skill, or a composite's goal-adapted component skills
 SKILL = "skill"
 COMPOSITE = "composite"
+FIGURES = ("segmentation", "tree")
+"""What ``skills/figure`` draws."""
+FIGURE_TYPES = {"svg": "image/svg+xml", "png": "image/png"}
+"""The file formats of ``skills/figure`` and their media types."""
 
 
 def planner_key(prefix: str, method: str = "") -> str:
@@ -359,6 +363,15 @@ PLANNER_METHODS: dict[str, Method] = {
             "a skill's full record (or a composite's adapted skills), to ship it to a robot",
         ),
         Method("skills/delete", {"name": _NAME}, "delete a stored skill or composite"),
+        Method(
+            "skills/figure",
+            {
+                "name": _NAME,
+                "figure": Arg("text", default="tree", hi=16, help="segmentation or tree"),
+                "format": Arg("text", default="svg", hi=8, help="svg or png"),
+            },
+            "a skill's segmentation figure or tree picture (a composite's tree), as a file",
+        ),
         Method(
             "conditions",
             {

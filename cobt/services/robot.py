@@ -52,6 +52,30 @@ class _Run:
         self.stop = threading.Event()
 
 
+def tree_nodes(root: py_trees.behaviour.Behaviour) -> list[dict[str, Any]]:
+    """The live tree as data, in pre-order: each node's ``id`` (its pre-order position),
+    ``parent`` (an id; None for the root), ``name``, ``type`` (its class) and ``status``
+    (SUCCESS, FAILURE, RUNNING or INVALID)."""
+    nodes: list[dict[str, Any]] = []
+
+    def visit(node: py_trees.behaviour.Behaviour, parent: int | None) -> None:
+        me = len(nodes)
+        nodes.append(
+            {
+                "id": me,
+                "parent": parent,
+                "name": node.name,
+                "type": type(node).__name__,
+                "status": node.status.name,
+            }
+        )
+        for child in node.children:
+            visit(child, me)
+
+    visit(root, None)
+    return nodes
+
+
 class RobotService:
     """Serves the robot RPCs of robot ``robot_id`` (task ``task``) on ``session``.
 
@@ -267,6 +291,7 @@ class RobotService:
                         "sim_time_s": round(robot.time - sim0, 3),
                         "unicode": py_trees.display.unicode_tree(root, show_status=True),
                         "ascii": py_trees.display.ascii_tree(root, show_status=True),
+                        "nodes": tree_nodes(root),
                     },
                 )
 
