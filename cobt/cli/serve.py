@@ -3,6 +3,7 @@
     cobt serve planner [--kb DIR] [--prefix cobt] [--listen E] [--connect E]
     cobt serve robot --id r1 --task pick_place [--connect E] [--planner-prefix cobt] [--speed 1]
     cobt serve router --access auth/access.json              # where zenohd is not installed
+    cobt serve web [--http 127.0.0.1:8080] [--connect E]     # the live view in the browser
     cobt serve credentials auth                              # users, roles, passwords (0600)
     cobt call ping [--count 1000]
     cobt call learn demo.csv --name cube_to_tray
@@ -68,7 +69,7 @@ def register(sub, add, kb_arg) -> None:
     serve = add(
         "serve",
         _no_service,
-        "run a zenoh service: the planner, a robot or a router",
+        "run a zenoh service: the planner, a robot, a router or the live view",
         "Run one of CoBT's zenoh services until interrupted (Ctrl-C or SIGTERM).\n\n"
         + SERVE_EPILOG,
     )
@@ -143,6 +144,32 @@ def register(sub, add, kb_arg) -> None:
     _prefix_arg(sp)
     _credentials_arg(sp)
     _access_args(sp)
+
+    sp = services.add_parser(
+        "web",
+        help="the live view in the browser: skills, figures, robots, runs",
+        description="The live operator view: joins the services as a caller (like `cobt call`) "
+        "and serves web pages of the skills and composites (tables, explanations, figures, "
+        "XML), the robots that are up, and a run page that starts or stops an execution and "
+        "shows the tree's node statuses live. Open http://HOST:PORT/ in a browser.",
+        epilog=SERVE_EPILOG,
+        formatter_class=fmt,
+    )
+    sp.set_defaults(fn=_serve_web)
+    sp.add_argument(
+        "--http",
+        metavar="HOST:PORT",
+        default="127.0.0.1:8080",
+        help="where to serve the pages (default 127.0.0.1:8080; loopback only unless --insecure)",
+    )
+    sp.add_argument(
+        "--insecure",
+        action="store_true",
+        help="serve the pages beyond loopback: the view has no login, anyone who reaches it "
+        "may start and stop executions with its credentials",
+    )
+    _prefix_arg(sp)
+    add_network_args(sp)
 
     sp = services.add_parser(
         "credentials",
@@ -474,6 +501,34 @@ def _serve_router(args) -> int:
         stop.wait()
     finally:
         session.close()
+    return 0
+
+
+def _serve_web(args) -> int:
+    from ..services.client import Client
+    from ..web import server
+
+    _logging()
+    p.check_prefix(args.prefix)
+    host, port = server.parse_http(args.http, args.insecure)
+    net = network_from_args(args)
+    client = Client(
+        net.connect,
+        net.listen,
+        net.mode,
+        args.prefix,
+        config_file=net.config_file,
+        credentials=net.credentials,
+    )
+    try:
+        shown = f"[{host}]" if ":" in host else host
+        print(
+            f"web: http://{shown}:{port}/ (prefix {args.prefix}, {net.describe('caller')})",
+            flush=True,
+        )
+        server.serve(client, host, port)
+    finally:
+        client.close()
     return 0
 
 
