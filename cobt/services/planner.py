@@ -137,25 +137,26 @@ def _figure(planner: Planner, args: dict) -> dict:
         )
     with planner.kb_lock.read():
         if name not in planner.kb and planner.kb.has_composite(name):
-            composite, skill = composition.load_composite(planner.kb, name), None
-        else:
-            composite, skill = None, planner.kb.load(name)
-    with tempfile.TemporaryDirectory(prefix="cobt-figure-") as tmp, _FIGURE_LOCK:
-        path = Path(tmp) / f"{name}.{fmt}"
-        try:
-            if composite is not None and kind == "tree":
-                title = f"composite {name}: {', '.join(s.name for s in composite.skills)}"
-                drawn: Any = figures.tree_figure(composite.tree(), path, title=title)
-            elif composite is not None:
+            composite = composition.load_composite(planner.kb, name)
+            components = ", ".join(s.name for s in composite.skills)
+            if kind != "tree":
                 raise p.RequestError(
                     p.NOT_AVAILABLE,
                     f"{name!r} is a composite: it has no demonstration of its own; ask for the "
-                    f"segmentation figure of a component ({', '.join(s.name for s in composite.skills)})",
+                    f"segmentation figure of a component ({components})",
                 )
-            elif kind == "tree":
-                title = f"skill {skill.name}: {skill.target} → {skill.goal}"
-                drawn = figures.tree_figure(build_tree(skill), path, title=title)
+            root, skill = composite.tree(), None
+            title = f"composite {name}: {components}"
+        else:
+            skill = planner.kb.load(name)
+            root, title = build_tree(skill), f"skill {skill.name}: {skill.target} → {skill.goal}"
+    with tempfile.TemporaryDirectory(prefix="cobt-figure-") as tmp, _FIGURE_LOCK:
+        path = Path(tmp) / f"{name}.{fmt}"
+        try:
+            if kind == "tree":
+                drawn: Any = figures.tree_figure(root, path, title=title)
             else:
+                assert skill is not None  # a composite's segmentation was refused above
                 demo = figures.source_demonstration(skill)
                 drawn = figures.segmentation_figure(demo, skill, path)
         except FigureError as exc:
