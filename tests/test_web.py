@@ -44,6 +44,14 @@ CHROMIUM_FLAGS = (
     "--disable-dev-shm-usage",
     "--window-size=1400,1800",
 )
+SCENE = {  # the goal scene of one pick-and-place: the cube in the tray
+    "format": "cobt-scene",
+    "version": 1,
+    "objects": {
+        "cube": {"position": [0.5, 0.1, 0.02], "quaternion": [1, 0, 0, 0]},
+        "tray": {"position": [0.5, 0.1, 0.005], "quaternion": [1, 0, 0, 0]},
+    },
+}
 HOSTILE_SOURCE = '<script>alert("x")</script> & "quoted"'
 
 
@@ -75,11 +83,15 @@ def live(tmp_path_factory):
     ]
     client = Client(connect=[ep], mode="peer")
     try:
+        t0 = time.monotonic()
         demo = tmp / "pick_place.csv"
         write_csv(record("pick_place", seed=0), demo)
+        recorded = time.monotonic() - t0
         wait_ready(client, robots=("r1",), procs=procs)
+        print(f"recorded in {recorded:.1f} s; services up after {time.monotonic() - t0:.1f} s")
         learned = client.learn_file(demo, "cube_to_tray")
         assert len(learned["actions"]) == 5
+        client.compose(SCENE, "kit")
         client.learn_file(demo, "hostile_source", source=HOSTILE_SOURCE)
         wait_listening(f"tcp/127.0.0.1:{port}", procs)
         yield type("Live", (), {"url": f"http://127.0.0.1:{port}", "tmp": tmp, "procs": procs})
@@ -220,6 +232,22 @@ def test_an_operator_watches_a_run_live_in_a_real_browser(live, browser):
     ]
     for name in ("1-skills", "2-skill", "3-running", "4-outcome"):
         assert (shots / f"{name}.png").stat().st_size > 10_000
+
+    # a second run, stopped from the page while it runs
+    d.find_element("id", "start").click()
+    _wait(d, "the second run", lambda d: d.find_element("id", "run").text == "2")
+    _wait(d, "the second run's first action", lambda d: live_attr(d, "actions"))
+    d.find_element("id", "stop").click()
+    stopped = _wait(
+        d,
+        "the stopped outcome",
+        lambda d: (
+            d.execute_script("return document.getElementById('outcome').dataset.outcome")
+            == "stopped"
+        ),
+    )
+    assert stopped and "stopped while running" in d.find_element("id", "outcome").text
+    d.save_screenshot(str(shots / "5-stopped.png"))
     print(f"screenshots in {shots}")
 
 
@@ -236,6 +264,19 @@ def test_the_xml_downloads_as_a_behaviortree_cpp_file(live):
     text = body.decode()
     assert 'BTCPP_format="4"' in text and 'main_tree_to_execute="cube_to_tray"' in text
     assert text.count("<Action") + text.count("ID=") >= 5
+
+
+def test_a_composite_has_its_components_tree_and_xml_but_no_segmentation(live):
+    status, _, body = _get(live.url + "/skills/kit")
+    assert status == 200 and "composite kit" in body.decode()
+    assert 'href="/skills/cube_to_tray"' in body.decode()
+    status, headers, body = _get(live.url + "/skills/kit/figure/tree.svg")
+    assert status == 200 and headers["Content-Type"] == "image/svg+xml"
+    assert body.count(b'id="node-action-') >= 5
+    status, _, body = _get(live.url + "/skills/kit/figure/segmentation.svg")
+    assert status == 503 and b"not_available" in body and b"composite" in body
+    status, _, body = _get(live.url + "/skills/kit.xml")
+    assert status == 200 and b'main_tree_to_execute="kit"' in body
 
 
 def test_text_from_peers_is_escaped_in_the_pages(live):

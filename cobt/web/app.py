@@ -52,6 +52,8 @@ log = logging.getLogger("cobt.web")
 QUEUE_SIZE = 256
 """Messages kept per watching page; a page that falls this far behind loses the oldest."""
 HEARTBEAT_S = 10.0
+POLL_S = 0.5
+"""How often an idle event stream checks whether the server is shutting down."""
 EARLY_ERROR_S = 1.0
 """How long a start request waits for an early refusal (busy, not found, conflicted)."""
 STATUS_TIMEOUT_S = 2.0
@@ -84,6 +86,8 @@ class Hub:
         self._subscribers: dict[str, list] = {}
         self._listeners: dict[str, set[tuple[asyncio.AbstractEventLoop, asyncio.Queue]]] = {}
         self._last: dict[tuple[str, str], Any] = {}
+        self.closing = threading.Event()
+        """Set when the server shuts down: the pages' event streams end."""
 
     def _watch(self, robot: str) -> None:
         """Subscribe to ``robot``'s streams (once; kept while this process runs)."""
@@ -331,12 +335,17 @@ def create_app(client: Client) -> Starlette:
         async def stream() -> AsyncIterator[str]:
             try:
                 yield _event("hello", {"robot": rid})
-                while True:
+                quiet = 0.0
+                while not hub.closing.is_set():
                     try:
-                        event, data = await asyncio.wait_for(q.get(), HEARTBEAT_S)
+                        event, data = await asyncio.wait_for(q.get(), POLL_S)
                     except asyncio.TimeoutError:
-                        yield ": keep-alive\n\n"
+                        quiet += POLL_S
+                        if quiet >= HEARTBEAT_S:
+                            quiet = 0.0
+                            yield ": keep-alive\n\n"
                         continue
+                    quiet = 0.0
                     yield _event(event, data)
             finally:
                 hub.unlisten(rid, q)

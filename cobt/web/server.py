@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import ipaddress
+import signal
 import socket
+import threading
+from collections.abc import Iterator
+from types import FrameType
 
 import uvicorn
 
@@ -43,14 +48,39 @@ def parse_http(text: str, insecure: bool = False) -> tuple[str, int]:
     return host, int(port_text)
 
 
+class _Server(uvicorn.Server):
+    """uvicorn's server, stopped by SIGINT or SIGTERM like the other services: the pages' event
+    streams end, the server shuts down and the command returns (uvicorn's own handlers re-raise
+    the signal once it has stopped, which would end the process before its zenoh session is
+    closed)."""
+
+    def __init__(self, config: uvicorn.Config, closing: threading.Event):
+        super().__init__(config)
+        self.closing = closing
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        def stop(sig: int, frame: FrameType | None) -> None:
+            self.closing.set()
+            self.handle_exit(sig, frame)
+
+        previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+
 def serve(client: Client, host: str, port: int) -> None:
-    """Serve the live view on ``host:port`` until SIGINT or SIGTERM (uvicorn's handlers)."""
+    """Serve the live view on ``host:port`` until SIGINT or SIGTERM."""
+    app = create_app(client)
     config = uvicorn.Config(
-        create_app(client),
+        app,
         host=host,
         port=port,
         log_level="warning",
         timeout_graceful_shutdown=SHUTDOWN_S,
         lifespan="on",
     )
-    uvicorn.Server(config).run()
+    _Server(config, app.state.hub.closing).run()

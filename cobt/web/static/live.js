@@ -141,8 +141,13 @@
       statuses = [];
       shape = "";
       outcomeEl.hidden = true;
+      delete outcomeEl.dataset.outcome;
       errorEl.hidden = true;
       live.dataset.actions = "";
+      changes = 0;
+      updates = 0;
+      changesEl.replaceChildren();
+      text(document.getElementById("change-count"), 0);
     }
     if (m.state === "running") text(document.getElementById("current"), m.running);
     if (m.state === "finished" && m.outcome) showOutcome(m.outcome);
