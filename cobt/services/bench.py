@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import random
 import socket
 import statistics
@@ -55,8 +56,13 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+AUTH_ENV = ("COBT_CREDENTIALS", "COBT_ACCESS")
+
+
 class ServiceProcess:
-    """A ``cobt serve ...`` process whose output goes to ``log``."""
+    """A ``cobt serve ...`` process whose output goes to ``log``. Only its ``argv`` says which
+    credentials and access rules it uses: $COBT_CREDENTIALS and $COBT_ACCESS of the caller's
+    shell are not passed on (a credentialed process cannot join an open planner)."""
 
     def __init__(self, name: str, argv: Sequence[str], log_dir: Path):
         self.name = name
@@ -66,6 +72,7 @@ class ServiceProcess:
                 [sys.executable, "-m", "cobt.cli", "serve", *argv],
                 stdout=out,
                 stderr=subprocess.STDOUT,
+                env={k: v for k, v in os.environ.items() if k not in AUTH_ENV},
             )
 
     def output(self) -> str:
