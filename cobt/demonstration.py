@@ -4,14 +4,25 @@ CSV: one header row, one row per sample::
 
     t,ee_x,ee_y,ee_z,ee_qw,ee_qx,ee_qy,ee_qz,gripper,<obj>_x,<obj>_y,<obj>_z,<obj>_qw,<obj>_qx,<obj>_qy,<obj>_qz,...
 
-Positions in metres, quaternions scalar first, all in the robot base frame. Everything is validated
-here, at the boundary; later stages trust a :class:`Demonstration`.
+Positions in metres, quaternions scalar first, all in the robot base frame; columns in any order.
+Everything is validated here, at the boundary; later stages trust a :class:`Demonstration`.
+
+Checked for sense, not only syntax (:func:`check_sense`): timestamps in milliseconds, microseconds
+or nanoseconds are converted to seconds; a hole in the timestamps longer than a minute is refused
+(learning's cost would follow the time span), shorter holes are warned about; tracker glitches (a
+sample farther than an object can move, 5 m/s) are removed, a jump that does not come back is
+refused with its row; an object that moves while the hand is far from it, while the gripper never
+closes or while it reads open (an inverted signal), a gripper that chatters and a recording that
+ends mid-motion are warned about. The warnings travel with the demonstration into the skill.
+
+Long because the checks for sense belong with the format they check: one boundary, one module.
 """
 
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass, field
+import stat
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +36,7 @@ MIN_SAMPLES = 50
 MIN_DURATION_S = 1.0
 QUATERNION_TOLERANCE = 0.01  # |‖q‖ − 1| beyond this is not rounding
 MIN_OBJECT_TRAVEL_M = 0.01
+MAX_CSV_BYTES = 4_000_000_000
 
 
 @dataclass(frozen=True)
@@ -47,7 +59,8 @@ class Demonstration:
 
     ``t`` (N,) seconds, non-decreasing; ``ee_positions`` (N, 3) metres and ``ee_quaternions`` (N, 4)
     wxyz of the tool centre point; ``gripper`` (N,) closedness, 0 open … 1 closed (raw levels allowed);
-    ``objects`` the tracked objects; ``source`` where it came from (a path or a description).
+    ``objects`` the tracked objects; ``source`` where it came from (a path or a description);
+    ``warnings`` what the checks for sense found and repaired or doubt (one sentence each).
     """
 
     t: np.ndarray
@@ -57,6 +70,7 @@ class Demonstration:
     objects: tuple[ObjectTrack, ...]
     source: str = ""
     columns: tuple[str, ...] = field(default=(), compare=False)
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     @property
     def n_samples(self) -> int:
@@ -137,14 +151,28 @@ def gripper_events(gripper: np.ndarray, threshold: float | None = None) -> Gripp
 def read_csv(path: str | Path) -> Demonstration:
     """Read and validate a demonstration CSV file (design §2)."""
     path = Path(path)
-    if not path.exists():
-        raise DemonstrationError(f"{path}: no such file")
-    if path.is_dir():
-        raise DemonstrationError(f"{path}: is a directory, expected a CSV file")
     try:
-        lines = path.read_text().splitlines()  # the text itself is not kept: memory
+        st = path.stat()
+    except FileNotFoundError:
+        raise DemonstrationError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise DemonstrationError(f"{path}: is a directory, expected a CSV file")
+    if not stat.S_ISREG(st.st_mode):  # a FIFO waits for a writer, /dev/zero never ends
+        raise DemonstrationError(f"{path}: not a regular file (a pipe or a device); save it first")
+    if st.st_size > MAX_CSV_BYTES:
+        raise DemonstrationError(
+            f"{path}: {st.st_size / 1e9:.1f} GB; at most {MAX_CSV_BYTES / 1e9:.0f} GB of CSV"
+        )
+    try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # the text is not kept: memory
     except UnicodeDecodeError as exc:
         raise DemonstrationError(f"{path}: not a text CSV file ({exc.reason})") from None
+    except MemoryError:
+        raise DemonstrationError(f"{path}: too large to read into memory") from None
+    except OSError as exc:
+        raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     return _parse_lines(lines, str(path))
 
 
@@ -159,7 +187,7 @@ def _parse_lines(lines: list[str], source: str) -> Demonstration:
     Lines, not one io.StringIO of the text: StringIO holds 4 bytes a character, and with the
     text and its lines kept while the arrays are built, reading was a 10-minute recording's
     peak memory."""
-    first = lines.pop(0) if lines else ""
+    first = lines.pop(0).lstrip("\ufeff") if lines else ""
     rest = lines
     if not first.strip():
         raise DemonstrationError(
@@ -217,7 +245,8 @@ def from_arrays(
 
 
 def from_table(header: list[str], table: np.ndarray, source: str) -> Demonstration:
-    """Validate a numeric table whose columns are named by ``header`` (already checked)."""
+    """Validate a numeric table whose columns are named by ``header`` (already checked), and check
+    it for sense (:func:`check_sense`)."""
     col = {name: i for i, name in enumerate(header)}
     bad = ~np.isfinite(table)
     if bad.any():
@@ -230,26 +259,41 @@ def from_table(header: list[str], table: np.ndarray, source: str) -> Demonstrati
     if (dt < 0).any():
         i = int(np.argmax(dt < 0)) + 1
         raise DemonstrationError(
-            f"{source}: time decreases at row {i + 2}: t={t[i]:.6f} after t={t[i - 1]:.6f}; "
+            f"{source}: time decreases at row {i + 2}: t={_seconds(t[i])} after "
+            f"t={_seconds(t[i - 1])}; "
             "timestamps must be non-decreasing"
         )
+    warnings: list[str] = []
+    t = _in_seconds(t, warnings)
     if t[-1] - t[0] < MIN_DURATION_S:
         raise DemonstrationError(
             f"{source}: lasts {t[-1] - t[0]:.3f} s; a demonstration needs at least {MIN_DURATION_S} s"
+        )
+    step = _check_holes(t, source, warnings)
+    gripper = table[:, col["gripper"]].copy()
+    if (np.abs(gripper) > MAX_GRIPPER).any():
+        row = int(np.argmax(np.abs(gripper) > MAX_GRIPPER))
+        raise DemonstrationError(
+            f"{source}: row {row + 2}, column 'gripper': {gripper[row]:g} is no closedness "
+            f"(0 open … 1 closed, or a raw level within ±{MAX_GRIPPER:g})"
         )
 
     def pose(prefix: str) -> tuple[np.ndarray, np.ndarray]:
         pos = table[:, [col[f"{prefix}_{s}"] for s in ("x", "y", "z")]]
         quat = table[:, [col[f"{prefix}_{s}"] for s in ("qw", "qx", "qy", "qz")]]
-        norm = np.linalg.norm(quat, axis=1)
-        off = np.abs(norm - 1.0) > QUATERNION_TOLERANCE
+        with np.errstate(over="ignore"):  # 1e308 in a cell: an infinite norm, refused below
+            norm = np.linalg.norm(quat, axis=1)
+        off = ~(np.abs(norm - 1.0) <= QUATERNION_TOLERANCE)
         if off.any():
             row = int(np.argmax(off))
             raise DemonstrationError(
                 f"{source}: row {row + 2}: quaternion {prefix}_qw..{prefix}_qz has norm {norm[row]:.4f}; "
                 f"a unit quaternion (norm 1 ± {QUATERNION_TOLERANCE}) is required"
             )
-        return pos, quat_normalize(quat)
+        quat = quat_normalize(quat)
+        pos = _without_glitches(prefix, pos, t, step, source, warnings)
+        _check_turns(prefix, quat, t, step, source)
+        return pos, quat
 
     ee_pos, ee_quat = pose("ee")
     objects = []
@@ -262,20 +306,240 @@ def from_table(header: list[str], table: np.ndarray, source: str) -> Demonstrati
             f"{source}: no object moves (largest travel: {travels}); a demonstration must move "
             f"at least one object by {MIN_OBJECT_TRAVEL_M * 100:.0f} cm"
         )
-    return Demonstration(
+    demo = Demonstration(
         t=t.copy(),
         ee_positions=ee_pos,
         ee_quaternions=ee_quat,
-        gripper=table[:, col["gripper"]].copy(),
+        gripper=gripper,
         objects=tuple(objects),
         source=source,
         columns=tuple(header),
     )
+    return replace(demo, warnings=tuple(warnings) + check_sense(demo))
+
+
+# --- checks for sense: units, holes, glitches, and what the objects did ------------------------
+
+MAX_STEP_S = 0.2
+"""A median step between samples longer than this (slower than 5 Hz) suggests another unit."""
+TIME_UNITS = ((1e3, "milliseconds"), (1e6, "microseconds"), (1e9, "nanoseconds"))
+HOLE_STEPS = 20.0
+HOLE_MIN_S = 0.25
+"""A step longer than both HOLE_STEPS median steps and HOLE_MIN_S is a hole in the timestamps."""
+MAX_HOLE_S = 60.0
+"""A longer hole is refused: no recorder pauses a minute between two samples of one motion."""
+MAX_SPEED_M_S = 5.0
+"""Faster than a hand or a tracked object moves (real hand-guiding: 0.1–0.6 m/s)."""
+GLITCH_MIN_M = 0.05
+MAX_POSITION_M = 100.0
+"""Farther from the robot base than any tracked workspace: a glitch whatever the neighbours."""
+MAX_GLITCH_FRACTION = 0.02
+MAX_TURN_RAD_S = 30.0
+MAX_GRIPPER = 1e6
+MOVING_M_S = 0.05
+"""An object or the hand moving faster than this is in motion (hand tremor is ~0.02 m/s)."""
+FAR_M = 0.3
+"""The hand farther than this from a moving object is not moving it."""
+END_WINDOW_S = 0.3
+SENSE_GRID_S = 0.05
+
+
+def _seconds(x: float) -> str:
+    return f"{x:.6f}" if abs(x) < 1e9 else f"{x:.6g}"
+
+
+def _rows(indices) -> str:
+    """Row numbers (CSV lines: the header is line 1) of sample ``indices``, at most five shown."""
+    rows = [str(int(i) + 2) for i in indices]
+    return ", ".join(rows[:5]) + (f" … ({len(rows)} rows)" if len(rows) > 5 else "")
+
+
+def _median_step(t: np.ndarray) -> float:
+    steps = np.diff(t)
+    steps = steps[steps > 0]
+    return float(np.median(steps)) if steps.size else 0.0
+
+
+def _in_seconds(t: np.ndarray, warnings: list[str]) -> np.ndarray:
+    """``t`` in seconds: a recording whose median step is slower than 5 Hz is in milliseconds,
+    microseconds or nanoseconds when that unit gives a plausible rate and at least
+    MIN_DURATION_S; it is converted, and the conversion is a warning."""
+    med = _median_step(t)
+    if med <= MAX_STEP_S:
+        return t
+    for factor, unit in TIME_UNITS:
+        if med / factor <= MAX_STEP_S and (t[-1] - t[0]) / factor >= MIN_DURATION_S:
+            warnings.append(
+                f"t is in {unit}, not seconds: its median step {med:g} would be "
+                f"{1 / med:.3g} Hz over {(t[-1] - t[0]) / 3600:.3g} h in seconds, "
+                f"{factor / med:.0f} Hz over {(t[-1] - t[0]) / factor:.1f} s in {unit}; "
+                f"converted to seconds (divided by {factor:.0e})"
+            )
+            return t[0] / factor + (t - t[0]) / factor
+    return t
+
+
+def _check_holes(t: np.ndarray, source: str, warnings: list[str]) -> float:
+    """The median step (s); a hole longer than MAX_HOLE_S is refused, shorter ones warned about."""
+    med = _median_step(t)
+    steps = np.diff(t)
+    longest = int(np.argmax(steps))
+    if steps[longest] > MAX_HOLE_S:
+        raise DemonstrationError(
+            f"{source}: row {longest + 3}: no sample for {steps[longest]:.6g} s after "
+            f"t={t[longest]:.6g} s (row {longest + 2}); a hole longer than {MAX_HOLE_S:.0f} s is "
+            "refused: cut the recording there, or check that t is one clock in one unit"
+        )
+    holes = np.flatnonzero(steps > max(HOLE_STEPS * med, HOLE_MIN_S))
+    if holes.size:
+        warnings.append(
+            f"{holes.size} hole(s) in the timestamps, the longest {steps[longest]:.2f} s after "
+            f"row {longest + 2} (t={t[longest]:.2f} s; median step {med * 1000:.1f} ms), at "
+            f"row(s) {_rows(holes + 1)}: the motion across a hole is interpolated"
+        )
+    return med
+
+
+def _rolling_median(x: np.ndarray, half: int) -> np.ndarray:
+    """The median of each row of ``x`` (N, 3) and its ``half`` neighbours on either side."""
+    padded = np.concatenate([np.repeat(x[:1], half, 0), x, np.repeat(x[-1:], half, 0)])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)
+    return np.median(windows, axis=-1)
+
+
+def _without_glitches(
+    name: str, pos: np.ndarray, t: np.ndarray, step: float, source: str, warnings: list[str]
+) -> np.ndarray:
+    """``pos`` (N, 3) m with tracker glitches removed: samples farther from their neighbours'
+    median than MAX_SPEED_M_S allows are interpolated over (a warning names their rows); more
+    than MAX_GLITCH_FRACTION of them, or a jump that does not come back, is refused."""
+    half = 4
+    clipped = np.clip(pos, -MAX_POSITION_M, MAX_POSITION_M)
+    tol = max(GLITCH_MIN_M, MAX_SPEED_M_S * half * step)
+    dev = np.linalg.norm(clipped - _rolling_median(clipped, half), axis=1)
+    bad = (dev > tol) | (np.abs(pos) > MAX_POSITION_M).any(axis=1)
+    if bad.any():
+        k = int(bad.sum())
+        first = int(np.argmax(bad))
+        if k > max(5, MAX_GLITCH_FRACTION * len(pos)):
+            raise DemonstrationError(
+                f"{source}: {name} jumps farther than {MAX_SPEED_M_S:g} m/s allows in {k} rows "
+                f"(first row {first + 2}: {dev[first]:.3g} m from its neighbours); a few tracker "
+                "glitches are removed, this many mean the track is lost: fix the recording"
+            )
+        good, raw = ~bad, pos
+        pos = pos.copy()
+        for c in range(3):
+            pos[bad, c] = np.interp(t[bad], t[good], pos[good, c])
+        with np.errstate(over="ignore", invalid="ignore"):
+            far = float(np.max(np.linalg.norm(raw[bad] - pos[bad], axis=1)))
+        warnings.append(
+            f"{name}: removed {k} tracker glitch(es) at row(s) {_rows(np.flatnonzero(bad))} "
+            f"(up to {far:.3g} m from where it was, more than "
+            f"{MAX_SPEED_M_S:g} m/s); interpolated over"
+        )
+    jumps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    allowed = np.maximum(GLITCH_MIN_M, MAX_SPEED_M_S * np.maximum(np.diff(t), 2 * step))
+    over = np.flatnonzero(jumps > allowed)
+    if over.size:
+        i = int(over[0])
+        raise DemonstrationError(
+            f"{source}: row {i + 3}: {name} jumps {jumps[i]:.3g} m from row {i + 2} in "
+            f"{t[i + 1] - t[i]:.3g} s and stays there (more than {MAX_SPEED_M_S:g} m/s); a tracker "
+            "glitch or a swapped object: fix the recording"
+        )
+    return pos
+
+
+def _check_turns(name: str, quat: np.ndarray, t: np.ndarray, step: float, source: str) -> None:
+    """Refuses an orientation that turns faster than MAX_TURN_RAD_S in more than
+    MAX_GLITCH_FRACTION of the rows (random orientations, a scrambled quaternion column)."""
+    dots = np.clip(np.abs(np.sum(quat[1:] * quat[:-1], axis=1)), 0.0, 1.0)
+    angle = 2.0 * np.arccos(dots)
+    allowed = np.maximum(0.5, MAX_TURN_RAD_S * np.maximum(np.diff(t), 2 * step))
+    over = np.flatnonzero(angle > allowed)
+    if over.size > max(5, MAX_GLITCH_FRACTION * len(quat)):
+        raise DemonstrationError(
+            f"{source}: the orientation of {name} turns faster than {MAX_TURN_RAD_S:g} rad/s in "
+            f"{over.size} rows (first row {over[0] + 3}: {angle[over[0]]:.2f} rad in one step); "
+            "check the quaternion columns (scalar first: qw, qx, qy, qz)"
+        )
+
+
+def _closed(demo: Demonstration, events: GripperEvents) -> np.ndarray:
+    """(N,) bool: the gripper's level at each sample (True closed)."""
+    k = np.searchsorted(events.indices, np.arange(demo.n_samples), side="right") - 1
+    values = np.array([v == "close" for v in events.values] + [False])
+    return np.where(k >= 0, values[k], bool(demo.gripper[0] > events.threshold_))
+
+
+def check_sense(demo: Demonstration) -> tuple[str, ...]:
+    """Warnings about what the objects, the hand and the gripper did, in words with rows: an
+    object moving while the hand is far from it, while the gripper never changes or while it
+    reads open (an inverted signal), a chattering gripper, a recording that ends mid-motion."""
+    out: list[str] = []
+    t = demo.t
+    grid = np.arange(t[0], t[-1], SENSE_GRID_S)
+    if grid.size < 3:
+        return ()
+    events = gripper_events(demo.gripper)
+    closed = _closed(demo, events)
+    at = np.clip(np.searchsorted(t, grid[1:]), 0, demo.n_samples - 1)
+    ee = np.column_stack([np.interp(grid, t, demo.ee_positions[:, c]) for c in range(3)])
+    for o in demo.objects:
+        if o.travel < 2 * MIN_OBJECT_TRAVEL_M:
+            continue
+        p = np.column_stack([np.interp(grid, t, o.positions[:, c]) for c in range(3)])
+        moving = np.linalg.norm(np.diff(p, axis=0), axis=1) / SENSE_GRID_S > MOVING_M_S
+        if moving.sum() * SENSE_GRID_S < 0.25:
+            continue
+        rows = f"rows {at[moving][0] + 2}–{at[moving][-1] + 2}"
+        hand = np.linalg.norm(ee[1:] - p[1:], axis=1)[moving]
+        what = f"{o.name} moves {o.travel * 100:.0f} cm ({rows})"
+        if np.mean(hand > FAR_M) > 0.5:
+            out.append(
+                f"{what} while the hand is {np.median(hand) * 100:.0f} cm from it: is it tracked "
+                "in the robot base frame, and are the ee columns the right ones?"
+            )
+        elif not events.indices.size:
+            out.append(
+                f"{what} but the gripper signal never changes ({np.median(demo.gripper):g} "
+                "throughout): was the gripper recorded?"
+            )
+        elif np.mean(closed[at[moving]]) < 0.2:
+            out.append(
+                f"{what} while the gripper reads open, and it reads closed while nothing is "
+                "carried: is 1 = open? CoBT reads 0 = open … 1 = closed; invert the column "
+                "(1 − gripper)"
+            )
+    if events.indices.size > 10 and demo.duration / events.indices.size < 0.5:
+        out.append(
+            f"the gripper changes level {events.indices.size} times (every "
+            f"{demo.duration / events.indices.size:.2f} s on average, rows "
+            f"{_rows(events.indices[:5])}): a noisy signal? smooth it or give its threshold"
+        )
+    last = np.flatnonzero(t >= t[-1] - END_WINDOW_S)
+    first = int(min(last[0], demo.n_samples - 3))
+    span = float(t[-1] - t[first])
+    if span > 0:
+        for name, p in [("the hand", demo.ee_positions)] + [
+            (o.name, o.positions) for o in demo.objects
+        ]:
+            v = float(np.linalg.norm(p[-1] - p[first])) / span
+            if v > MOVING_M_S:
+                out.append(
+                    f"the recording ends mid-motion: {name} moves at {v:.2f} m/s over its last "
+                    f"{span:.2f} s (rows {first + 2}–{demo.n_samples + 1}); was it cut short?"
+                )
+                break
+    return tuple(out)
 
 
 def _object_names(header: list[str]) -> list[str]:
     names = []
-    for c in header[len(EE_COLUMNS) :]:
+    for c in header:
+        if c in EE_COLUMNS:
+            continue
         name = c.rsplit("_", 1)[0]
         if name not in names:
             names.append(name)
@@ -306,6 +570,10 @@ def _check_header(header: list[str], source: str) -> None:
         if "_" not in c or c.rsplit("_", 1)[1] not in POSE_SUFFIXES:
             raise DemonstrationError(
                 f"{source}: column {c!r} is not an object pose column <obj>_{{{','.join(POSE_SUFFIXES)}}}"
+            )
+        if not c.rsplit("_", 1)[0].strip():
+            raise DemonstrationError(
+                f"{source}: column {c!r} names no object before _{c.rsplit('_', 1)[1]}"
             )
     for name in _object_names(header):
         lacking = [f"{name}_{s}" for s in POSE_SUFFIXES if f"{name}_{s}" not in seen]

@@ -987,6 +987,8 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
     meta["task_goal"] = list(skill.task_goal)
     if skill.tree is not None:
         meta["tree"] = skill.tree.as_dict()
+    if skill.warnings:
+        meta["warnings"] = list(skill.warnings)
     return meta, arrays
 
 
@@ -1055,6 +1057,7 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
         repairs=tuple(AppliedRepair.from_dict(r) for r in meta.get("repairs", ())),
         **_domain(meta, facts),
         tree=TreeSpec.from_dict(meta["tree"]) if meta.get("tree") else None,
+        warnings=tuple(str(w) for w in meta.get("warnings", ())),
     )
 
 

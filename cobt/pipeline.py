@@ -117,6 +117,7 @@ def learn(
         repairs=repairs,
         entails=cset.entails,
         task_goal=cset.task_goal,
+        warnings=demo.warnings,
     )
     with timer.stage("tree"):
         tree.build_tree(skill)

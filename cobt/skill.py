@@ -150,7 +150,9 @@ class Skill:
     ``measurements`` the distances behind the states (None for skills stored without them);
     ``repairs`` the repairs applied at learn time (empty: none); ``entails`` and ``task_goal``
     the domain knowledge the logic derived with the conditions (:class:`ConditionSet`). ``tree`` a stored tree structure
-    that replaces the chained tree of the actions (None: the chain, design §6).
+    that replaces the chained tree of the actions (None: the chain, design §6). ``warnings``
+    what the checks for sense said of the demonstration (:func:`cobt.demonstration.check_sense`),
+    one sentence each; empty for a clean one and for skills stored before warnings were kept.
     """
 
     name: str
@@ -174,6 +176,7 @@ class Skill:
     entails: tuple[tuple[str, str, str], ...] = ()
     task_goal: tuple[str, str] = ("o", "on_goal")
     tree: TreeSpec | None = None
+    warnings: tuple[str, ...] = ()
 
     @property
     def conflicted(self) -> bool:
@@ -214,6 +217,7 @@ def skill_summary(skill: Skill) -> dict[str, Any]:
         ],
         "conflicts": [c.as_dict() for c in skill.conflicts],
         "repairs": [r.as_dict() for r in skill.repairs],
+        "warnings": list(skill.warnings),
         "timing_s": skill.timing_s,
     }
 

@@ -15,6 +15,7 @@ from ..explain import repair_report
 from ..knowledge_base import KnowledgeBase, check_name
 from ..pipeline import learn_file
 from ..query import query
+from ..services.protocol import printable
 from ..skill import skill_summary
 from ..tree import build_tree, render_text, to_btcpp_xml
 from . import common, compose, imports
@@ -40,6 +41,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
         )
     if args.plot:
         common.plot(skill, args.plot, quiet=args.json)
+    for warning in skill.warnings:  # stderr: the --json output stays one document
+        print(f"cobt: warning: {printable(warning)}", file=sys.stderr)
     if args.json:
         print(json.dumps(dict(skill_summary(skill), stored=str(kb.path(skill.name))), indent=2))
         return 0
