@@ -441,7 +441,13 @@ _QUERIES = (
 def random_value(rng: random.Random, depth: int = 0) -> Any:
     """A JSON value of any type, size or depth (shallow mostly)."""
     k = rng.randrange(11 if depth < 3 else 8)
-    return [
+    if k == 8:
+        return [random_value(rng, depth + 1) for _ in range(rng.randint(0, 4))]
+    if k == 9:
+        return {rng.choice(("a", "t", "x", "")): random_value(rng, depth + 1) for _ in range(3)}
+    if k == 10:
+        return [[rng.random() for _ in range(7)] for _ in range(rng.randint(0, 60))]
+    return (
         None,
         True,
         rng.randint(-(2**70), 2**70),
@@ -450,10 +456,7 @@ def random_value(rng: random.Random, depth: int = 0) -> Any:
         "",
         rng.choice(_NAMES + ("\x1b[2J", "a" * 5000)),
         rng.choice(("1", "true", "{}", "[]")),
-        [random_value(rng, depth + 1) for _ in range(rng.randint(0, 4))],
-        {rng.choice(("a", "t", "x", "")): random_value(rng, depth + 1) for _ in range(3)},
-        [[rng.random() for _ in range(7)] for _ in range(rng.randint(0, 60))],
-    ][k]
+    )[k]
 
 
 def _arrays(demo: Demonstration) -> dict[str, Any]:
@@ -659,9 +662,10 @@ class Harness:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
             rc = main(["learn", str(path), "--name", "fz", "--kb", str(self.root / "kb")])
         lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
+        errors = [ln for ln in lines if not ln.startswith("cobt: warning: ")]
         if rc != 0:
-            one = len(lines) == 1 and lines[0].startswith("cobt: error: ")
-            return ("error" if one else "traceback"), "\n".join(lines)[:500]
+            clean = bool(errors) and errors[0].startswith("cobt: error: ")
+            return ("error" if clean else "traceback"), "\n".join(errors)[:500]
         warned = [ln for ln in lines if ln.startswith("cobt: warning: ")]
         return ("warning" if warned else "accepted"), "\n".join(warned)[:500]
 
@@ -673,8 +677,8 @@ class Harness:
         p.answer(q, self.planner.base, p.PLANNER_METHODS, self.planner._serve)
         if q.reply_error is not None:
             error = json.loads(q.reply_error)["error"]
-            bad = error["code"] == p.INTERNAL or "\n" in error["message"]
-            return ("traceback" if bad else "error"), f"[{error['code']}] {error['message'][:400]}"
+            outcome = "traceback" if error["code"] == p.INTERNAL else "error"
+            return outcome, f"[{error['code']}] {error['message'][:400]}"
         if q.reply_ok is None:
             return "traceback", "no reply"
         result = json.loads(q.reply_ok)["result"]
@@ -699,6 +703,8 @@ def case(index: int, seed: int, h: Harness) -> tuple[str, str, str, str]:
         outcome, detail = (h.learn_cli if rng.random() < 0.5 else h.learn_rpc)(data)
         if expected != "accepted" and outcome == "accepted":
             outcome = "silent"
+        elif expected == "accepted" and outcome == "error":
+            outcome = "refused_valid"
         return "csv", f"sense:{label}", outcome, detail
     if roll < 0.55:
         data = mutate_csv(h.csv_text, rng)
@@ -736,6 +742,7 @@ class Figures:
     outcomes: Counter = field(default_factory=Counter)
     by_kind: dict[str, Counter] = field(default_factory=dict)
     data_lost: int = 0
+    multiline: Counter = field(default_factory=Counter)
     failures: list[tuple[int, str, str, str, str]] = field(default_factory=list)
     seconds: float = 0.0
 
@@ -744,7 +751,9 @@ class Figures:
         self.outcomes[outcome] += 1
         self.by_kind.setdefault(kind, Counter())[outcome] += 1
         self.data_lost += lost
-        if outcome in ("traceback", "hang", "silent") or lost:
+        if outcome == "error" and "\n" in detail:
+            self.multiline[label] += 1
+        if outcome in ("traceback", "hang", "silent", "refused_valid") or lost:
             self.failures.append((index, kind, label, outcome, detail))
 
     def as_dict(self) -> dict[str, Any]:
@@ -756,7 +765,9 @@ class Figures:
             "accepted_with_warning": self.outcomes["warning"],
             "accepted": self.outcomes["accepted"],
             "silent": self.outcomes["silent"],
+            "refused_valid": self.outcomes["refused_valid"],
             "data_lost": self.data_lost,
+            "multiline_errors": dict(self.multiline),
             "by_kind": {k: dict(v) for k, v in sorted(self.by_kind.items())},
             "seconds": round(self.seconds, 1),
         }
@@ -771,7 +782,14 @@ class Figures:
             f"accepted with warning  {d['accepted_with_warning']}",
             f"accepted               {d['accepted']}",
             f"silent nonsense        {d['silent']}",
+            f"valid files refused    {d['refused_valid']}",
             f"data lost              {d['data_lost']}",
+            f"errors of more than one line: {sum(self.multiline.values())} "
+            + (
+                f"({', '.join(f'{k} {n}' for k, n in self.multiline.items())})"
+                if self.multiline
+                else ""
+            ),
             f"time                   {d['seconds']} s",
         ]
         out += [

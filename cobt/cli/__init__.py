@@ -402,17 +402,21 @@ def build_parser() -> argparse.ArgumentParser:
         "print the performance figures: learning time, tree tick, control step",
         "Record a pick-and-place, learn it several times, and time one execution tick by tick "
         "(`cobt bench`); evaluate novice demonstrations (`cobt bench novice`); time queries over "
-        "a knowledge base of 100 skills (`cobt bench query`). Figures are printed, not asserted.",
+        "a knowledge base of 100 skills (`cobt bench query`); throw malformed demonstrations, "
+        "RPC payloads and queries at the learner and the planner (`cobt bench fuzz`). Figures "
+        "are printed, not asserted.",
     )
     sp.add_argument(
         "what",
         nargs="?",
         default="learning",
-        choices=("learning", "novice", "query", "services"),
+        choices=("learning", "novice", "query", "services", "fuzz"),
         help="learning (default): learning time, tree tick, control step; novice: novice "
         "demonstrations over --seeds, their conflicts, repairs and one trial each; query: "
         "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
-        "round trip, concurrency, hostile requests and kill detection (services/bench.py)",
+        "round trip, concurrency, hostile requests and kill detection (services/bench.py); fuzz: "
+        "--cases malformed inputs, counted as clean errors, tracebacks, hangs, warnings and "
+        "data lost (cobt/fuzz.py)",
     )
     sp.add_argument(
         "--repeats",
@@ -448,6 +452,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=common_args.positive_int,
         default=100,
         help="query: skills in the knowledge base (default 100)",
+    )
+    sp.add_argument(
+        "--cases",
+        type=common_args.positive_int,
+        default=10_000,
+        help="fuzz: cases to try (default 10000)",
     )
     sp.add_argument(
         "--quick",

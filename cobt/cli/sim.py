@@ -215,6 +215,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if what == "query":
         bench.bench_query(skills=args.skills, repeats=args.repeats, seed=args.seed, out=print)
         return 0
+    if what == "fuzz":
+        from ..fuzz import campaign
+
+        figures = campaign(args.cases, args.seed, out=print)
+        print("\n".join(figures.lines()))
+        if args.json:
+            print(json.dumps(figures.as_dict()))
+        d = figures.as_dict()
+        return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
     if what == "services":
         from ..services.bench import run_from_args  # zenoh only where the services are timed
 
