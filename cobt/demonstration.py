@@ -195,6 +195,10 @@ def _parse_lines(lines: list[str], source: str) -> Demonstration:
         )
     header = [c.strip() for c in first.split(",")]
     _check_header(header, source)
+    if not any(ln.strip() for ln in rest):  # loadtxt would warn and return an empty table
+        raise DemonstrationError(
+            f"{source}: 0 samples; a demonstration needs at least {MIN_SAMPLES}"
+        )
     try:
         table = np.loadtxt(rest, delimiter=",", ndmin=2)
     except ValueError as exc:

@@ -48,6 +48,8 @@ KEEP = "keep"
 """The skill stored before the campaign; no case may change or lose it."""
 OUTCOMES = ("error", "warning", "accepted", "traceback", "hang")
 CASE_TIMEOUT_S = 60.0
+HARNESS_HZ = 50.0
+"""The campaign's recordings are sampled at 50 Hz: the same checks, a quarter of the work."""
 
 
 # --- a good demonstration -----------------------------------------------------------------------
@@ -623,7 +625,7 @@ class Harness:
         from .pipeline import learn_file
         from .services.planner import Planner
 
-        demo = base_demonstration(seed)
+        demo = base_demonstration(seed, hz=HARNESS_HZ)
         text = demo.to_csv_text()
         (root / "good.csv").write_text(text)
         kb = KnowledgeBase(root / "kb")
