@@ -218,11 +218,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if what == "fuzz":
         from ..fuzz import campaign
 
-        figures = campaign(args.cases, args.seed, out=print)
-        print("\n".join(figures.lines()))
+        fuzzed = campaign(args.cases, args.seed, out=print)
+        print("\n".join(fuzzed.lines()))
+        d = fuzzed.as_dict()
         if args.json:
-            print(json.dumps(figures.as_dict()))
-        d = figures.as_dict()
+            print(json.dumps(d))
         return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
     if what == "services":
         from ..services.bench import run_from_args  # zenoh only where the services are timed
