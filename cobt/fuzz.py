@@ -328,6 +328,7 @@ def mutate_csv(text: str, rng: random.Random) -> str | bytes:
     malformation is an encoding one)."""
     lines = text.splitlines()
     for _ in range(rng.randint(1, 3)):
+        lines = lines or [""]  # a cut or a few rows may leave nothing to damage further
         kind = rng.randrange(14)
         r = rng.randrange(1, len(lines)) if len(lines) > 1 else 0
         if kind == 0:  # cut anywhere
@@ -798,10 +799,8 @@ class Figures:
             f"  {k}: " + ", ".join(f"{o} {n}" for o, n in v.items())
             for k, v in d["by_kind"].items()
         ]
-        out += [
-            f"  case {i} ({k} {lbl}): {o}: {det[:300]!r}"
-            for i, k, lbl, o, det in self.failures[:20]
-        ]
+        worst = sorted(self.failures, key=lambda f: f[3] == "refused_valid")  # the worst first
+        out += [f"  case {i} ({k} {lbl}): {o}: {det[:300]!r}" for i, k, lbl, o, det in worst[:20]]
         return out
 
 
