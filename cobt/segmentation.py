@@ -1,12 +1,34 @@
 """Segmentation (design §3): where the end-effector's speed changes, an action starts or ends.
 
 The translational speed is computed on a uniform time grid (robust to timestamp jitter and to the
-speed spikes naive differencing gives), change points are found with ruptures' kernel change-point
-detection (linear kernel = the l2 cost, in C) with a penalty derived from the signal's own noise, and
-each piece is classified as rest or motion by a level derived from the signal. Motion onsets and
-offsets are the candidate boundaries; a change of a state variable during continuous motion, far from
-any speed change, adds one. Grounding then keeps only the candidates across which a state changes
-(:func:`select_boundaries`).
+speed spikes naive differencing gives) and ruptures' kernel change-point detection (linear kernel =
+the l2 cost, in C) fits it with pieces of constant speed. The candidate boundaries are read from
+those pieces:
+
+- **rests**: pieces slower than a level derived from the signal are rest, the others motion; each
+  motion's onset and offset is refined to where the speed leaves the rest band;
+- **slow-downs**: a piece whose speed falls below SLOW_DOWN (0.4) of the lower of the peaks
+  around it, but stays above SLOW_FLOOR (0.5) of the rest band, is a slow-down without a stop —
+  a person slowing before a careful phase. Its candidates ('slow', 'resume') are the change
+  points where the speed enters and leaves it (SLOW_EDGE: 0.3 of the way up to that peak); it is
+  the detector's pieces that show a slow-down, without its change points none is found;
+- a gripper event during continuous motion, far from any of these, adds a 'state' candidate.
+
+Grounding then keeps only the candidates across which a state changes (:func:`select_boundaries`):
+a slow-down inside a motion whose state does not change is no action.
+
+The parameters, and why: the grid is GRID_HZ (50 Hz: 20 ms resolves a 0.5 s gripper closing and
+keeps the detector fast); positions are smoothed over SMOOTHING_S (60 ms, above ~1 mm of hand
+tremor); the penalty is 20 σ² ln M, σ the speed's noise from its median absolute first
+difference (robust to the motions, so no task sets it) — low enough that a bell of speed is
+fitted as a staircase of short pieces and a slow phase stands out as pieces of its own; pieces
+last at least MIN_SEGMENT_S (0.16 s). The rest band is the 10th-percentile speed plus 8 % of the
+span up to the 98th percentile. Slow-downs: 0.4 of the surrounding peak keeps out a bell's own
+flat top (which never dips) and a slow-down to half the peak, which is no change of phase; the
+floor of half the rest band keeps out rests, whose pieces lie below 0.35 of it (hand tremor,
+smoothed) in the paused recordings of every simulated demonstrator at seeds 0 and 1, novices
+included, while the continuous demonstrators' slow phases run at 10–25 % of the peak. Rests
+longer than LONG_REST_S are not searched inside.
 """
 
 from __future__ import annotations
@@ -28,6 +50,12 @@ GRID_HZ = 50.0  # speed grid; 20 ms resolves 0.5 s gripper pauses and keeps rupt
 SMOOTHING_S = 0.06  # Gaussian sigma on positions before differencing (hand tremor is ~1 mm)
 MIN_SEGMENT_S = 0.16
 LONG_REST_S = 20.0  # change points are sought on either side of a rest this long, not across it
+# A slow-down (see the module docstring for why these values): a piece of the detector's fit whose
+# speed is below SLOW_DOWN of the lower of the peaks around it and above SLOW_FLOOR of the rest
+# band; it spans the neighbouring pieces below SLOW_EDGE of the way from its speed up to that peak.
+SLOW_DOWN = 0.4
+SLOW_FLOOR = 0.5
+SLOW_EDGE = 0.3
 
 
 @dataclass(frozen=True)
@@ -41,7 +69,8 @@ class SpeedProfile:
 @dataclass(frozen=True)
 class Candidate:
     """A candidate boundary: ``index`` into the demonstration's samples, ``time`` s, and ``kind``:
-    'onset' (motion starts), 'offset' (motion stops), 'state' (a state change inside a motion)."""
+    'onset' (motion starts), 'offset' (motion stops), 'slow' (the speed drops into a slow-down),
+    'resume' (it rises out of one), 'state' (a state change inside a motion)."""
 
     index: int
     time: float
@@ -54,7 +83,8 @@ class Segmentation:
 
     ``rest_level_``/``motion_level_`` (m/s) are the fitted speed levels, ``threshold_`` the rest/motion
     split, ``penalty_`` the ruptures penalty used and ``change_points_`` ruptures' raw breakpoints
-    (grid indices); ``gripper_events`` the gripper signal's two-level events, whose changes during
+    (grid indices); ``slow_downs_`` the slow-downs found, (first, last) grid indices;
+    ``gripper_events`` the gripper signal's two-level events, whose changes during
     continuous motion became 'state' candidates.
     """
 
@@ -66,6 +96,7 @@ class Segmentation:
     threshold_: float
     penalty_: float
     change_points_: tuple[int, ...]
+    slow_downs_: tuple[tuple[int, int], ...] = ()
 
 
 def speed_profile(demo: Demonstration, grid_hz: float = GRID_HZ) -> SpeedProfile:
@@ -167,8 +198,13 @@ def segment(
     threshold = float(np.sqrt(max(rest, 1e-3) * peak))
     edges = [0, *bkps, n]
     moving = np.zeros(n, bool)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
-        moving[a:b] = v[a:b].mean() > threshold
+    means = np.array([v[a:b].mean() for a, b in zip(edges[:-1], edges[1:], strict=True)])
+    for a, b, mean in zip(edges[:-1], edges[1:], means, strict=True):
+        moving[a:b] = mean > threshold
+    # A slow-down is no rest: the motion goes on through it, and its two ends are candidates.
+    slow_downs = [(edges[i], edges[j + 1]) for i, j in _slow_downs(means, rest_band)]
+    for a, b in slow_downs:
+        moving[a:b] = True
     # The pieces' classification is coarse where ruptures staircases a ramp: refine each onset and
     # offset to where the speed leaves the rest band, searching outwards from the motion.
     runs = _runs(moving)
@@ -184,6 +220,9 @@ def segment(
             e += 1
         candidates.append(_candidate(demo, prof.t[s], "onset"))
         candidates.append(_candidate(demo, prof.t[e], "offset"))
+    for a, b in slow_downs:
+        candidates.append(_candidate(demo, prof.t[a], "slow"))
+        candidates.append(_candidate(demo, prof.t[min(b, n - 1)], "resume"))
 
     if state_changes is not None and len(state_changes):
         near_s = 0.5
@@ -210,7 +249,42 @@ def segment(
         threshold_=threshold,
         penalty_=float(penalty),
         change_points_=tuple(int(b) for b in bkps),
+        slow_downs_=tuple((int(a), int(b)) for a, b in slow_downs),
     )
+
+
+def _slow_downs(means: np.ndarray, rest_band: float) -> list[tuple[int, int]]:
+    """The slow-downs among the detector's pieces of mean speeds ``means`` (m/s), as (first,
+    last) piece positions: around each piece faster than SLOW_FLOOR of ``rest_band`` (m/s) and
+    slower than SLOW_DOWN
+    of both peaks beside it — the fastest pieces before the nearest slower piece on either side,
+    as a valley's depth is measured — the neighbouring pieces slower than SLOW_EDGE of the way up
+    to the lower peak. Pieces within a single bell of speed never qualify: one of its sides has
+    no higher piece."""
+    found: list[tuple[int, int]] = []
+    for j in range(1, len(means) - 1):
+        level = means[j]
+        if level <= SLOW_FLOOR * rest_band:
+            continue
+        sides = []
+        for side in (means[:j][::-1], means[j + 1 :]):
+            lower = np.flatnonzero(side < level)
+            up_to = side[: lower[0] if lower.size else None]
+            sides.append(float(up_to.max()) if up_to.size else 0.0)
+        peak = min(sides)
+        if level >= SLOW_DOWN * peak:
+            continue
+        edge = level + SLOW_EDGE * (peak - level)
+        first, last = j, j
+        while first > 0 and means[first - 1] <= edge:
+            first -= 1
+        while last < len(means) - 1 and means[last + 1] <= edge:
+            last += 1
+        if found and first <= found[-1][1]:
+            found[-1] = (found[-1][0], max(last, found[-1][1]))
+        else:
+            found.append((first, last))
+    return found
 
 
 def _between_long_rests(

@@ -9,17 +9,12 @@ from __future__ import annotations
 import numpy as np
 
 from cobt.demonstration import Demonstration, from_arrays
+from cobt.sim.tables import FIVE_ACTIONS, SIX_ACTIONS, conditions_of
 
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # tool pointing down (180° about x)
 
 # The five actions' (pre, eff) of a pick-and-place (design §4), learned from any of its recordings.
-PICK_PLACE_TABLE = [
-    ({"e": "not_near"}, {"e": "near"}),
-    ({"e": "near"}, {"g": "close", "e": "near"}),
-    ({"g": "close", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ({"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ({"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
+PICK_PLACE_TABLE = conditions_of(FIVE_ACTIONS)
 # The states of a place with the extra o=near boundary (design §4: erasing, insert).
 NEAR_GOAL_STATES = [
     "(_,_,not_near)",
@@ -31,7 +26,7 @@ NEAR_GOAL_STATES = [
     "(open,on_goal,not_near)",
 ]
 # The actions between those states: the extra boundary splits off a place.
-NEAR_GOAL_LABELS = ["reach", "grasp", "transport", "place", "release", "retreat"]
+NEAR_GOAL_LABELS = [label for label, _, _ in SIX_ACTIONS]
 
 
 def _min_jerk(n: int) -> np.ndarray:
@@ -125,3 +120,39 @@ def pick_place(
         {"cube": np.hstack([cube_p, cube_q]), "tray": tray_arr},
         source=f"synthetic:{seed}",
     )
+
+
+def along_x(speed: np.ndarray, hz: float = 500.0, seed: int = 0) -> Demonstration:
+    """An end effector moving along +x at ``speed`` (m/s, one value per sample at ``hz``), with
+    0.2 mm of tracking noise, the gripper open and a box carried along (a demonstration moves an
+    object)."""
+    rng = np.random.default_rng(seed)
+    n = speed.shape[0]
+    x = 0.3 + np.cumsum(speed) / hz
+    pos = np.column_stack([x, np.zeros(n), np.full(n, 0.2)]) + rng.normal(0, 2e-4, (n, 3))
+    quat = np.tile(DOWN, (n, 1))
+    box = np.hstack([pos - [0.0, 0.0, 0.05], np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))])
+    return from_arrays(np.arange(n) / hz, np.hstack([pos, quat]), np.zeros(n), {"box": box})
+
+
+def slow_down_speed(
+    peak: float = 0.3, slow: float = 0.045, hz: float = 500.0
+) -> tuple[np.ndarray, tuple[float, float]]:
+    """Speed (m/s per sample at ``hz``) of a hand that rests 1 s, makes a bell of ``peak`` m/s,
+    slows to ``slow`` m/s for about a second without stopping, makes another bell and rests
+    again; and the slow phase's (start, end) s, where the bells have fallen to ``slow``."""
+    t = np.arange(int(7.0 * hz)) / hz
+
+    def bell(start: float, end: float) -> np.ndarray:
+        tau = np.clip((t - start) / (end - start), 0.0, 1.0)
+        return peak * 16 * tau**2 * (1 - tau) ** 2  # peaks at ``peak`` half way
+
+    def step(at: float, ramp: float = 0.3) -> np.ndarray:
+        s = np.clip((t - at) / ramp, 0.0, 1.0)
+        return 3 * s**2 - 2 * s**3
+
+    plateau = slow * (step(2.2) - step(3.6))
+    speed = bell(1.0, 2.8) + plateau + bell(3.3, 5.5)
+    inside = (t > 2.0) & (t < 4.0)
+    low = t[inside][speed[inside] <= 1.01 * slow]
+    return speed, (float(low[0]), float(low[-1]))

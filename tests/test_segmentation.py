@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from synthetic import pick_place
+from synthetic import along_x, pick_place, slow_down_speed
 
 from cobt.demonstration import from_arrays
 from cobt.errors import SegmentationError
@@ -77,3 +77,23 @@ def test_still_end_effector_is_a_segmentation_error():
     demo = from_arrays(t, ee, np.zeros(n), {"box": box})
     with pytest.raises(SegmentationError, match="never moves"):
         segment(demo)
+
+
+def test_a_slow_down_without_a_stop_is_a_boundary_that_the_change_points_find():
+    speed, (slow_from, slow_to) = slow_down_speed(peak=0.3, slow=0.045)
+    assert speed[750:2500].min() > 0.02  # between the bells (1.5–5 s), the hand never stops
+    demo = along_x(speed)
+    seg = segment(demo)
+    kinds = [c.kind for c in seg.candidates]
+    assert kinds == ["onset", "slow", "resume", "offset"]
+    slow, resume = seg.candidates[1:3]
+    assert slow_from - 0.3 < slow.time < slow_from + 0.1
+    assert slow_to - 0.1 < resume.time < slow_to + 0.3
+    # Without the detector's change points there is no slow-down: the detector decides.
+    alone = segment(demo, change_points=lambda v, penalty, min_size: [v.shape[0]])
+    assert "slow" not in [c.kind for c in alone.candidates]
+
+
+def test_a_slow_down_to_half_the_peak_is_no_boundary():
+    speed, _ = slow_down_speed(peak=0.3, slow=0.15)
+    assert [c.kind for c in segment(along_x(speed)).candidates] == ["onset", "offset"]

@@ -10,17 +10,11 @@ from cobt.demonstration import from_arrays
 from cobt.sim.recorder import record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import insert
+from cobt.sim.tables import SIX_ACTIONS
 from cobt.sim.tasks import get_task, success
 from cobt.sim.trial import run_trial
 
-INSERT_TABLE = [
-    ("reach", {"e": "not_near"}, {"e": "near"}),
-    ("grasp", {"e": "near"}, {"g": "close", "e": "near"}),
-    ("transport", {"g": "close", "e": "near"}, {"g": "close", "o": "near", "e": "near"}),
-    ("place", {"g": "close", "o": "near", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ("release", {"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ("retreat", {"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
+INSERT_TABLE = SIX_ACTIONS
 
 
 def _put_peg(robot: SimRobot, in_slot) -> None:
