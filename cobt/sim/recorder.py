@@ -37,6 +37,18 @@ DEMO_LAYOUT_JITTER = 0.03  # m, the demonstrator's layout varies by up to this p
 DEMO_YAW_JITTER = np.radians(15.0)  # rad
 DURATION_RANGE = (17.0, 24.0)  # s, a demonstration's length is drawn from this range
 
+# The demonstrator's styles: "paused" rests while the gripper acts and before a careful phase;
+# "continuous" never stops between its first and last motion: each pause becomes a slow-down
+# (SLOW_DOWN), the gripper acting during the slow phase.
+STYLES = ("paused", "continuous")
+# The slow phase's speed, as a fraction of the slower neighbouring motion's peak (drawn per pause).
+SLOW_FRACTION = (0.2, 0.35)
+# m, at most: how far the slow phase strays from where the pause was, and where the held object
+# is held in a tight fit (a peg in its hole, Plan.tight)
+SLOW_REACH, SLOW_REACH_TIGHT = 0.008, 0.001
+SLOW_RAMP = 0.25  # s, the slow phase fades in over the end of one motion and out over the next
+TRANSLATING = 0.03  # m/s, a motion's peak speed from which it counts as moving the hand
+
 # The mistakes of the paper's pilot study that a novice makes: re-grasping (the gripper closes,
 # opens and closes again in one pause), reaching and grasping in one continuous move (the gripper
 # closes while the arm is still arriving, and the lift follows without a pause), a release merged
@@ -59,7 +71,7 @@ class Recording:
     ``mistakes`` those a novice demonstrator made (empty for the expert); ``joints`` (N, 6) the
     arm's measured joint angles, rad, in the order of ``cobt.sim.model.JOINT_NAMES`` (``ee`` is
     the TCP pose of the previous sample's joint angles: MuJoCo computes site poses before it
-    integrates a step).
+    integrates a step); ``style`` the demonstrator's, from STYLES.
     Quaternions are unit and sign-continuous from sample to sample.
     """
 
@@ -72,6 +84,7 @@ class Recording:
     placements: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     mistakes: tuple[str, ...] = ()
     joints: np.ndarray | None = None
+    style: str = "paused"
 
     @property
     def duration(self) -> float:
@@ -159,16 +172,60 @@ class Move:
         return angle[:, None] * self.tilt_axis[None, :]
 
 
+class SlowPhase(Move):
+    """The slow phase that replaces a pause (the continuous style): the hand traces a horizontal
+    figure of eight ``loops`` times, ``reach`` m either way along ``across`` and half that along
+    ``along`` (horizontal unit vectors), at a steady pace faded in and out over SLOW_RAMP s, and
+    ends where it started. Its velocity is never zero inside, and at its start and end points
+    along ``across + along``, where it overlaps the motions before and after it."""
+
+    def __init__(self, start: float, duration: float, reach: float, loops: int, across, along):
+        super().__init__(start, duration, np.zeros((4, 3)))
+        self.reach, self.loops = float(reach), int(loops)
+        self.across, self.along = np.asarray(across, float), np.asarray(along, float)
+        self.length = FIGURE_OF_EIGHT * self.reach * self.loops
+
+    def shifted(self, start: float) -> Move:
+        return SlowPhase(start, self.duration, self.reach, self.loops, self.across, self.along)
+
+    def _progress(self, t: np.ndarray) -> np.ndarray:
+        """Fraction of the figure done at ``t``: a steady pace between smoothstep ramps."""
+        ramp = min(SLOW_RAMP, self.duration / 2)
+        x = np.clip(t - self.start, 0.0, self.duration)
+
+        def ramped(u: np.ndarray) -> np.ndarray:  # ∫ of the ramp 3s² − 2s³ over [0, u], s = u/ramp
+            s = np.clip(u / ramp, 0.0, 1.0)
+            return ramp * (s**3 - s**4 / 2) + np.maximum(u - ramp, 0.0)
+
+        return (ramped(x) - ramped(x - (self.duration - ramp))) / (self.duration - ramp)
+
+    def displacement(self, t: np.ndarray) -> np.ndarray:
+        theta = 2 * np.pi * self.loops * self._progress(t)
+        return self.reach * (
+            np.sin(theta)[:, None] * self.across[None]
+            + 0.5 * np.sin(2 * theta)[:, None] * self.along[None]
+        )
+
+
+_THETA = np.linspace(0.0, 2 * np.pi, 2001)
+FIGURE_OF_EIGHT = float(np.trapezoid(np.hypot(np.cos(_THETA), np.cos(2 * _THETA)), _THETA))
+"""The path length of one figure of eight (sin θ, sin 2θ / 2) per metre of its reach."""
+
+
 @dataclass
 class Plan:
     """What the hand intends: motions from ``start`` (position m, yaw rad), one after the other,
-    gripper commands as (time s, value), and the whole length ``duration`` s."""
+    gripper commands as (time s, value), the whole length ``duration`` s, and ``tight``: times (s)
+    in pauses where the hand holds something in a tight fit (the continuous style's slow phase
+    then stays within SLOW_REACH_TIGHT)."""
 
     start: np.ndarray
     start_yaw: float
     moves: list[Move] = field(default_factory=list)
     gripper: list[tuple[float, float]] = field(default_factory=list)
     duration: float = 0.0
+    # Times (s) at which the hand is in a tight fit: a slow phase there strays SLOW_REACH_TIGHT.
+    tight: list[float] = field(default_factory=list)
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Intended positions (len(t), 3) and yaws (len(t),) at times ``t``."""
@@ -197,6 +254,57 @@ class Plan:
     @property
     def motion_end(self) -> float:
         return max((m.end for m in self.moves), default=0.0)
+
+
+def slowed_down(plan: Plan, rng: np.random.Generator) -> Plan:
+    """``plan`` in the continuous style: every pause between its first and last motion filled by a
+    :class:`SlowPhase`, at a speed drawn from SLOW_FRACTION of the slower neighbour's peak, never
+    zero; the timing and the gripper commands stay as planned."""
+
+    def peak(m: Move) -> float:
+        return 1.875 * m.length / m.duration  # a minimum-jerk bell's peak
+
+    moving = sorted((m for m in plan.moves if peak(m) >= TRANSLATING), key=lambda m: m.start)
+    spans: list[list] = []  # merged [start, end, first move, last move]
+    for m in moving:
+        if spans and m.start <= spans[-1][1]:
+            if m.end > spans[-1][1]:
+                spans[-1][1], spans[-1][3] = m.end, m
+        else:
+            spans.append([m.start, m.end, m, m])
+    for before, after in zip(spans[:-1], spans[1:], strict=False):
+        prev, nxt = before[3], after[2]
+        begin, end = before[1] - SLOW_RAMP, after[0] + SLOW_RAMP
+        speed = rng.uniform(*SLOW_FRACTION) * min(peak(prev), peak(nxt))
+        distance = speed * (end - begin - SLOW_RAMP)
+        tight = any(before[1] <= t <= after[0] for t in plan.tight)
+        reach = SLOW_REACH_TIGHT if tight else SLOW_REACH
+        loops = max(1, int(np.ceil(distance / (FIGURE_OF_EIGHT * reach))))
+        # The figure starts and ends heading along the horizontal directions in which the hand
+        # arrives and leaves, so that the overlapping velocities never cancel; arriving and
+        # leaving (nearly) vertically, its wide axis lies along the finger pads (the TCP's x).
+        arrive = np.diff(prev.displacement(np.array([prev.end - 0.05, prev.end])), axis=0)[0]
+        leave = nxt.displacement(np.array([nxt.start + 0.05]))[0]
+        heading = _horizontal(arrive) + _horizontal(leave)
+        if np.linalg.norm(heading) >= 0.2:
+            h = np.arctan2(heading[1], heading[0])
+            across, along = _unit(h - np.pi / 4), _unit(h + np.pi / 4)
+        else:
+            yaw = float(plan.at(np.array([before[1]]))[1][0])
+            across, along = _unit(yaw), _unit(yaw + np.pi / 2)
+        size = distance / (FIGURE_OF_EIGHT * loops)
+        plan.moves.append(SlowPhase(begin, end - begin, size, loops, across, along))
+    return plan
+
+
+def _unit(angle: float) -> np.ndarray:
+    return np.array([np.cos(angle), np.sin(angle), 0.0])
+
+
+def _horizontal(step: np.ndarray) -> np.ndarray:
+    """The horizontal part (2,) of the direction of ``step`` (3,), zero for no step."""
+    norm = float(np.linalg.norm(step))
+    return step[:2] / norm if norm > 1e-12 else np.zeros(2)
 
 
 def start_plan(robot: SimRobot) -> Plan:
@@ -530,14 +638,21 @@ def demonstrators() -> tuple[str, ...]:
     return tuple(_PLANNERS)
 
 
-def record(task: str = "pick_place", seed: int = 0, novice: bool = False) -> Recording:
+def record(
+    task: str = "pick_place", seed: int = 0, novice: bool = False, style: str = "paused"
+) -> Recording:
     """Demonstrate ``task`` on a fresh simulated robot and record it (500 Hz).
 
-    A ``novice`` makes one or two of the pilot study's mistakes (NOVICE_MISTAKES, drawn by the
+    ``style`` (STYLES): "paused" rests while the gripper acts; "continuous" replaces each pause
+    between the first and last motion by a slow-down that never stops (:func:`slowed_down`,
+    drawn from its own generator: the paused recording of a seed is unchanged by the style's
+    existence). A ``novice`` makes one or two of the pilot study's mistakes (NOVICE_MISTAKES, drawn by the
     seed; listed in ``Recording.mistakes``) but still gets the task done. Raises SimulationError if
     the demonstration did not accomplish the task.
     """
     get_task(task)
+    if style not in STYLES:
+        raise SimulationError(f"unknown style {style!r}; valid styles: {', '.join(STYLES)}")
     if task not in demonstrators():
         raise SimulationError(
             f"no demonstrator script for task {task!r}; scripted tasks: {', '.join(_PLANNERS)}"
@@ -555,6 +670,8 @@ def record(task: str = "pick_place", seed: int = 0, novice: bool = False) -> Rec
     layout = _demo_layout(task, rng)
     robot = SimRobot(task, layout, seed=seed)
     plan = _PLANNERS[task](robot, rng, mistakes, mistake_rng)
+    if style == "continuous":
+        plan = slowed_down(plan, np.random.default_rng([seed, 2]))
 
     n = int(round(plan.duration / DT))
     times = np.arange(1, n + 1) * DT  # the command for the step that ends at each sample time
@@ -599,7 +716,8 @@ def record(task: str = "pick_place", seed: int = 0, novice: bool = False) -> Rec
     ok, why = success(robot, task)
     if not ok:
         who = "novice" if novice else "scripted"
-        raise SimulationError(f"the {who} {task} demonstration (seed {seed}) failed: {why}")
+        how = "" if style == "paused" else f", {style}"
+        raise SimulationError(f"the {who} {task} demonstration (seed {seed}{how}) failed: {why}")
 
     for name in names:
         objs[name] = _tracked(objs[name], rng)
@@ -614,6 +732,7 @@ def record(task: str = "pick_place", seed: int = 0, novice: bool = False) -> Rec
         dict(layout),
         tuple(m for m in NOVICE_MISTAKES if m in mistakes),
         joints,
+        style,
     )
 
 

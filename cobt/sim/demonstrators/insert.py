@@ -109,7 +109,8 @@ def plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
     plan.moves.append(place)
     t = place.end
 
-    # Release: rest, open, rest.
+    # Release: rest, open, rest; the peg sits in the hole (a tight fit).
+    plan.tight.append(t)
     t = rec.gripper_in_pause(plan, t, rng, 0.0)
 
     # Retreat: straight up out of the groove, drifting back a little once clear of the block.
