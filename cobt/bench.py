@@ -567,3 +567,64 @@ def bench_composition(
         f"{median['adapt'] * 1000:.0f} ms) for {n_objects - 2} matched skills"
     )
     return median
+
+
+@dataclass(frozen=True)
+class TableRow:
+    """One demonstration of ``cobt bench tables``: whether the ``style`` recording of ``task`` at
+    ``seed`` learned the task's expected table, and if not, what it learned (or why not)."""
+
+    task: str
+    style: str
+    seed: int
+    ok: bool
+    detail: str
+
+
+def table_row(task: str, style: str, seed: int) -> TableRow:
+    """Record ``task`` at ``seed`` in ``style``, learn it, and compare with its expected table."""
+    from .demonstration import from_arrays
+    from .errors import CobtError
+    from .pipeline import learn
+    from .sim.tables import expected_table, table_of
+
+    try:
+        rec = record(task, seed=seed, style=style)
+        demo = from_arrays(rec.t, rec.ee, rec.gripper, rec.objects, source=f"{task}:{seed}")
+        learned = table_of(learn(demo, f"{task}_{seed}"))
+    except CobtError as exc:
+        return TableRow(task, style, seed, False, f"{type(exc).__name__}: {exc}")
+    if learned == expected_table(task):
+        return TableRow(task, style, seed, True, "")
+    return TableRow(task, style, seed, False, " | ".join(label for label, _, _ in learned))
+
+
+def bench_tables(
+    tasks: Iterable[str],
+    seeds: Iterable[int],
+    styles: Iterable[str],
+    jobs: int = 1,
+    out: Callable[[str], None] = lambda line: None,
+) -> list[TableRow]:
+    """Every task recorded at every seed in every style and learned (``jobs`` processes), seed by
+    seed: a line per demonstration as it is done, then per task and style how many seeds gave the
+    task's table."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    tasks, seeds, styles = list(tasks), list(seeds), list(styles)
+    work = [(task, style, seed) for seed in seeds for task in tasks for style in styles]
+    rows: list[TableRow] = []
+    with ProcessPoolExecutor(jobs) as pool:
+        for row in pool.map(table_row, *zip(*work, strict=True)):
+            rows.append(row)
+            verdict = "ok" if row.ok else f"MISSED  {row.detail}"
+            out(f"{row.task:<14} {row.style:<10} seed {row.seed:>3}  {verdict}")
+    out(f"expected tables learned, seeds {_span(seeds)}:")
+    out(f"{'task':<14}" + "".join(f"{style:>12}" for style in styles))
+    for task in tasks:
+        cells = []
+        for style in styles:
+            mine = [r for r in rows if r.task == task and r.style == style]
+            cells.append(f"{sum(r.ok for r in mine)}/{len(mine)}")
+        out(f"{task:<14}" + "".join(f"{c:>12}" for c in cells))
+    return rows

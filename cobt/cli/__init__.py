@@ -155,6 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--novice", action="store_true", help="make a novice's mistakes (re-grasps, merged actions)"
     )
+    sp.add_argument(
+        "--style",
+        choices=("paused", "continuous"),
+        default="paused",
+        help="paused (default): rest while the gripper acts; continuous: never stop, slow down "
+        "instead",
+    )
 
     sp = add(
         "learn",
@@ -408,9 +415,10 @@ def build_parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         default="learning",
-        choices=("learning", "novice", "query", "services"),
+        choices=("learning", "novice", "query", "services", "tables"),
         help="learning (default): learning time, tree tick, control step; novice: novice "
-        "demonstrations over --seeds, their conflicts, repairs and one trial each; query: "
+        "demonstrations over --seeds, their conflicts, repairs and one trial each; tables: how "
+        "many --seeds of each of --tasks in each --style learn the task's expected table; query: "
         "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
         "round trip, concurrency, hostile requests and kill detection (services/bench.py)",
     )
@@ -424,9 +432,25 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument(
         "--seeds",
         type=common_args.seeds,
-        default=range(20),
+        default=None,
         metavar="A-B",
-        help="novice: recorder seeds (default 0-19)",
+        help="novice: recorder seeds (default 0-19); tables: N for seeds 0..N-1, or A-B "
+        "(default 10)",
+    )
+    sp.add_argument(
+        "--tasks",
+        default="all",
+        metavar="T1,T2",
+        help="tables: the demonstrated tasks (default all: those with an expected table)",
+    )
+    sp.add_argument(
+        "--style",
+        choices=("paused", "continuous", "both"),
+        default="both",
+        help="tables: the demonstrators' style (default both)",
+    )
+    sp.add_argument(
+        "--jobs", type=common_args.positive_int, default=1, help="tables: processes (default 1)"
     )
     sp.add_argument(
         "--trial-seed", type=int, default=100, help="novice: the trial's seed (default 100)"

@@ -30,14 +30,15 @@ from . import skills as skills_cli
 
 def cmd_record(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    rec = record(args.task, seed=args.seed, novice=args.novice)
+    rec = record(args.task, seed=args.seed, novice=args.novice, style=args.style)
     out = Path(args.output)
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True)
     write_csv(rec, out)
     n = len(rec.t)
     print(
-        f"recorded {args.task} (seed {args.seed}{', novice' if args.novice else ''}): {n} samples, "
+        f"recorded {args.task} (seed {args.seed}{', novice' if args.novice else ''}"
+        f"{', continuous' if args.style == 'continuous' else ''}): {n} samples, "
         f"{rec.t[-1] - rec.t[0]:.1f} s at {n / max(rec.t[-1] - rec.t[0], 1e-9):.0f} Hz, objects "
         f"{', '.join(rec.objects)} -> {out}  ({time.perf_counter() - t0:.1f} s)"
     )
@@ -210,8 +211,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     what = getattr(args, "what", "learning")
     if what == "novice":
-        rows = bench.bench_novice(args.seeds, args.trial_seed, out_dir=args.out, out=print)
+        seeds = args.seeds if args.seeds is not None else range(20)
+        rows = bench.bench_novice(seeds, args.trial_seed, out_dir=args.out, out=print)
         return 0 if sum(bool(r.success) for r in rows) >= args.need else 1
+    if what == "tables":
+        return _bench_tables(args)
     if what == "query":
         bench.bench_query(skills=args.skills, repeats=args.repeats, seed=args.seed, out=print)
         return 0
@@ -230,6 +234,28 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(figures))
     return 0
+
+
+def _bench_tables(args: argparse.Namespace) -> int:
+    """``cobt bench tables``: exit status 0 when every task and style gets its table from at
+    least 9 in 10 of the seeds."""
+    from ..sim.tables import EXPECTED
+
+    seeds = args.seeds if args.seeds is not None else range(10)
+    if len(seeds) == 1:  # "--seeds N": the first N seeds
+        seeds = range(seeds[0])
+    tasks = list(EXPECTED) if args.tasks == "all" else args.tasks.split(",")
+    unknown = [t for t in tasks if t not in EXPECTED]
+    if unknown:
+        return _refused(f"no expected table for {', '.join(unknown)}; tasks: {', '.join(EXPECTED)}")
+    styles = ("paused", "continuous") if args.style == "both" else (args.style,)
+    rows = bench.bench_tables(tasks, seeds, styles, jobs=args.jobs, out=print)
+    held = [
+        10 * sum(r.ok for r in rows if (r.task, r.style) == (task, style)) >= 9 * len(seeds)
+        for task in tasks
+        for style in styles
+    ]
+    return 0 if all(held) else 1
 
 
 def cmd_scene_capture(args: argparse.Namespace) -> int:
