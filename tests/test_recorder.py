@@ -3,10 +3,14 @@
 import numpy as np
 import pytest
 
+from cobt import pipeline
+from cobt.demonstration import from_arrays
 from cobt.errors import SimulationError
 from cobt.geometry import Pose
+from cobt.segmentation import segment
 from cobt.sim import model as mdl
-from cobt.sim.recorder import Recording, record, write_csv
+from cobt.sim.recorder import Move, Plan, Recording, record, slowed_down, write_csv
+from cobt.sim.tables import FIVE_ACTIONS, table_of
 from cobt.sim.tasks import TASKS
 
 HEADER = (
@@ -134,3 +138,49 @@ def test_a_novice_is_refused_for_a_task_whose_script_makes_no_mistakes():
         SimulationError, match="no novice demonstrator for task 'insert'.*drawer, pick_place"
     ):
         record("insert", seed=0, novice=True)
+
+
+@pytest.fixture(scope="module")
+def continuous() -> Recording:
+    return record("pick_place", seed=0, style="continuous")
+
+
+def _inner_speed(rec: Recording) -> np.ndarray:
+    """Speed (m/s) from the first to the last sample the hand moves faster than 5 cm/s."""
+    v = speed(rec)
+    moving = np.flatnonzero(v > 0.05)
+    return v[moving[0] : moving[-1]]
+
+
+def test_a_plan_slowed_down_never_stops_between_its_motions_and_ends_where_it_did():
+    plan = Plan(start=np.zeros(3), start_yaw=0.0)
+    plan.moves += [
+        Move(0.5, 1.5, [np.zeros(3), [0.1, 0, 0.1], [0.2, 0, 0.05], [0.2, 0, 0]]),
+        Move(3.0, 1.5, [np.zeros(3), [0, 0, 0.1], [0, 0.2, 0.1], [0, 0.2, 0]]),
+    ]
+    before = plan.end_position()
+    slowed = slowed_down(plan, np.random.default_rng(0))
+    t = np.arange(0.6, 4.4, 0.002)
+    v = np.linalg.norm(np.gradient(slowed.at(t)[0], t, axis=0), axis=1)
+    assert v.min() > 0.005  # m/s: slowed, never still
+    assert v[(t > 2.2) & (t < 2.8)].mean() < 0.36 * v.max()  # the pause became a slow phase
+    assert np.allclose(slowed.end_position(), before)
+
+
+def test_a_continuous_demonstrator_never_rests_between_its_first_and_last_motion(continuous, rec):
+    assert continuous.style == "continuous" and len(continuous.t) == len(rec.t)
+    assert _inner_speed(continuous).min() > 0.01  # m/s: above the tremor of a resting hand
+    assert _inner_speed(rec).min() < 0.005  # the paused demonstrator rests
+
+
+def test_a_continuous_pick_and_place_learns_the_five_action_table_from_its_slow_downs(continuous):
+    demo = from_arrays(
+        continuous.t, continuous.ee, continuous.gripper, continuous.objects, source="cont:0"
+    )
+    assert segment(demo).slow_downs_  # boundaries where the hand slowed down, not at rests
+    assert table_of(pipeline.learn(demo, "p")) == FIVE_ACTIONS
+
+
+def test_an_unknown_style_is_refused():
+    with pytest.raises(SimulationError, match="valid styles: paused, continuous"):
+        record("pick_place", style="sloppy")

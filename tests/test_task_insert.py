@@ -7,6 +7,7 @@ from synthetic import NEAR_GOAL_STATES
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
+from cobt.segmentation import segment
 from cobt.sim.recorder import record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import insert
@@ -92,3 +93,12 @@ def test_record_learn_run_inserts_the_peg_from_new_start_poses(demonstration):
     skill = pipeline.learn(demo, "peg_into_slot")
     r = run_trial(skill, "insert", 7, reverse=True)
     assert r.success, r.reason
+
+
+def test_a_demonstrator_who_slows_over_the_hole_without_stopping_gives_the_six_action_table():
+    rec = record("insert", seed=0, style="continuous")
+    demo = from_arrays(rec.t, rec.ee, rec.gripper, rec.objects, source="record:insert:0:cont")
+    seg = segment(demo)
+    assert seg.slow_downs_  # the slow phase over the hole, not a rest, splits transport and place
+    skill = pipeline.learn(demo, "peg_into_slot")
+    assert _table(skill) == INSERT_TABLE, [str(s) for s in skill.states]

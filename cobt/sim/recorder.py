@@ -4,7 +4,8 @@ what the robot's sensors and an object tracker would, one sample per 2 ms contro
 Each motion of the hand is one smooth curve (a reach arrives at the cube from above; a transport
 lifts, carries and lowers) under a minimum-jerk time law, a single bell of speed peaking at
 0.15–0.5 m/s, with ~1 mm of smooth tremor on top; the hand rests while the gripper closes or
-opens. Everything is varied by the seed: layout, speeds, pauses, path shapes and tremor.
+opens — or, in the continuous style, slows down without stopping (:func:`slowed_down`).
+Everything is varied by the seed: layout, speeds, pauses, path shapes and tremor.
 
 Long because it also holds the motion snippets every demonstrator script shares (the reach from
 above, the grasp and release pauses, the lift-and-carry search, the straddle and in-tray checks):
@@ -39,7 +40,7 @@ DURATION_RANGE = (17.0, 24.0)  # s, a demonstration's length is drawn from this 
 
 # The demonstrator's styles: "paused" rests while the gripper acts and before a careful phase;
 # "continuous" never stops between its first and last motion: each pause becomes a slow-down
-# (SLOW_DOWN), the gripper acting during the slow phase.
+# (slowed_down), the gripper acting during the slow phase.
 STYLES = ("paused", "continuous")
 # The slow phase's speed, as a fraction of the slower neighbouring motion's peak (drawn per pause).
 SLOW_FRACTION = (0.2, 0.35)
@@ -47,6 +48,7 @@ SLOW_FRACTION = (0.2, 0.35)
 # is held in a tight fit (a peg in its hole, Plan.tight)
 SLOW_REACH, SLOW_REACH_TIGHT = 0.008, 0.001
 SLOW_RAMP = 0.25  # s, the slow phase fades in over the end of one motion and out over the next
+SLOW_MAX_HZ = 1.5  # figures of eight per second, at most
 TRANSLATING = 0.03  # m/s, a motion's peak speed from which it counts as moving the hand
 
 # The mistakes of the paper's pilot study that a novice makes: re-grasping (the gripper closes,
@@ -207,8 +209,8 @@ class SlowPhase(Move):
         )
 
 
-_THETA = np.linspace(0.0, 2 * np.pi, 2001)
-FIGURE_OF_EIGHT = float(np.trapezoid(np.hypot(np.cos(_THETA), np.cos(2 * _THETA)), _THETA))
+_THETA = np.linspace(0.0, 2 * np.pi, 4000, endpoint=False)  # periodic: the mean is exact
+FIGURE_OF_EIGHT = 2 * np.pi * float(np.mean(np.hypot(np.cos(_THETA), np.cos(2 * _THETA))))
 """The path length of one figure of eight (sin θ, sin 2θ / 2) per metre of its reach."""
 
 
@@ -258,8 +260,9 @@ class Plan:
 
 def slowed_down(plan: Plan, rng: np.random.Generator) -> Plan:
     """``plan`` in the continuous style: every pause between its first and last motion filled by a
-    :class:`SlowPhase`, at a speed drawn from SLOW_FRACTION of the slower neighbour's peak, never
-    zero; the timing and the gripper commands stay as planned."""
+    :class:`SlowPhase`, at a speed drawn from SLOW_FRACTION of the slower neighbour's peak (less
+    where SLOW_REACH and SLOW_MAX_HZ bound it), never zero; the timing and the gripper commands
+    stay as planned."""
 
     def peak(m: Move) -> float:
         return 1.875 * m.length / m.duration  # a minimum-jerk bell's peak
@@ -279,7 +282,11 @@ def slowed_down(plan: Plan, rng: np.random.Generator) -> Plan:
         distance = speed * (end - begin - SLOW_RAMP)
         tight = any(before[1] <= t <= after[0] for t in plan.tight)
         reach = SLOW_REACH_TIGHT if tight else SLOW_REACH
-        loops = max(1, int(np.ceil(distance / (FIGURE_OF_EIGHT * reach))))
+        # As many figures as the distance needs at that reach, but at most SLOW_MAX_HZ of them:
+        # a hand does not shake; in a tight fit it then barely moves.
+        most = max(1, int(SLOW_MAX_HZ * (end - begin)))
+        loops = min(max(1, int(np.ceil(distance / (FIGURE_OF_EIGHT * reach)))), most)
+        distance = min(distance, FIGURE_OF_EIGHT * reach * loops)
         # The figure starts and ends heading along the horizontal directions in which the hand
         # arrives and leaves, so that the overlapping velocities never cancel; arriving and
         # leaving (nearly) vertically, its wide axis lies along the finger pads (the TCP's x).
