@@ -10,6 +10,8 @@
   one trial each;
 - query (``cobt bench query``): ``cobt query`` over a knowledge base of 100 skills.
 - composition: a 20-object goal scene against a 200-skill knowledge base.
+- tables (``cobt bench tables``): each demonstrated task recorded over seeds in each style
+  (paused, continuous) and learned, against its expected table (``cobt.sim.tables``).
 
 Long because each figure needs its own harness and its baseline beside it.
 """
@@ -26,6 +28,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,15 +36,17 @@ from typing import Any
 import numpy as np
 
 from .composition import GoalScene, SceneObject, compose, compose_from_kb, renamed
-from .demonstration import read_csv
+from .demonstration import from_arrays, read_csv
+from .errors import CobtError
 from .executor import RobotWorld
 from .geometry import Pose
 from .knowledge_base import KnowledgeBase
-from .pipeline import Sampling, learn_file
+from .pipeline import Sampling, learn, learn_file
 from .primitives import DMP_DT
 from .query import query
 from .sim.recorder import NOVICE_MISTAKES, record, write_csv
 from .sim.robot import SimRobot
+from .sim.tables import expected_table, table_of
 from .sim.tasks import goal_scene, sample_placements
 from .sim.trial import run_trial, scene_placements
 from .skill import Skill
@@ -583,11 +588,6 @@ class TableRow:
 
 def table_row(task: str, style: str, seed: int) -> TableRow:
     """Record ``task`` at ``seed`` in ``style``, learn it, and compare with its expected table."""
-    from .demonstration import from_arrays
-    from .errors import CobtError
-    from .pipeline import learn
-    from .sim.tables import expected_table, table_of
-
     try:
         rec = record(task, seed=seed, style=style)
         demo = from_arrays(rec.t, rec.ee, rec.gripper, rec.objects, source=f"{task}:{seed}")
@@ -609,8 +609,6 @@ def bench_tables(
     """Every task recorded at every seed in every style and learned (``jobs`` processes), seed by
     seed: a line per demonstration as it is done, then per task and style how many seeds gave the
     task's table."""
-    from concurrent.futures import ProcessPoolExecutor
-
     tasks, seeds, styles = list(tasks), list(seeds), list(styles)
     work = [(task, style, seed) for seed in seeds for task in tasks for style in styles]
     rows: list[TableRow] = []

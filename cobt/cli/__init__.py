@@ -409,7 +409,9 @@ def build_parser() -> argparse.ArgumentParser:
         "print the performance figures: learning time, tree tick, control step",
         "Record a pick-and-place, learn it several times, and time one execution tick by tick "
         "(`cobt bench`); evaluate novice demonstrations (`cobt bench novice`); time queries over "
-        "a knowledge base of 100 skills (`cobt bench query`). Figures are printed, not asserted.",
+        "a knowledge base of 100 skills (`cobt bench query`); count the seeds whose paused and "
+        "continuous demonstrations learn each task's expected table (`cobt bench tables`). "
+        "Figures are printed, not asserted.",
     )
     sp.add_argument(
         "what",
