@@ -7,20 +7,15 @@ from synthetic import NEAR_GOAL_STATES
 
 from cobt import pipeline
 from cobt.demonstration import from_arrays
+from cobt.segmentation import segment
 from cobt.sim.recorder import record
 from cobt.sim.robot import SimRobot
 from cobt.sim.scenes import insert
+from cobt.sim.tables import SIX_ACTIONS
 from cobt.sim.tasks import get_task, success
 from cobt.sim.trial import run_trial
 
-INSERT_TABLE = [
-    ("reach", {"e": "not_near"}, {"e": "near"}),
-    ("grasp", {"e": "near"}, {"g": "close", "e": "near"}),
-    ("transport", {"g": "close", "e": "near"}, {"g": "close", "o": "near", "e": "near"}),
-    ("place", {"g": "close", "o": "near", "e": "near"}, {"o": "on_goal", "e": "near"}),
-    ("release", {"g": "close", "o": "on_goal", "e": "near"}, {"g": "open", "o": "on_goal"}),
-    ("retreat", {"g": "open", "o": "on_goal", "e": "near"}, {"o": "on_goal", "e": "not_near"}),
-]
+INSERT_TABLE = SIX_ACTIONS
 
 
 def _put_peg(robot: SimRobot, in_slot) -> None:
@@ -98,3 +93,12 @@ def test_record_learn_run_inserts_the_peg_from_new_start_poses(demonstration):
     skill = pipeline.learn(demo, "peg_into_slot")
     r = run_trial(skill, "insert", 7, reverse=True)
     assert r.success, r.reason
+
+
+def test_a_demonstrator_who_slows_over_the_hole_without_stopping_gives_the_six_action_table():
+    rec = record("insert", seed=0, style="continuous")
+    demo = from_arrays(rec.t, rec.ee, rec.gripper, rec.objects, source="record:insert:0:cont")
+    seg = segment(demo)
+    assert seg.slow_downs_  # the slow phase over the hole, not a rest, splits transport and place
+    skill = pipeline.learn(demo, "peg_into_slot")
+    assert _table(skill) == INSERT_TABLE, [str(s) for s in skill.states]
