@@ -767,11 +767,19 @@ def _status_line(m: dict) -> str:
 
 
 def _call_execute(client, args) -> int:
+    # The streams print from zenoh's threads: one lock keeps their lines whole, and nothing of
+    # them is printed once the result is (a late message would run into the result's lines).
+    lock, finished = threading.Lock(), [False]
+
     def on_status(m):
-        print(json.dumps(m) if args.json else _status_line(m), flush=True)
+        with lock:
+            if not finished[0]:
+                print(json.dumps(m) if args.json else _status_line(m), flush=True)
 
     def on_tree(m):
-        print(m.get("unicode", ""), flush=True)
+        with lock:
+            if not finished[0]:
+                print(m.get("unicode", ""), flush=True)
 
     try:
         r = client.execute(
@@ -789,6 +797,8 @@ def _call_execute(client, args) -> int:
         client.stop(args.robot)
         print(f"cobt: interrupted; asked robot {args.robot} to stop", file=sys.stderr)
         return 130
+    with lock:
+        finished[0] = True
     _out(
         args,
         r,
