@@ -505,21 +505,13 @@ def _serve_router(args) -> int:
 
 
 def _serve_web(args) -> int:
-    from ..services.client import Client
     from ..web import server
 
     _logging()
     p.check_prefix(args.prefix)
     host, port = server.parse_http(args.http, args.insecure)
     net = network_from_args(args)
-    client = Client(
-        net.connect,
-        net.listen,
-        net.mode,
-        args.prefix,
-        config_file=net.config_file,
-        credentials=net.credentials,
-    )
+    client = _client(net, args.prefix)
     try:
         shown = f"[{host}]" if ":" in host else host
         print(
@@ -530,6 +522,20 @@ def _serve_web(args) -> int:
     finally:
         client.close()
     return 0
+
+
+def _client(net, prefix: str):
+    """A services client on ``net`` (what ``cobt call`` and ``cobt serve web`` both use)."""
+    from ..services.client import Client
+
+    return Client(
+        net.connect,
+        net.listen,
+        net.mode,
+        prefix,
+        config_file=net.config_file,
+        credentials=net.credentials,
+    )
 
 
 def _serve_credentials(args) -> int:
@@ -550,19 +556,10 @@ def _calling(fn):
     """Run a ``cobt call`` method with a client, mapping failures to exit codes."""
 
     def run(args) -> int:
-        from ..services.client import Client
 
         client = None
         try:
-            net = network_from_args(args)
-            client = Client(
-                net.connect,
-                net.listen,
-                net.mode,
-                args.prefix,
-                config_file=net.config_file,
-                credentials=net.credentials,
-            )
+            client = _client(network_from_args(args), args.prefix)
             return fn(client, args)
         except p.ServiceError as exc:
             code = {
