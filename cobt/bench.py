@@ -62,16 +62,18 @@ KIT_PIECES = ("cube", "cylinder", "block")
 
 def naive_sampling(demo) -> Sampling:
     """The straightforward pipeline the learning time is compared with: ruptures' Pelt with the
-    l2 cost (its defaults otherwise: ``jump=5``) on the speed at the recording's own rate, and
-    the primitives fitted at that rate too."""
+    l2 cost and its defaults (``min_size=2, jump=5``) on the speed at the recording's own rate,
+    and the primitives fitted at that rate too."""
     period = float(np.median(np.diff(demo.t)))
     return Sampling(grid_hz=1.0 / period, change_points=_pelt_l2, fit_dt=period)
 
 
 def _pelt_l2(speed: np.ndarray, penalty: float, min_size: int) -> list[int]:
+    """``rpt.Pelt(model="l2").fit(speed).predict(pen=penalty)``: ruptures' defaults, as a
+    straightforward pipeline calls it (``min_size``, the learner's own minimum segment, unused)."""
     import ruptures as rpt
 
-    return list(rpt.Pelt(model="l2", min_size=min_size).fit(speed[:, None]).predict(pen=penalty))
+    return list(rpt.Pelt(model="l2").fit(speed[:, None]).predict(pen=penalty))
 
 
 def _same_table(a: Skill, b: Skill) -> bool:
@@ -177,6 +179,8 @@ def bench(
         figures["learn_ratio"] = round(figures["learn_naive_s"] / figures["learn_s"], 1)
         figures["learn_cpu_ratio"] = round(figures["learn_naive_cpu_s"] / figures["learn_cpu_s"], 1)
         figures["naive_same_table"] = _same_table(skill, naive_runs[0])
+        figures["path_error_mm"] = path_errors_mm(demo, skill)
+        figures["path_error_naive_mm"] = path_errors_mm(demo, naive_runs[0])
         out(
             f"learning (read → stored skill, median of {repeats}): {figures['learn_s'] * 1e3:.1f} ms ("
             + ", ".join(f"{s} {v * 1e3:.1f}" for s, v in figures["learn_stages_s"].items())
@@ -189,6 +193,14 @@ def bench(
             f"time; CPU {figures['learn_naive_cpu_s'] * 1e3:.0f} ms against "
             f"{figures['learn_cpu_s'] * 1e3:.0f} ms = {figures['learn_cpu_ratio']:.1f}×; same table: "
             f"{'yes' if figures['naive_same_table'] else 'NO'}"
+        )
+        out(
+            "accuracy kept: each primitive run from the demonstrated start to the demonstrated "
+            "end, largest distance from the demonstrated path: "
+            + ", ".join(f"{e:.1f}" for e in figures["path_error_mm"])
+            + " mm (naive pipeline: "
+            + ", ".join(f"{e:.1f}" for e in figures["path_error_naive_mm"])
+            + " mm)"
         )
         figures["learn_process_s"] = learn_process(csv, Path(tmp) / "kb_cli", process_repeats)
         p = figures["learn_process_s"]
@@ -249,6 +261,116 @@ def bench(
     figures["rpc"] = rpc
     if with_eval:
         figures["eval_s"] = bench_eval(out=out)
+    return figures
+
+
+def path_errors_mm(demo, skill: Skill) -> list[float]:
+    """For each action of ``skill`` learned from ``demo``: its primitive run from the demonstrated
+    start to the demonstrated end pose, the largest distance (mm) from the demonstrated path at
+    the same time: the accuracy the fitting keeps."""
+    from .primitives import PrimitiveRunner
+
+    errors = []
+    for action in skill.actions:
+        s, e = action.start, action.end
+        start = Pose(demo.ee_positions[s], demo.ee_quaternions[s])
+        goal = Pose(demo.ee_positions[e], demo.ee_quaternions[e])
+        runner = PrimitiveRunner(action.primitive, start, goal)
+        times, reproduced = [0.0], [runner.current().position]
+        while not runner.finished:
+            reproduced.append(runner.step().position)
+            times.append(runner.elapsed)
+        t = demo.t[s : e + 1] - demo.t[s]
+        shown = np.column_stack(
+            [np.interp(times, t, demo.ee_positions[s : e + 1, i]) for i in range(3)]
+        )
+        errors.append(
+            round(1e3 * float(np.linalg.norm(np.array(reproduced) - shown, axis=1).max()), 2)
+        )
+    return errors
+
+
+def long_recording(demo, minutes: float):
+    """``demo`` played forwards and backwards in turn (the object carried there and back) for
+    ``minutes`` at its own rate: a long recording with real motion throughout."""
+    dt = float(np.median(np.diff(demo.t)))
+    n = int(round(minutes * 60.0 / dt))
+    forth = np.arange(demo.n_samples)
+    idx = np.concatenate([forth if k % 2 == 0 else forth[::-1] for k in range(n // len(forth) + 1)])
+    idx = idx[:n]
+    objects = {o.name: np.hstack([o.positions, o.quaternions])[idx] for o in demo.objects}
+    ee = np.hstack([demo.ee_positions, demo.ee_quaternions])[idx]
+    return from_arrays(dt * np.arange(n), ee, demo.gripper[idx], objects, source="long recording")
+
+
+_PEAK = (
+    "import sys\nfrom cobt.cli import main\ncode = main(sys.argv[1:])\n"
+    "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')]\n"
+    "print(hwm[0].split()[1] if hwm else -1, file=sys.stderr)\nsys.exit(code)\n"
+)
+"""``cobt learn`` that prints its peak resident memory (kB, VmHWM) last on stderr: the kernel's
+rusage of a child counts the parent's memory it was forked from, /proc/self/status does not."""
+
+
+def _learn_child(csv: Path, kb_dir: Path) -> dict[str, Any]:
+    """``cobt learn CSV --json`` in a process of its own: its wall and CPU seconds, its peak
+    resident memory (MB; -1 where /proc is not there) and its in-process stage times."""
+    command = [sys.executable, "-c", _PEAK, "learn", str(csv), "--name", "long"]
+    t0 = time.perf_counter()
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    done = subprocess.run([*command, "--kb", str(kb_dir), "--json"], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if done.returncode != 0:
+        raise CobtError(f"cobt learn {csv} failed (exit {done.returncode}): {done.stderr[-300:]}")
+    timing = json.loads(done.stdout)["timing_s"]
+    peak_kb = float(done.stderr.strip().splitlines()[-1])
+    return {
+        "wall_s": round(wall, 3),
+        "cpu_s": round(cpu1.ru_utime - cpu0.ru_utime + cpu1.ru_stime - cpu0.ru_stime, 3),
+        "peak_mb": round(peak_kb / 1024.0, 1) if peak_kb >= 0 else -1.0,
+        "learn_s": round(timing["total"], 3),
+        "stages_s": {k: round(v, 3) for k, v in timing.items() if k != "total"},
+    }
+
+
+def bench_long(
+    minutes: float = 10.0, seed: int = BENCH_SEED, out: Callable[[str], None] = lambda line: None
+) -> dict[str, Any]:
+    """Learning a ``minutes``-long 500 Hz recording with real motion throughout
+    (:func:`long_recording` of the bench recording), beside the bench recording itself, each in
+    a ``cobt learn`` process of its own: the time per sample says whether learning is linear."""
+    figures: dict[str, Any] = {"minutes": minutes, "cores": os.cpu_count()}
+    with tempfile.TemporaryDirectory() as tmp:
+        bench_csv = Path(tmp) / "bench.csv"
+        write_csv(record(BENCH_TASK, seed=seed), bench_csv)
+        short = read_csv(bench_csv)
+        rows = {}
+        for label, demo in (("bench", short), ("long", long_recording(short, minutes))):
+            csv = Path(tmp) / f"{label}.csv"
+            if label != "bench":
+                demo.write_csv(csv)
+            run = _learn_child(csv, Path(tmp) / f"kb_{label}")
+            run.update(samples=demo.n_samples, duration_s=round(demo.duration, 1))
+            run["file_mb"] = round(csv.stat().st_size / 1e6, 1)
+            run["us_per_sample"] = round(1e6 * run["learn_s"] / demo.n_samples, 2)
+            rows[label] = run
+            out(
+                f"{label} recording: {demo.n_samples} samples ({demo.duration:.0f} s, "
+                f"{run['file_mb']:.0f} MB of CSV): `cobt learn` {run['wall_s']:.2f} s wall, "
+                f"{run['cpu_s']:.2f} s CPU, peak {run['peak_mb']:.0f} MB; learning "
+                f"{run['learn_s']:.2f} s = {run['us_per_sample']:.1f} µs a sample ("
+                + ", ".join(f"{k} {v:.2f}" for k, v in run["stages_s"].items())
+                + " s)"
+            )
+    figures.update(rows)
+    figures["per_sample_ratio"] = round(
+        rows["long"]["us_per_sample"] / rows["bench"]["us_per_sample"], 2
+    )
+    out(
+        f"time a sample, long against bench recording: {figures['per_sample_ratio']:.2f}× "
+        "(1.0: learning is linear in the number of samples)"
+    )
     return figures
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import io
 import stat
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -166,7 +167,18 @@ def read_csv(path: str | Path) -> Demonstration:
             f"{path}: {st.st_size / 1e9:.1f} GB; at most {MAX_CSV_BYTES / 1e9:.0f} GB of CSV"
         )
     try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
-        lines = path.read_text(encoding="utf-8-sig").splitlines()  # the text is not kept: memory
+        with path.open(encoding="utf-8-sig") as f:
+            header = _header(f.readline(), str(path))
+            with warnings.catch_warnings():  # no rows: a warning, then the check of the count
+                warnings.simplefilter("ignore", UserWarning)
+                table = np.loadtxt(f, delimiter=",", ndmin=2)  # streamed: no copy of the text
+        return _checked(header, table, str(path))
+    except (ValueError, MemoryError):  # a bad cell or byte: located from the lines below
+        pass
+    except OSError as exc:
+        raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        lines = path.read_text(encoding="utf-8-sig").splitlines()
     except UnicodeDecodeError as exc:
         raise DemonstrationError(f"{path}: not a text CSV file ({exc.reason})") from None
     except MemoryError:
@@ -187,14 +199,8 @@ def _parse_lines(lines: list[str], source: str) -> Demonstration:
     Lines, not one io.StringIO of the text: StringIO holds 4 bytes a character, and with the
     text and its lines kept while the arrays are built, reading was a 10-minute recording's
     peak memory."""
-    first = lines.pop(0).lstrip("\ufeff") if lines else ""
+    header = _header(lines.pop(0) if lines else "", source)
     rest = lines
-    if not first.strip():
-        raise DemonstrationError(
-            f"{source}: empty file, expected a header row {','.join(EE_COLUMNS)},..."
-        )
-    header = [c.strip() for c in first.split(",")]
-    _check_header(header, source)
     if not any(ln.strip() for ln in rest):  # loadtxt would warn and return an empty table
         raise DemonstrationError(
             f"{source}: 0 samples; a demonstration needs at least {MIN_SAMPLES}"
@@ -204,6 +210,24 @@ def _parse_lines(lines: list[str], source: str) -> Demonstration:
     except ValueError as exc:
         body = [ln for ln in rest if ln.strip()]
         raise DemonstrationError(f"{source}: {_locate_bad_cell(body, header)} ({exc})") from None
+    rest.clear()
+    return _checked(header, table, source)
+
+
+def _header(first: str, source: str) -> list[str]:
+    """The column names of header row ``first``, checked (design §2)."""
+    first = first.lstrip("\ufeff")
+    if not first.strip():
+        raise DemonstrationError(
+            f"{source}: empty file, expected a header row {','.join(EE_COLUMNS)},..."
+        )
+    header = [c.strip() for c in first.split(",")]
+    _check_header(header, source)
+    return header
+
+
+def _checked(header: list[str], table: np.ndarray, source: str) -> Demonstration:
+    """The demonstration of ``table``, parsed under ``header``, once its shape is checked."""
     if table.shape[0] < MIN_SAMPLES:
         raise DemonstrationError(
             f"{source}: {table.shape[0]} samples; a demonstration needs at least {MIN_SAMPLES}"
@@ -212,7 +236,6 @@ def _parse_lines(lines: list[str], source: str) -> Demonstration:
         raise DemonstrationError(
             f"{source}: rows have {table.shape[1]} values but the header has {len(header)} columns"
         )
-    rest.clear()
     return from_table(header, table, source)
 
 
@@ -405,10 +428,11 @@ def _check_holes(t: np.ndarray, source: str, warnings: list[str]) -> float:
 
 
 def _rolling_median(x: np.ndarray, half: int) -> np.ndarray:
-    """The median of each row of ``x`` (N, 3) and its ``half`` neighbours on either side."""
-    padded = np.concatenate([np.repeat(x[:1], half, 0), x, np.repeat(x[-1:], half, 0)])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1, axis=0)
-    return np.median(windows, axis=-1)
+    """The median of each row of ``x`` (N, 3) and its ``half`` neighbours on either side (the
+    ends repeated)."""
+    from scipy.ndimage import median_filter  # scipy is loaded by segmentation anyway
+
+    return median_filter(x, size=(2 * half + 1, 1), mode="nearest")
 
 
 def _without_glitches(
@@ -420,7 +444,14 @@ def _without_glitches(
     half = 4
     clipped = np.clip(pos, -MAX_POSITION_M, MAX_POSITION_M)
     tol = max(GLITCH_MIN_M, MAX_SPEED_M_S * half * step)
-    dev = np.linalg.norm(clipped - _rolling_median(clipped, half), axis=1)
+    # A sample within ``half`` steps of every other in its window is at most ``half`` times the
+    # largest step (per axis) from their median: when that bound is within ``tol`` no sample is a
+    # glitch, and the median filter is not needed (a clean 500 Hz track: mm against 5 cm).
+    largest = np.abs(np.diff(clipped, axis=0)).max(axis=0) if len(pos) > 1 else np.zeros(3)
+    if half * float(np.linalg.norm(largest)) <= tol:
+        dev = np.zeros(len(pos))
+    else:
+        dev = np.linalg.norm(clipped - _rolling_median(clipped, half), axis=1)
     bad = (dev > tol) | (np.abs(pos) > MAX_POSITION_M).any(axis=1)
     if bad.any():
         k = int(bad.sum())

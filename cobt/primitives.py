@@ -9,6 +9,9 @@ of mirroring the demonstrated detour. Orientation is learned and run in the base
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,15 +113,7 @@ def learn_primitive(
     q = _continuous(quat[nearest])
     heading = _heading(p[-1] - p[0])
     p_task = (p - p[0]) @ _rot_z(heading)  # row vectors: R(-heading) applied to each
-    from movement_primitives.dmp import CartesianDMP  # with scipy, ~1 s: only where DMPs are used
-
-    dmp = CartesianDMP(
-        execution_time=float(grid[-1]),
-        dt=float(grid[1]),
-        n_weights_per_dim=N_WEIGHTS,
-        int_dt=float(grid[1]),
-    )
-    _imitate(dmp, grid, np.hstack([p_task, q]), REGULARIZATION)
+    weights = _imitate(grid, np.hstack([p_task, q]), N_WEIGHTS, REGULARIZATION)
 
     rel = relative_object(demo, start, end, held_object(demo, start, gripper_closed))
     obj = demo.object(rel)
@@ -137,7 +132,7 @@ def learn_primitive(
         offset,
         float(grid[-1]),
         heading,
-        dmp.get_weights().copy(),
+        weights,
         N_WEIGHTS,
         before,
         after,
@@ -145,30 +140,36 @@ def learn_primitive(
     )
 
 
-def _imitate(dmp, grid: np.ndarray, y: np.ndarray, regularization: float) -> None:
-    """``dmp.imitate(grid, y, regularization)`` of movement_primitives' CartesianDMP: the same
-    position fit, and the same orientation fit with its forces computed for all samples at once
-    instead of sample by sample (the per-sample loop was most of the learning time).
-    ``y`` (M, 7): task-frame position, metres, then the unit quaternion (w, x, y, z)."""
-    from movement_primitives.dmp._cartesian_dmp import dmp_imitate
-    from movement_primitives.dmp._forcing_term import ForcingTerm
+ALPHA_Y, BETA_Y, OVERLAP = 25.0, 6.25, 0.8
+"""movement_primitives' CartesianDMP defaults: its transformation system's gains and the overlap of
+its forcing terms' basis functions (tests/test_bench_equivalence.py checks them against it)."""
 
-    term_pos, term_rot = dmp.forcing_term_pos, dmp.forcing_term_rot
-    term_pos.weights_[:, :] = dmp_imitate(
+
+def _imitate(grid: np.ndarray, y: np.ndarray, n_weights: int, regularization: float) -> np.ndarray:
+    """The forcing-term weights (6 * ``n_weights``,) that movement_primitives' ``CartesianDMP(
+    execution_time=grid[-1], n_weights_per_dim=n_weights).imitate(grid, y, regularization)``
+    fits: the same position fit (its ``dmp_imitate``), and the same orientation fit with its
+    forces computed for all samples at once instead of sample by sample (the per-sample loop was
+    most of the learning time). ``y`` (M, 7): task-frame position, metres, then the unit
+    quaternion (w, x, y, z). Built from the library's forcing term and regression without its
+    CartesianDMP class, whose package loads scipy.interpolate and pytransform3d for the coupling
+    terms (the largest import of a ``cobt learn`` process)."""
+    dmp_imitate = _dmp_module("_dmp").dmp_imitate
+    forcing_term = _dmp_module("_forcing_term").ForcingTerm
+    alpha_z = _dmp_module("_canonical_system").canonical_system_alpha(0.01, float(grid[-1]), 0.0)
+    alpha_y, beta_y = np.full(3, ALPHA_Y), np.full(3, BETA_Y)
+    weights_pos = dmp_imitate(
         grid,
         y[:, :3],
-        n_weights_per_dim=dmp.n_weights_per_dim,
+        n_weights_per_dim=n_weights,
         regularization_coefficient=regularization,
-        alpha_y=dmp.alpha_y[:3],
-        beta_y=dmp.beta_y[:3],
-        overlap=term_pos.overlap,
-        alpha_z=term_pos.alpha_z,
+        alpha_y=alpha_y,
+        beta_y=beta_y,
+        overlap=OVERLAP,
+        alpha_z=alpha_z,
         allow_final_velocity=False,
-        smooth_scaling=dmp.smooth_scaling,
+        smooth_scaling=False,
     )[0]
-    if dmp.smooth_scaling:
-        raise NotImplementedError("smooth scaling is not used by CoBT's primitives")
-    alpha_y, beta_y = dmp.alpha_y[3:], dmp.beta_y[3:]
     quat = y[:, 3:] / np.linalg.norm(y[:, 3:], axis=1)[:, None]  # pytransform3d normalises
     steps = np.gradient(grid)
     velocity = np.empty((quat.shape[0], 3))
@@ -182,14 +183,32 @@ def _imitate(dmp, grid: np.ndarray, y: np.ndarray, regularization: float) -> Non
     duration = grid[-1] - grid[0]
     to_goal = _rotation_vector(np.broadcast_to(y[-1, 3:], quat.shape), y[:, 3:])
     forces = duration**2 * acceleration - alpha_y * (beta_y * to_goal - duration * velocity)
-    term = ForcingTerm(
-        3, dmp.n_weights_per_dim, grid[-1], grid[0], term_rot.overlap, term_rot.alpha_z
-    )
-    x = term.design_matrix(grid)
-    term_rot.weights_[:, :] = (
+    x = forcing_term(3, n_weights, grid[-1], grid[0], OVERLAP, alpha_z).design_matrix(grid)
+    weights_rot = (
         np.linalg.pinv(x.dot(x.T) + regularization * np.eye(x.shape[0])).dot(x).dot(forces).T
     )
-    dmp.configure(start_y=y[0], goal_y=y[-1])
+    return np.concatenate([np.asarray(weights_pos).ravel(), weights_rot.ravel()])
+
+
+_DMP = "movement_primitives.dmp"
+
+
+def _dmp_module(name: str):
+    """Module ``name`` of movement_primitives.dmp. Where the package is not loaded yet, its
+    modules are loaded without running its ``__init__`` (the coupling terms it imports load
+    scipy.interpolate); a later ``import movement_primitives.dmp`` runs it as usual and reuses
+    them. Any other layout: through the package after all."""
+    full = f"{_DMP}.{name}"
+    if full in sys.modules or _DMP in sys.modules:
+        return importlib.import_module(full)
+    spec = importlib.util.find_spec(_DMP)
+    if spec is None or spec.submodule_search_locations is None:
+        return importlib.import_module(full)
+    sys.modules[_DMP] = importlib.util.module_from_spec(spec)  # the package, not run
+    try:
+        return importlib.import_module(full)
+    finally:
+        del sys.modules[_DMP]
 
 
 def _rotation_vector(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:

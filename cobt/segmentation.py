@@ -41,7 +41,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
 from .demonstration import Demonstration, GripperEvents, gripper_events
 from .errors import SegmentationError
@@ -111,9 +110,26 @@ def speed_profile(demo: Demonstration, grid_hz: float = GRID_HZ) -> SpeedProfile
     if grid.shape[0] < 8:
         raise SegmentationError(f"{demo.source}: too short to segment ({demo.duration:.2f} s)")
     g = np.column_stack([np.interp(grid, t, pos[:, i]) for i in range(3)])
-    g = gaussian_filter1d(g, SMOOTHING_S * grid_hz, axis=0, mode="nearest")
+    g = _gaussian_smooth(g, SMOOTHING_S * grid_hz)
     vel = np.gradient(g, 1.0 / grid_hz, axis=0)
     return SpeedProfile(grid, np.linalg.norm(vel, axis=1))
+
+
+def _gaussian_smooth(x: np.ndarray, sigma: float) -> np.ndarray:
+    """Each column of ``x`` (M, k) convolved with a normalised Gaussian of ``sigma`` samples cut
+    at 4 sigma, the ends repeated: what ``scipy.ndimage.gaussian_filter1d(x, sigma, axis=0,
+    mode="nearest")`` computes, without loading scipy.ndimage (a third of a ``cobt learn``
+    process's imports)."""
+    radius = int(4.0 * sigma + 0.5)
+    if radius < 1:
+        return x.copy()
+    offsets = np.arange(-radius, radius + 1)
+    kernel = np.exp(-0.5 * (offsets / sigma) ** 2)
+    kernel /= kernel.sum()
+    padded = np.concatenate([np.repeat(x[:1], radius, 0), x, np.repeat(x[-1:], radius, 0)])
+    return np.column_stack(
+        [np.convolve(padded[:, i], kernel, mode="valid") for i in range(x.shape[1])]
+    )
 
 
 ChangePoints = Callable[[np.ndarray, float, int], list[int]]

@@ -25,22 +25,48 @@ def test_primitive_weights_are_cartesian_dmp_imitate_to_rounding(monkeypatch):
     fitted = []
     original = primitives._imitate
 
-    def both(dmp, grid, y, regularization):
+    def both(grid, y, n_weights, regularization):
         reference = CartesianDMP(
             execution_time=float(grid[-1]),
             dt=float(grid[1]),
-            n_weights_per_dim=dmp.n_weights_per_dim,
+            n_weights_per_dim=n_weights,
             int_dt=float(grid[1]),
         )
         reference.imitate(grid, y, regularization_coefficient=regularization)
-        original(dmp, grid, y, regularization)
-        fitted.append((reference.get_weights(), dmp.get_weights()))
+        got = original(grid, y, n_weights, regularization)
+        fitted.append((reference.get_weights(), got))
+        return got
 
     monkeypatch.setattr(primitives, "_imitate", both)
     pipeline.learn(pick_place(seed=3, realistic=True), "p")
     assert len(fitted) == 5
     for expected, got in fitted:
         np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-9)
+
+
+def test_the_dmp_defaults_are_cartesian_dmps():
+    dmp = CartesianDMP(execution_time=2.0, n_weights_per_dim=primitives.N_WEIGHTS)
+    assert dmp.alpha_y.tolist() == [primitives.ALPHA_Y] * 6
+    assert dmp.beta_y.tolist() == [primitives.BETA_Y] * 6
+    assert dmp.forcing_term_pos.overlap == dmp.forcing_term_rot.overlap == primitives.OVERLAP
+    assert not dmp.smooth_scaling
+
+
+def test_learning_loads_neither_scipy_interpolate_nor_scipy_ndimage(tmp_path):
+    """The largest imports of a ``cobt learn`` process were two scipy packages learning does not
+    use; the learned skill is the same (the weights test above)."""
+    import subprocess
+    import sys
+
+    csv = tmp_path / "demo.csv"
+    pick_place(seed=3, realistic=True).write_csv(csv)
+    code = (
+        "import sys; from cobt.cli import main; "
+        f"main(['learn', {str(csv)!r}, '--name', 'p', '--kb', {str(tmp_path / 'kb')!r}]); "
+        "print([m for m in ('scipy.interpolate', 'scipy.ndimage') if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
 
 
 def _with_rests(demo, seconds: float):

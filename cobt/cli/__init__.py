@@ -412,20 +412,31 @@ def build_parser() -> argparse.ArgumentParser:
         "a knowledge base of 100 skills (`cobt bench query`); count the seeds whose paused and "
         "continuous demonstrations learn each task's expected table (`cobt bench tables`); throw "
         "malformed demonstrations, RPC payloads and queries at the learner and the planner "
-        "(`cobt bench fuzz`). Figures are printed, not asserted.",
+        "(`cobt bench fuzz`); learn a 10-minute recording (`cobt bench long`). Figures are printed, "
+        "not asserted.",
     )
     sp.add_argument(
         "what",
         nargs="?",
         default="learning",
-        choices=("learning", "novice", "query", "services", "tables", "fuzz"),
+        choices=("learning", "long", "novice", "query", "services", "tables", "fuzz"),
         help="learning (default): learning time, tree tick, control step; novice: novice "
         "demonstrations over --seeds, their conflicts, repairs and one trial each; tables: how "
         "many --seeds of each of --tasks in each --style learn the task's expected table; query: "
         "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
         "round trip, concurrency, hostile requests and kill detection (services/bench.py); fuzz: "
         "--cases malformed inputs, counted as clean errors, tracebacks, hangs, warnings and "
-        "data lost (cobt/fuzz.py)",
+        "data lost (cobt/fuzz.py); long: a --minutes long 500 Hz recording with real motion "
+        "learned in a process of its own (time, CPU, peak memory, time a sample)",
+    )
+    sp.add_argument(
+        "--minutes",
+        type=lambda text: common_args.bounded_float(
+            text, "a number of minutes", lambda v: 0.5 <= v <= 120.0, "{v:g} is not within 0.5–120"
+        ),
+        metavar="MIN",
+        default=10.0,
+        help="long: the recording's length (default 10 minutes)",
     )
     sp.add_argument(
         "--repeats",

@@ -5,15 +5,19 @@ from __future__ import annotations
 
 import argparse
 from importlib import import_module
+from typing import TYPE_CHECKING
 
-import py_trees
+if TYPE_CHECKING:  # the commands' modules import them: ``cobt --help`` needs neither
+    import py_trees
 
-from ..knowledge_base import KnowledgeBase
-from ..skill import Skill
+    from ..knowledge_base import KnowledgeBase
+    from ..skill import Skill
 
 
 def kb(args: argparse.Namespace) -> KnowledgeBase:
     """The knowledge base of ``--kb`` (default: $COBT_KB or ./kb)."""
+    from ..knowledge_base import KnowledgeBase
+
     return KnowledgeBase(args.kb)
 
 
