@@ -33,7 +33,9 @@ class Sampling:
     fit_dt: float = primitives.FIT_DT
 
 
-class _Timer:
+class Timer:
+    """Seconds (perf_counter) per named stage, summed over repeats of a stage."""
+
     def __init__(self):
         self.timing: dict[str, float] = {}
 
@@ -51,7 +53,7 @@ def learn(
     goal: str | None = None,
     threshold: float = grounding.NEAR_THRESHOLD_M,
     gripper_threshold: float | None = None,
-    timer: _Timer | None = None,
+    timer: Timer | None = None,
     repair: bool = False,
     sampling: Sampling = Sampling(),
 ) -> Skill:
@@ -59,7 +61,7 @@ def learn(
     a conflicted demonstration gets the smallest repair the logic proposes (recorded in
     ``Skill.repairs``); without, its conflicts are only reported."""
     check_name(name)
-    timer = timer or _Timer()
+    timer = timer or Timer()
     with timer.stage("segmentation"):
         seg = segmentation.segment(
             demo, gripper_threshold, sampling.grid_hz, sampling.change_points
@@ -136,11 +138,33 @@ def learn_file(
     sampling: Sampling = Sampling(),
 ) -> Skill:
     """Read, validate, learn and store a demonstration CSV; returns the stored skill with timings."""
-    timer = _Timer()
+    timer = Timer()
     t0 = time.perf_counter()
     with timer.stage("read"):
         demo = demonstration.read_csv(path)
         digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    return learn_and_store(
+        demo, name, kb, digest, t0, timer, target, goal, threshold, store, repair, sampling
+    )
+
+
+def learn_and_store(
+    demo: demonstration.Demonstration,
+    name: str,
+    kb: KnowledgeBase,
+    digest: str,
+    t0: float,
+    timer: Timer,
+    target: str | None = None,
+    goal: str | None = None,
+    threshold: float = grounding.NEAR_THRESHOLD_M,
+    store: bool = True,
+    repair: bool = False,
+    sampling: Sampling = Sampling(),
+) -> Skill:
+    """Learn ``demo`` (read from a file of sha256 ``digest`` since ``t0``, perf_counter s, its
+    reading already in ``timer``) and store it: the stored skill with every stage's time and the
+    total since ``t0``."""
     skill = learn(
         demo, name, target, goal, threshold, timer=timer, repair=repair, sampling=sampling
     )

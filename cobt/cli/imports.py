@@ -12,7 +12,6 @@ demonstration CSV; and the same options for ``cobt learn BAG``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import time
 from pathlib import Path
@@ -208,29 +207,25 @@ def learn_recording(args, kb):
     """``cobt learn`` on a bag or pickle: import, learn, store; returns the stored skill."""
     from .. import pipeline
 
+    timer = pipeline.Timer()
     t0 = time.perf_counter()
-    demo, cal = import_recording(args, args.demo)
-    read_s = time.perf_counter() - t0
+    with timer.stage("import"):
+        demo, cal = import_recording(args, args.demo)
+        sha = digest(args.demo)
     if not getattr(args, "json", False):  # --json prints one JSON object and nothing else
-        print(summary(demo, cal, read_s))
-    sha = digest(args.demo)
-    t1 = time.perf_counter()
-    skill = pipeline.learn(
+        print(summary(demo, cal, timer.timing["import"]))
+    return pipeline.learn_and_store(
         demo,
         args.name,
+        kb,
+        sha,
+        t0,
+        timer,
         args.target,
         args.goal,
         args.threshold,
         repair=getattr(args, "repair", False),
     )
-    timing = {
-        "import": round(read_s, 5),
-        **skill.timing_s,
-        "total": round(time.perf_counter() - t1 + read_s, 5),
-    }
-    skill = dataclasses.replace(skill, source_sha256=sha, timing_s=timing)
-    kb.save(skill)
-    return skill
 
 
 def register(sub, add, kb_arg) -> None:

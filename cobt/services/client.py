@@ -41,6 +41,8 @@ from .config import Network, open_session
 DEFAULT_TIMEOUT_S = 10.0
 LEARN_TIMEOUT_S = 120.0
 EXECUTE_TIMEOUT_S = 3600.0
+FINISHED_GRACE_S = 1.0
+"""How long ``execute`` waits, once the outcome is in, for the status stream's "finished" message."""
 DISCOVERY_S = 3.0
 """How long a call waits for its service's liveliness token to be seen (a peer just started meets
 the others within ~100 ms; a client through a router at once)."""
@@ -431,12 +433,22 @@ class Client:
         if max_time_s is not None:
             args["max_time_s"] = max_time_s
         subs = []
+        finished = threading.Event()
+
+        def status(message: dict) -> None:
+            on_status(message)  # type: ignore[misc]
+            if message.get("state") == "finished":
+                finished.set()
+
         try:
             if on_status is not None:
-                subs.append(self.subscribe(robot, p.STATUS, on_status))
+                subs.append(self.subscribe(robot, p.STATUS, status))
             if on_tree is not None:
                 subs.append(self.subscribe(robot, p.TREE, on_tree))
-            return self.robot(robot, "execute", args, timeout)
+            result = self.robot(robot, "execute", args, timeout)
+            if on_status is not None:  # the reply can overtake the robot's last status message
+                finished.wait(FINISHED_GRACE_S)
+            return result
         finally:
             for s in subs:
                 s.undeclare()

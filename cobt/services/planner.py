@@ -256,7 +256,7 @@ class Planner:
 
     def _learn(self, args: dict) -> dict:
         name = args["name"]
-        timer = pipeline._Timer()  # the stage timer of `cobt learn`, with read and store added
+        timer = pipeline.Timer()  # the stage timer of `cobt learn`, with read and store added
         t0 = time.perf_counter()
         with timer.stage("read"):
             if "csv" in args:
