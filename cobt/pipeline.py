@@ -16,6 +16,7 @@ import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Any
 
 from . import conditions, demonstration, grounding, primitives, segmentation, tree
 from .knowledge_base import KnowledgeBase, check_name
@@ -143,9 +144,8 @@ def learn_file(
     with timer.stage("read"):
         demo = demonstration.read_csv(path)
         digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
-    return learn_and_store(
-        demo, name, kb, digest, t0, timer, target, goal, threshold, store, repair, sampling
-    )
+    options = dict(target=target, goal=goal, threshold=threshold, repair=repair)
+    return learn_and_store(demo, name, kb, digest, t0, timer, store, sampling=sampling, **options)
 
 
 def learn_and_store(
@@ -155,19 +155,13 @@ def learn_and_store(
     digest: str,
     t0: float,
     timer: Timer,
-    target: str | None = None,
-    goal: str | None = None,
-    threshold: float = grounding.NEAR_THRESHOLD_M,
     store: bool = True,
-    repair: bool = False,
-    sampling: Sampling = Sampling(),
+    **options: Any,
 ) -> Skill:
     """Learn ``demo`` (read from a file of sha256 ``digest`` since ``t0``, perf_counter s, its
-    reading already in ``timer``) and store it: the stored skill with every stage's time and the
-    total since ``t0``."""
-    skill = learn(
-        demo, name, target, goal, threshold, timer=timer, repair=repair, sampling=sampling
-    )
+    reading already in ``timer``) with :func:`learn`'s ``options`` and store it: the stored skill
+    with every stage's time and the total since ``t0``."""
+    skill = learn(demo, name, timer=timer, **options)
     if store:
         with timer.stage("store"):
             kb.save(dataclasses.replace(skill, source_sha256=digest, timing_s=dict(timer.timing)))

@@ -221,9 +221,9 @@ def learn_recording(args, kb):
         sha,
         t0,
         timer,
-        args.target,
-        args.goal,
-        args.threshold,
+        target=args.target,
+        goal=args.goal,
+        threshold=args.threshold,
         repair=getattr(args, "repair", False),
     )
 
