@@ -125,18 +125,28 @@ def bench(
     quick: bool = False,
     with_eval: bool = False,
     out: Callable[[str], None] = lambda line: None,
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> dict[str, Any]:
     """The figures of design §12 and issue 14, each beside a baseline measured in the same run:
     learning against the naive pipeline, the no-op RPC against a bare zenoh get. ``quick``: fewer
     repeats, ticks and calls, no composition benchmark (a smoke test of the figures' shape, not a
     measurement). ``with_eval``: also time ``cobt eval --tasks all --trials 20 --reactive 5
-    --jobs 2`` (about 7 minutes)."""
+    --jobs 2`` (about 7 minutes). ``advance(what, stages done, stages)`` is told what runs."""
     naive_repeats, process_repeats = (1, 1) if quick else (3, 3)
+    stages = 8 + (not quick) + with_eval
+    done = 0
+
+    def stage(what: str) -> None:
+        nonlocal done
+        advance(what, done, stages)
+        done += 1
+
     max_ticks = 200 if quick else 6000  # 60 s simulated at most
     pings = 100 if quick else 1000
     figures: dict[str, Any] = {"cores": os.cpu_count(), "quick": quick}
     with tempfile.TemporaryDirectory() as tmp:
         csv = Path(tmp) / "demo.csv"
+        stage(f"recording {BENCH_TASK}")
         rec = record(BENCH_TASK, seed=seed)
         write_csv(rec, csv)
         demo = read_csv(csv)
@@ -152,6 +162,7 @@ def bench(
             "cores (figures are medians; a shared machine makes them noisy)"
         )
         kb = KnowledgeBase(Path(tmp) / "kb")
+        stage(f"learning, {repeats} times")
         skill = learn_file(csv, "bench", kb)  # warm-up: lazy imports are not learning
         runs, cpu = [], []
         for _ in range(repeats):
@@ -164,6 +175,7 @@ def bench(
         figures["learn_stages_s"] = {
             s: round(statistics.median(r[s] for r in runs), 5) for s in runs[0] if s != "total"
         }
+        stage("the naive pipeline")
         naive = naive_sampling(demo)
         naive_runs, naive_cpu = [], []
         for _ in range(naive_repeats):
@@ -190,6 +202,7 @@ def bench(
             f"{figures['learn_cpu_s'] * 1e3:.0f} ms = {figures['learn_cpu_ratio']:.1f}×; same table: "
             f"{'yes' if figures['naive_same_table'] else 'NO'}"
         )
+        stage("the `cobt learn` process")
         figures["learn_process_s"] = learn_process(csv, Path(tmp) / "kb_cli", process_repeats)
         p = figures["learn_process_s"]
         out(
@@ -197,9 +210,11 @@ def bench(
             f"wall, of which learning {p['learn']:.3f} s, the rest interpreter start and imports"
         )
         if not quick:
+            stage("composition")
             figures["composition_s"] = bench_composition(skill, Path(tmp) / "kb200", out=out)
 
         six = Path(tmp) / "six.csv"
+        stage(f"recording {SIX_ACTION_TASK}")
         write_csv(record(SIX_ACTION_TASK, seed=seed), six)
         six_skill = learn_file(six, "six", kb, store=False)
         robot = SimRobot(
@@ -208,6 +223,7 @@ def bench(
             seed=seed,
         )
         root = connect(build_tree(six_skill, TreeMemory()), RobotWorld(robot, [six_skill]))
+        stage(f"control cycle, {SIX_ACTION_TASK}")
         cyc = control_cycle(robot, root, max_ticks)
         figures["control_cycle"] = {SIX_ACTION_TASK: {**cyc, "actions": len(six_skill.actions)}}
 
@@ -222,6 +238,7 @@ def bench(
             build_composite_tree("kit", composite.skills, CompositeMemory()),
             RobotWorld(robot, composite.skills),
         )
+        stage(f"control cycle, {COMPOSITE_TASK} composite")
         comp = control_cycle(robot, root, max_ticks)
         n_comp = sum(len(s.actions) for s in composite.skills)
     figures["control_cycle"]["composite"] = {**comp, "actions": n_comp}
@@ -244,11 +261,14 @@ def bench(
 
     from .services.bench import rpc_noop  # zenoh only where the services are timed
 
+    stage("RPC round trips")
     rpc = rpc_noop(pings, out=out)
     figures.update({k: rpc[k] for k in ("rpc_noop_ms", "bare_zenoh_ms", "rpc_ratio")})
     figures["rpc"] = rpc
     if with_eval:
+        stage("cobt eval --tasks all")
         figures["eval_s"] = bench_eval(out=out)
+    advance("done", stages, stages)
     return figures
 
 
@@ -341,11 +361,14 @@ def bench_novice(
     task: str = "pick_place",
     out_dir: str | Path | None = None,
     out: Callable[[str], None] = lambda line: None,
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> list[NoviceRow]:
     """Novice demonstrations, one per seed: record (``cobt record TASK --novice --seed N``),
     learn as segmented (the conflicts), learn with ``--repair``, and run the repaired skill once
     in a fresh scene (``cobt run --trials 1 --seed trial_seed``). Prints a row per seed and the
-    totals; CSVs and the knowledge base go to ``out_dir`` (default: a temporary directory)."""
+    totals; CSVs and the knowledge base go to ``out_dir`` (default: a temporary directory).
+    ``advance(what, seeds done, seeds)`` is told which seed runs."""
+    seeds = list(seeds)
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -362,7 +385,8 @@ def bench_novice(
         )
         out(header)
         out("-" * len(header))
-        for seed in seeds:
+        for k, seed in enumerate(seeds):
+            advance(f"seed {seed}", k, len(seeds))
             t0 = time.perf_counter()
             rec = record(task, seed=seed, novice=True)
             csv = root / f"{seed}.csv"
@@ -458,22 +482,26 @@ def bench_query(
     repeats: int = 5,
     seed: int = 0,
     out: Callable[[str], None] = lambda line: None,
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> dict:
     """``cobt query`` over a knowledge base of ``skills`` skills, learned from ``demos``
     recorded pick-and-place demonstrations (half of them a novice's) and stored under distinct
     names: the median time of each query in the process (``query()``: reading every skill's
     derived facts, grounding and solving) and of one whole ``cobt query`` command (interpreter
-    start and imports included)."""
+    start and imports included). ``advance(what, steps done, steps)`` is told what runs."""
 
     figures: dict = {"skills": skills, "query_ms": {}}
+    steps = demos + 1 + len(QUERIES) + 1
     with tempfile.TemporaryDirectory() as tmp:
         kb = KnowledgeBase(Path(tmp) / "kb")
         learned = []
         for k in range(demos):
+            advance(f"recording and learning demonstration {k + 1}", k, steps)
             csv = Path(tmp) / f"{k}.csv"
             write_csv(record("pick_place", seed=seed + k, novice=k % 2 == 1), csv)
             learned.append(learn_file(csv, f"demo{k}", kb, store=False, repair=True))
         t0 = time.perf_counter()
+        advance(f"storing {skills} skills", demos, steps)
         for i in range(skills):
             kb.save(dataclasses.replace(learned[i % demos], name=f"skill{i:03d}"))
         out(
@@ -483,7 +511,8 @@ def bench_query(
         # CPU time beside wall time: on a shared machine the wall clock also counts waiting.
         # In the process (isolated=False) and, as a user's query runs, in the sandbox's worker.
         query(kb, QUERIES[0])  # the sandbox's forkserver starts once, not in a timed query
-        for q in QUERIES:
+        for n, q in enumerate(QUERIES):
+            advance(f"query {n + 1}", demos + 1 + n, steps)
             runs, cpu, sandboxed, answers = [], [], [], None
             for _ in range(repeats):
                 a, c = time.perf_counter(), time.process_time()
@@ -507,6 +536,7 @@ def bench_query(
                 f"{cpu_ms:6.1f} ms CPU in process, {sandbox_ms:6.1f} ms wall sandboxed, "
                 f"{rows:>4} answers  {q}"
             )
+        advance("the whole `cobt query` command", steps - 1, steps)
         command = [sys.executable, "-m", "cobt.cli", "query", QUERIES[0], "--kb", str(kb.root)]
         runs, cpu = [], []
         for _ in range(3):
@@ -605,16 +635,19 @@ def bench_tables(
     styles: Iterable[str],
     jobs: int = 1,
     out: Callable[[str], None] = lambda line: None,
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> list[TableRow]:
     """Every task recorded at every seed in every style and learned (``jobs`` processes), seed by
     seed: a line per demonstration as it is done, then per task and style how many seeds gave the
-    task's table."""
+    task's table. ``advance(what, demonstrations done, demonstrations)`` as each is done."""
     tasks, seeds, styles = list(tasks), list(seeds), list(styles)
     work = [(task, style, seed) for seed in seeds for task in tasks for style in styles]
     rows: list[TableRow] = []
+    advance("recording and learning", 0, len(work))
     with ProcessPoolExecutor(jobs) as pool:
         for row in pool.map(table_row, *zip(*work, strict=True)):
             rows.append(row)
+            advance(f"{row.task} {row.style} seed {row.seed}", len(rows), len(work))
             verdict = "ok" if row.ok else f"MISSED  {row.detail}"
             out(f"{row.task:<14} {row.style:<10} seed {row.seed:>3}  {verdict}")
     out(f"expected tables learned, seeds {_span(seeds)}:")

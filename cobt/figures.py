@@ -173,7 +173,28 @@ def source_demonstration(skill: Skill) -> Demonstration:
 
 
 def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> SegmentationFigure:
-    """Draw ``demo`` segmented as ``skill`` was learned from it into ``path`` (.png or .svg).
+    """Draw ``demo`` segmented as ``skill`` was learned from it into ``path`` (.png or .svg): the
+    demonstration is segmented again and drawn as :func:`trace_figure` draws a stored trace."""
+    seg = segmentation.segment(demo, skill.grounder.gripper_threshold)
+    return trace_figure(segmentation.segmentation_trace(demo, seg, skill.boundaries), skill, path)
+
+
+def skill_figure(
+    skill: Skill, path: str | Path, trace: segmentation.SegmentationTrace | None = None
+) -> SegmentationFigure:
+    """The segmentation figure of a stored skill: from its trace (``trace``, or the one it was
+    learned with), else from its demonstration file re-read (:func:`source_demonstration`: skills
+    stored before traces were kept)."""
+    trace = trace if trace is not None else skill.trace
+    if trace is None:
+        return segmentation_figure(source_demonstration(skill), skill, path)
+    return trace_figure(trace, skill, path)
+
+
+def trace_figure(
+    trace: segmentation.SegmentationTrace, skill: Skill, path: str | Path
+) -> SegmentationFigure:
+    """Draw the segmentation ``trace`` of ``skill``'s demonstration into ``path`` (.png or .svg).
 
     Three panels over time (seconds from the first sample): the end-effector speed (m/s) with the
     detector's change points (thin dashed, gid ``change-point-i``), the rest/motion threshold, the
@@ -183,12 +204,14 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     that changed since the previous boundary in bold), joined to its boundary by a thin line.
     """
     out = figure_path(path)
-    seg = segmentation.segment(demo, skill.grounder.gripper_threshold)
-    events = seg.gripper_events
-    t0 = float(demo.t[0])
-    prof_t = seg.profile.t - t0
-    t_end = float(demo.t[-1] - t0)
-    bounds = [float(demo.t[b] - t0) for b in skill.boundaries]
+    if len(trace.boundaries) != len(skill.boundaries):
+        raise FigureError(
+            f"the segmentation trace of skill {skill.name!r} has {len(trace.boundaries)} "
+            f"boundaries, the skill {len(skill.boundaries)}: it is not this skill's trace"
+        )
+    prof_t = trace.t
+    t_end = max(float(trace.duration), float(prof_t[-1]), 1e-9)
+    bounds = [float(b) for b in trace.boundaries]
 
     fig = plt.figure(figsize=SEGMENTATION_SIZE_IN, layout="constrained")
     grid = fig.add_gridspec(3, 1, height_ratios=(3.2, 1.0, 1.75))
@@ -197,7 +220,7 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     ax_s = fig.add_subplot(grid[2])
     ax_v.set_xlim(0.0, t_end)
 
-    top = float(seg.profile.speed.max()) * 1.28
+    top = max(float(trace.speed.max()), 1e-6) * 1.28
     ax_v.set_ylim(0.0, top)
     for a, action in enumerate(skill.actions):
         s, e = bounds[action.index - 1], bounds[action.index]
@@ -227,21 +250,19 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
             zorder=4,
             bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
         )
-    ax_v.plot(
-        prof_t, seg.profile.speed, color="#1f4e79", lw=1.3, label="speed", gid="speed", zorder=3
-    )
+    ax_v.plot(prof_t, trace.speed, color="#1f4e79", lw=1.3, label="speed", gid="speed", zorder=3)
     ax_v.axhline(
-        seg.threshold_,
+        trace.threshold,
         color="#7f7f7f",
         lw=0.8,
         ls=":",
         zorder=2,
-        label=f"rest/motion {seg.threshold_:.3f} m/s",
+        label=f"rest/motion {trace.threshold:.3f} m/s",
         gid="threshold",
     )
-    for i, cp in enumerate(seg.change_points_):
+    for i, cp in enumerate(trace.change_points):
         ax_v.axvline(
-            prof_t[cp],
+            float(cp),
             color="#b45f06",
             lw=0.8,
             ls=(0, (3, 2)),
@@ -272,15 +293,15 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     )
     ax_v.set_title(
         f"{skill.name}: {skill.target} → {skill.goal}, {len(skill.actions)} actions, "
-        f"{demo.n_samples} samples ({demo.duration:.1f} s)",
+        f"{trace.n_samples} samples ({trace.duration:.1f} s)",
         fontsize=10.5,
         loc="left",
     )
     ax_v.tick_params(labelbottom=False)
 
-    ax_g.plot(demo.t - t0, demo.gripper, color="#38761d", lw=1.3, gid="gripper")
-    ax_g.axhline(events.threshold_, color="#7f7f7f", lw=0.8, ls=":")
-    lo, hi = float(np.min(demo.gripper)), float(np.max(demo.gripper))
+    ax_g.plot(prof_t, trace.gripper, color="#38761d", lw=1.3, gid="gripper")
+    ax_g.axhline(trace.gripper_threshold, color="#7f7f7f", lw=0.8, ls=":")
+    lo, hi = float(np.min(trace.gripper)), float(np.max(trace.gripper))
     pad = max(0.08 * (hi - lo), 0.02)
     ax_g.set_ylim(lo - pad, hi + pad)
     ax_g.set_ylabel("gripper\n(closedness)")
@@ -290,11 +311,11 @@ def segmentation_figure(demo: Demonstration, skill: Skill, path: str | Path) -> 
     _save(fig, out)
     return SegmentationFigure(
         path=out,
-        change_points=len(seg.change_points_),
+        change_points=len(trace.change_points),
         boundaries=len(bounds),
         actions=len(skill.actions),
         labels=tuple(f"{a.index} {a.label}" for a in skill.actions),
-        gripper_events=len(events.indices),
+        gripper_events=trace.gripper_events,
     )
 
 

@@ -823,10 +823,11 @@ def campaign(
     seed: int = 0,
     timeout_s: float = CASE_TIMEOUT_S,
     out: Callable[[str], None] = lambda line: None,
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> Figures:
     """Run ``cases`` cases of the campaign of ``seed`` in one worker process (one core), each
     within ``timeout_s``: a worker that does not answer in time is killed (a hang) and another
-    takes over from the next case."""
+    takes over from the next case. ``advance(what, cases done, cases)`` after each case."""
     figures = Figures()
     t0 = time.perf_counter()
     ctx = mp.get_context("spawn")
@@ -838,6 +839,7 @@ def campaign(
             parent, child = ctx.Pipe()
             proc = ctx.Process(target=_worker, args=(child, seed, str(root)), daemon=True)
             proc.start()
+            advance("starting a worker", index, cases)
             if not parent.poll(300) or parent.recv() != "ready":
                 raise CobtError("the fuzz worker did not start within 300 s")
             while index < cases:
@@ -850,6 +852,7 @@ def campaign(
                 kind, label, outcome, detail, lost = parent.recv()
                 figures.add(index, kind, label, outcome, detail, lost)
                 index += 1
+                advance(f"{kind} cases", index, cases)
                 if index % 500 == 0:
                     out(
                         f"{index} cases, {figures.outcomes['traceback']} tracebacks, "

@@ -10,6 +10,8 @@ Layout (documented in ``kb/README.md``)::
               facts.lp                 the ASP facts the conditions were derived from
               derived.lp               the skill-scoped facts `cobt query` reads (a cache)
               primitives.npz           DMP weights, one array per action (never pickle)
+              trace.json               what the segmentation figure draws (optional: skills
+                                       stored before it was kept have none)
           v0002-.../                   older versions are kept: the skill's history
       composites/<name>/               a composite skill (design §9), versioned alike:
           current
@@ -52,11 +54,12 @@ from typing import Any
 import numpy as np
 
 from .conditions import Conflict, derive_from_facts
-from .errors import KnowledgeBaseError, SkillNotFoundError
+from .errors import KnowledgeBaseError, SegmentationError, SkillNotFoundError
 from .geometry import Pose
 from .grounding import GroundedState, Grounder, Roles
 from .primitives import Primitive
 from .query import DERIVED_FILE, derived_facts
+from .segmentation import SegmentationTrace
 from .skill import AppliedRepair, LearnedAction, Measurements, Skill, TreeSpec
 
 FORMAT = "cobt-skill"
@@ -73,6 +76,8 @@ LOCK = ".lock"
 SKILL_FILE = "skill.json"
 FACTS_FILE = "facts.lp"
 WEIGHTS_FILE = "primitives.npz"
+TRACE_FILE = "trace.json"
+MAX_TRACE_BYTES = 16 * 1024 * 1024  # a trace file larger than this is refused, not parsed
 COMPOSITE_FILE = "composite.json"
 RECORD_FILE = {SKILL: SKILL_FILE, COMPOSITE: COMPOSITE_FILE}
 KIND_DIR = {SKILL: SKILLS, COMPOSITE: COMPOSITES}
@@ -243,6 +248,8 @@ class KnowledgeBase:
             DERIVED_FILE: derived_facts(skill).encode(),
             WEIGHTS_FILE: buf.getvalue(),
         }
+        if skill.trace is not None:
+            files[TRACE_FILE] = (json.dumps(skill.trace.as_dict()) + "\n").encode()
         return self._commit(SKILL, skill.name, files)
 
     def delete(self, name: str) -> None:
@@ -283,6 +290,27 @@ class KnowledgeBase:
             return skill_from_record(meta, arrays, facts)
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise KnowledgeBaseError(f"skill {name!r} in {d} is corrupt: {exc}") from None
+
+    def trace(self, name: str, version: str | None = None) -> SegmentationTrace | None:
+        """The segmentation trace stored with the skill (its current version, or ``version``):
+        what its segmentation figure draws; None for a skill stored before traces were kept. A
+        corrupt ``trace.json`` is a :class:`KnowledgeBaseError` naming the file and what is wrong.
+        """
+        d = self._version_dir(SKILL, check_name(name), version)
+        path = d / TRACE_FILE
+        st = _lstat(path)
+        if st is None:
+            return None
+        try:
+            if st.st_size > MAX_TRACE_BYTES:
+                raise ValueError(f"{st.st_size} bytes, more than a trace has ({MAX_TRACE_BYTES})")
+            data = _read_bytes(path)
+            return SegmentationTrace.from_dict(json.loads(data.decode("utf-8")), str(path))
+        except SegmentationError as exc:
+            raise KnowledgeBaseError(f"skill {name!r}: {exc}") from None
+        # JSON and UTF-8 errors are ValueErrors; a deeply nested document a RecursionError
+        except (OSError, ValueError, RecursionError) as exc:
+            raise KnowledgeBaseError(f"skill {name!r}: {path} is corrupt: {exc}") from None
 
     def record(self, name: str, version: str | None = None) -> dict:
         """The skill's ``skill.json`` alone (no weights, no facts): enough to match it against a

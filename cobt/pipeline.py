@@ -118,6 +118,7 @@ def learn(
         entails=cset.entails,
         task_goal=cset.task_goal,
         warnings=demo.warnings,
+        trace=segmentation.segmentation_trace(demo, seg, grounded.boundaries),
     )
     with timer.stage("tree"):
         tree.build_tree(skill)

@@ -358,3 +358,141 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 def _candidate(demo: Demonstration, time: float, kind: str) -> Candidate:
     idx = int(np.clip(np.searchsorted(demo.t, time), 0, demo.n_samples - 1))
     return Candidate(idx, float(demo.t[idx]), kind)
+
+
+# --- the trace kept with a skill ----------------------------------------------------------------
+
+TRACE_FORMAT = "cobt-segmentation-trace"
+TRACE_VERSION = 1
+MAX_TRACE_POINTS = 200_000  # a trace longer than this is refused on read (a day at the 50 Hz grid)
+
+
+@dataclass(frozen=True)
+class SegmentationTrace:
+    """What the segmentation figure draws, kept with a skill so that it can be drawn where the
+    demonstration file is not (another machine's planner, a moved or deleted file).
+
+    Times are seconds from the demonstration's first sample. ``t`` (M,) the speed grid,
+    ``speed`` (M,) m/s on it, ``gripper`` (M,) the gripper's closedness sampled at ``t``;
+    ``threshold`` the rest/motion speed (m/s), ``gripper_threshold`` the gripper's two-level split;
+    ``change_points`` (C,) the detector's change points, ``boundaries`` (K+1,) the kept ones;
+    ``gripper_events`` how many open/close events the gripper made; ``n_samples`` and
+    ``duration`` (s) of the demonstration. The grounded states are the skill's own (skill.json).
+    """
+
+    t: np.ndarray
+    speed: np.ndarray
+    gripper: np.ndarray
+    threshold: float
+    gripper_threshold: float
+    change_points: np.ndarray
+    boundaries: np.ndarray
+    gripper_events: int
+    n_samples: int
+    duration: float
+
+    def as_dict(self) -> dict:
+        """The trace as JSON (``trace.json`` of a skill version): 1 ms, 0.1 mm/s, 1e-4 closedness."""
+
+        def r(x: np.ndarray, digits: int) -> list[float]:
+            return [round(float(v), digits) + 0.0 for v in x]
+
+        return {
+            "format": TRACE_FORMAT,
+            "version": TRACE_VERSION,
+            "n_samples": self.n_samples,
+            "duration_s": round(self.duration, 6),
+            "threshold_m_s": round(self.threshold, 6),
+            "gripper_threshold": round(self.gripper_threshold, 6),
+            "gripper_events": self.gripper_events,
+            "change_points_s": r(self.change_points, 3),
+            "boundaries_s": r(self.boundaries, 6),
+            "t_s": r(self.t, 3),
+            "speed_m_s": r(self.speed, 4),
+            "gripper": r(self.gripper, 4),
+        }
+
+    @classmethod
+    def from_dict(cls, d: object, where: str) -> SegmentationTrace:
+        """A trace from untrusted JSON; :class:`SegmentationError` naming ``where`` and the key
+        that is wrong."""
+
+        def bad(what: str) -> SegmentationError:
+            return SegmentationError(
+                f"{where}: {what}; re-learn the skill, or remove the file to draw the figure "
+                "from the demonstration file"
+            )
+
+        if not isinstance(d, dict):
+            raise bad("not a JSON object")
+        if d.get("format") != TRACE_FORMAT or d.get("version") != TRACE_VERSION:
+            raise bad(
+                f"format {d.get('format')!r} version {d.get('version')!r}, expected "
+                f"{TRACE_FORMAT!r} version {TRACE_VERSION}"
+            )
+
+        def number(key: str) -> float:
+            v = d.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise bad(f"{key} is {v!r}, not a finite number")
+            return float(v)
+
+        def count(key: str) -> int:
+            v = d.get(key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise bad(f"{key} is {v!r}, not a count")
+            return v
+
+        def array(key: str, increasing: bool = False) -> np.ndarray:
+            v = d.get(key)
+            if not isinstance(v, list) or len(v) > MAX_TRACE_POINTS:
+                raise bad(f"{key} is not a list of at most {MAX_TRACE_POINTS} numbers")
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                raise bad(f"{key} holds something other than numbers")
+            a = np.asarray(v, float)
+            if not np.all(np.isfinite(a)):
+                raise bad(f"{key} holds a number that is not finite")
+            if increasing and np.any(np.diff(a) < 0):
+                raise bad(f"{key} is not in time order")
+            return a
+
+        t, speed, gripper = array("t_s", True), array("speed_m_s"), array("gripper")
+        if not (len(t) == len(speed) == len(gripper)) or len(t) < 2:
+            raise bad(
+                f"t_s, speed_m_s and gripper have {len(t)}, {len(speed)} and {len(gripper)} "
+                "values; they need one each per grid time, at least 2"
+            )
+        return cls(
+            t=t,
+            speed=speed,
+            gripper=gripper,
+            threshold=number("threshold_m_s"),
+            gripper_threshold=number("gripper_threshold"),
+            change_points=array("change_points_s", True),
+            boundaries=array("boundaries_s", True),
+            gripper_events=count("gripper_events"),
+            n_samples=count("n_samples"),
+            duration=number("duration_s"),
+        )
+
+
+def segmentation_trace(
+    demo: Demonstration, seg: Segmentation, boundaries: tuple[int, ...]
+) -> SegmentationTrace:
+    """The trace of ``demo`` as ``seg`` segmented it, with the kept ``boundaries`` (sample
+    indices): the gripper is sampled on the speed grid, so the trace is small whatever the rate."""
+    t0 = float(demo.t[0])
+    grid = seg.profile.t
+    t, first = np.unique(demo.t, return_index=True)
+    return SegmentationTrace(
+        t=grid - t0,
+        speed=seg.profile.speed,
+        gripper=np.interp(grid, t, demo.gripper[first]),
+        threshold=float(seg.threshold_),
+        gripper_threshold=float(seg.gripper_events.threshold_),
+        change_points=np.asarray([grid[cp] - t0 for cp in seg.change_points_], float),
+        boundaries=np.asarray([demo.t[b] - t0 for b in boundaries], float),
+        gripper_events=len(seg.gripper_events.indices),
+        n_samples=demo.n_samples,
+        duration=demo.duration,
+    )

@@ -8,6 +8,7 @@ from typing import Any
 from .conditions import Conflict, Repair
 from .grounding import GroundedState, Grounder, Measurements
 from .primitives import Primitive
+from .segmentation import SegmentationTrace
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,8 @@ class Skill:
     that replaces the chained tree of the actions (None: the chain, design §6). ``warnings``
     what the checks for sense said of the demonstration (:func:`cobt.demonstration.check_sense`),
     one sentence each; empty for a clean one and for skills stored before warnings were kept.
+    ``trace`` what the segmentation figure draws (set by learning and stored beside skill.json;
+    None on a skill loaded from the knowledge base: :meth:`KnowledgeBase.trace` reads it).
     """
 
     name: str
@@ -177,6 +180,7 @@ class Skill:
     task_goal: tuple[str, str] = ("o", "on_goal")
     tree: TreeSpec | None = None
     warnings: tuple[str, ...] = ()
+    trace: SegmentationTrace | None = field(default=None, compare=False, repr=False)
 
     @property
     def conflicted(self) -> bool:

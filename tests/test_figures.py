@@ -263,21 +263,96 @@ def test_show_tree_and_plot_draw_the_stored_skill(learned, tmp_path, capsys):
     assert _drawn_kinds((tmp_path / "t.svg").read_text()) == _expected_kinds(build_tree(skill))
 
 
-def test_show_plot_names_the_demonstration_when_it_changed_or_is_gone(tmp_path, capsys):
+@pytest.mark.parametrize("pause_above_tray", [False, True], ids=["five", "six"])
+def test_show_plot_draws_the_stored_trace_when_the_demonstration_is_gone(
+    pause_above_tray, tmp_path, capsys
+):
+    demo = pick_place(seed=0, extra_pause_in_transport=pause_above_tray)
     csv = tmp_path / "demo.csv"
-    pick_place(seed=0).write_csv(csv)
+    demo.write_csv(csv)
     kb = tmp_path / "kb"
     assert main(["learn", str(csv), "--name", "p", "--kb", str(kb)]) == 0
+    csv.unlink()  # another machine's file, or one moved since
+    assert main(["show", "p", "--kb", str(kb), "--plot", str(tmp_path / "s.svg")]) == 0
+    assert f"segmentation -> {tmp_path / 's.svg'}" in capsys.readouterr().out
+    skill = KnowledgeBase(kb).load("p")
+    svg = (tmp_path / "s.svg").read_text()
+    assert len(_ids(svg, r"boundary-\d+")) == len(skill.boundaries) == 6 + pause_above_tray
+    assert len(_ids(svg, r"action-\d+")) == len(skill.actions)
+    # the detector's change points as learning found them in the file that is gone
+    found = segmentation.segment(demo).change_points_
+    assert len(_ids(svg, r"change-point-\d+")) == len(found)
+    cells = dict(re.findall(r'id="state-(\d+-[goe])">\s*<!-- (.*?) -->', svg))
+    assert cells == {
+        f"{k}-{v}": state.value(v) or "_" for k, state in enumerate(skill.states) for v in "goe"
+    }
+
+
+def test_a_trace_is_what_the_demonstration_draws(five, tmp_path):
+    demo, skill = five
+    assert skill.trace is not None  # learning keeps it
+    stored = segmentation.SegmentationTrace.from_dict(skill.trace.as_dict(), "trace.json")
+    from_demo = figures.segmentation_figure(demo, skill, tmp_path / "demo.svg")
+    from_trace = figures.trace_figure(stored, skill, tmp_path / "trace.svg")
+    assert dataclasses.replace(from_trace, path=from_demo.path) == from_demo
+    assert len(stored.t) == len(stored.speed) == len(stored.gripper) < demo.n_samples / 5
+
+
+def _old_skill(tmp_path):
+    """A skill stored before traces were kept: its version folder has no trace.json."""
+    csv = tmp_path / "demo.csv"
+    pick_place(seed=0).write_csv(csv)
+    kb = KnowledgeBase(tmp_path / "kb")
+    assert main(["learn", str(csv), "--name", "p", "--kb", str(kb.root)]) == 0
+    (kb.path("p") / "trace.json").unlink()
+    return csv, kb
+
+
+def test_show_plot_of_an_old_skill_names_the_demonstration_when_it_changed_or_is_gone(
+    tmp_path, capsys
+):
+    csv, kb = _old_skill(tmp_path)
+    assert kb.trace("p") is None
+    assert main(["show", "p", "--kb", str(kb.root), "--plot", str(tmp_path / "s.svg")]) == 0
     capsys.readouterr()
     csv.write_text(csv.read_text() + "\n")
-    assert main(["show", "p", "--kb", str(kb), "--plot", str(tmp_path / "s.png")]) == 2
+    assert main(["show", "p", "--kb", str(kb.root), "--plot", str(tmp_path / "s.png")]) == 2
     err = capsys.readouterr().err
     assert str(csv) in err and "has changed" in err and "re-learn" in err
     csv.unlink()
-    assert main(["show", "p", "--kb", str(kb), "--plot", str(tmp_path / "s.png")]) == 2
+    assert main(["show", "p", "--kb", str(kb.root), "--plot", str(tmp_path / "s.png")]) == 2
     err = capsys.readouterr().err
     assert str(csv) in err and "does not exist" in err
     assert not (tmp_path / "s.png").exists()
+
+
+@pytest.mark.parametrize(
+    "damage, says",
+    [
+        (lambda t: "{not json", "is corrupt"),
+        (lambda t: t.replace('"t_s": [', '"t_s": [1e9, '), "not in time order"),
+        (lambda t: t.replace('"speed_m_s": [', '"speed_m_s": [NaN, '), "not finite"),
+        (lambda t: t.replace('"gripper": [', '"gripper": [0.5, '), "one each per grid time"),
+        (lambda t: t.replace('"format": "cobt-segmentation-trace"', '"format": "x"'), "format"),
+        (lambda t: t.replace('"n_samples": ', '"n_samples": -'), "n_samples"),
+        (lambda t: t.replace('"boundaries_s": [', '"boundaries_s": [0.0, '), "7 boundaries"),
+        (lambda t: '["a list"]', "not a JSON object"),
+    ],
+    ids=["json", "order", "nan", "lengths", "format", "count", "boundaries", "type"],
+)
+def test_a_corrupt_trace_is_a_clear_error_and_the_skill_still_loads(damage, says, tmp_path, capsys):
+    csv = tmp_path / "demo.csv"
+    pick_place(seed=0).write_csv(csv)
+    kb = KnowledgeBase(tmp_path / "kb")
+    assert main(["learn", str(csv), "--name", "p", "--kb", str(kb.root)]) == 0
+    trace = kb.path("p") / "trace.json"
+    trace.write_text(damage(trace.read_text()))
+    capsys.readouterr()
+    assert main(["show", "p", "--kb", str(kb.root), "--plot", str(tmp_path / "s.svg")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cobt: error:") and says in err and "Traceback" not in err
+    assert not (tmp_path / "s.svg").exists()
+    assert main(["show", "p", "--kb", str(kb.root)]) == 0  # running it needs no figure
 
 
 def test_learn_plot_with_a_wrong_suffix_stores_nothing(tmp_path, capsys):

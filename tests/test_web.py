@@ -3,10 +3,11 @@ simulated robot on loopback.
 
 A planner, a robot (``--speed 4``: a run lasts a few seconds) and the web process run as separate
 ``cobt serve`` processes on free ports with multicast scouting off, as in ``test_services.py``.
-A pick-and-place recorded by the scripted demonstrator is learned through the planner; then
-Debian's chromium, driven by selenium, opens the skills page, the skill page (table,
-explanations, both figures), the robot's run page, starts an execution and watches node statuses
-change and the outcome arrive. Screenshots go to the test's temporary directory.
+A synthetic pick-and-place (``tests/synthetic.py``: made in milliseconds, where recording one in
+simulation took ~10 s) is learned through the planner; its skill succeeds on the simulated robot
+as a recorded one does. Then Debian's chromium, driven by selenium, opens the skills page, the
+skill page (table, explanations, both figures), the robot's run page, starts an execution and
+watches node statuses change and the outcome arrive. Screenshots go to the test's temporary directory.
 
 Chromium and its driver come from Debian (``.ci/run`` installs them when missing). In CI
 (``CI`` set) a missing browser fails the test; elsewhere it is skipped, saying how to install it.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import socket
 import time
@@ -23,10 +25,10 @@ import urllib.error
 import urllib.request
 
 import pytest
+from synthetic import pick_place
 
 from cobt.services.bench import ServiceProcess, free_endpoint, wait_listening, wait_ready
 from cobt.services.client import Client
-from cobt.sim.recorder import record, write_csv
 from cobt.web.pages import esc
 from cobt.web.server import WebError, parse_http
 
@@ -63,7 +65,8 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """Planner, robot r1 and the web view; the skill cube_to_tray learned from a recording."""
+    """Planner, robot r1 and the web view; the skill cube_to_tray learned from a synthetic
+    demonstration."""
     tmp = tmp_path_factory.mktemp("web")
     ep = free_endpoint()
     port = _free_port()
@@ -85,14 +88,16 @@ def live(tmp_path_factory):
     try:
         t0 = time.monotonic()
         demo = tmp / "pick_place.csv"
-        write_csv(record("pick_place", seed=0), demo)
-        recorded = time.monotonic() - t0
+        pick_place(seed=0).write_csv(demo)
         wait_ready(client, robots=("r1",), procs=procs)
-        print(f"recorded in {recorded:.1f} s; services up after {time.monotonic() - t0:.1f} s")
+        print(f"services up after {time.monotonic() - t0:.1f} s")
         learned = client.learn_file(demo, "cube_to_tray")
         assert len(learned["actions"]) == 5
         client.compose(SCENE, "kit")
         client.learn_file(demo, "hostile_source", source=HOSTILE_SOURCE)
+        # The planner keeps no demonstration: from here on the segmentation figures are drawn
+        # from the traces stored with the skills, as for a file on another machine.
+        demo.unlink()
         wait_listening(f"tcp/127.0.0.1:{port}", procs)
         yield type("Live", (), {"url": f"http://127.0.0.1:{port}", "tmp": tmp, "procs": procs})
     finally:
@@ -291,6 +296,11 @@ def test_figures_are_files_drawn_by_the_planner(live):
     status, headers, body = _get(live.url + "/skills/cube_to_tray/figure/tree.png")
     assert status == 200 and headers["Content-Type"] == "image/png"
     assert body[:8] == b"\x89PNG\r\n\x1a\n"
+    # the demonstration file is gone (and hostile_source never named one): drawn from the trace
+    for name in ("cube_to_tray", "hostile_source"):
+        status, headers, body = _get(live.url + f"/skills/{name}/figure/segmentation.svg")
+        assert status == 200 and headers["Content-Type"] == "image/svg+xml"
+        assert len(re.findall(rb'id="boundary-\d+"', body)) == 6
     status, _, body = _get(live.url + "/skills/nope/figure/tree.svg")
     assert status == 404 and b"not_found" in body
 

@@ -84,7 +84,9 @@ def test_record_learn_show_run_compose_from_the_installed_wheel(installed):
     cobt = str(bin_dir / "cobt")
     where = _run([str(bin_dir / "python"), "-c", "import cobt; print(cobt.__file__)"], cwd=work)
     assert str(bin_dir.parent) in where.stdout and str(REPO) not in where.stdout
-    _run([cobt, "record", "pick_place", "-o", "demo.csv", "--seed", "0"], cwd=work)
+    recorded = _run([cobt, "record", "pick_place", "-o", "demo.csv", "--seed", "0"], cwd=work)
+    assert recorded.stderr == ""  # piped: no progress line
+    assert recorded.stdout.startswith("recorded pick_place") and recorded.stdout.count("\n") == 1
     learned = _run([cobt, "learn", "demo.csv", "--name", "cube_to_tray"], cwd=work).stdout
     assert "5 actions" in learned and "3 transport" in learned
     shown = _run([cobt, "show", "cube_to_tray", "--xml", "tree.xml"], cwd=work).stdout

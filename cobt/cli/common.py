@@ -108,9 +108,10 @@ def figures():
     return import_module("cobt.figures")
 
 
-def plot(skill: Skill, path: str, quiet: bool = False) -> None:
-    """``--plot FILE``: the skill's demonstration, segmented and grounded, re-read from its CSV."""
-    drawn = figures().segmentation_figure(figures().source_demonstration(skill), skill, path)
+def plot(skill: Skill, path: str, quiet: bool = False, trace=None) -> None:
+    """``--plot FILE``: the skill's demonstration, segmented and grounded, from the trace stored
+    with it (``trace``, or the one it was just learned with), else re-read from its CSV."""
+    drawn = figures().skill_figure(skill, path, trace)
     if not quiet:
         print(
             f"segmentation -> {drawn.path} ({drawn.actions} actions, {drawn.boundaries} "

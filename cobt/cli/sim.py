@@ -26,15 +26,24 @@ from ..sim.tasks import TASKS, goal_scene
 from ..sim.trial import TrialResult, run_trial
 from . import build_parser, common
 from . import skills as skills_cli
+from .progress import Progress, wanted
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    rec = record(args.task, seed=args.seed, novice=args.novice, style=args.style)
-    out = Path(args.output)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True)
-    write_csv(rec, out)
+    with Progress(f"record {args.task}", unit="samples") as line:
+        rec = record(
+            args.task,
+            seed=args.seed,
+            novice=args.novice,
+            style=args.style,
+            advance=line.hook(f"record {args.task}"),
+        )
+        out = Path(args.output)
+        if out.parent and not out.parent.exists():
+            out.parent.mkdir(parents=True)
+        line.advance(f"record {args.task}: writing the CSV", len(rec.t))
+        write_csv(rec, out)
     n = len(rec.t)
     print(
         f"recorded {args.task} (seed {args.seed}{', novice' if args.novice else ''}"
@@ -189,12 +198,23 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     t0 = time.perf_counter()
-    results = [
-        evaluate_task(
-            t, args.trials, args.reactive, args.seed, out / t, args.jobs, print, args.perturb
-        )
-        for t in tasks
-    ]
+    per_task = args.trials + args.reactive
+    results = []
+    with Progress("eval", len(tasks) * per_task, unit="trials") as line:
+        for i, t in enumerate(tasks):
+            results.append(
+                evaluate_task(
+                    t,
+                    args.trials,
+                    args.reactive,
+                    args.seed,
+                    out / t,
+                    args.jobs,
+                    line.say,
+                    args.perturb,
+                    advance=line.hook(f"eval {t} ({i + 1}/{len(tasks)})", offset=i * per_task),
+                )
+            )
     print()
     print(format_table(results))
     print(
@@ -210,42 +230,53 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     what = getattr(args, "what", "learning")
-    if what == "novice":
-        seeds = args.seeds if args.seeds is not None else range(20)
-        rows = bench.bench_novice(seeds, args.trial_seed, out_dir=args.out, out=print)
-        return 0 if sum(bool(r.success) for r in rows) >= args.need else 1
-    if what == "tables":
-        return _bench_tables(args)
-    if what == "query":
-        bench.bench_query(skills=args.skills, repeats=args.repeats, seed=args.seed, out=print)
-        return 0
-    if what == "fuzz":
-        from ..fuzz import campaign
+    # With --json stdout is one document, and nothing else is printed (not even on stderr).
+    # `bench services` has no line: it prints each of its parts as it ends, and counts none.
+    enabled = wanted(sys.stderr, args.json) and what != "services"
+    with Progress(f"bench {what}", enabled=enabled) as line:
+        hook = line.hook(f"bench {what}")
+        if what == "novice":
+            seeds = args.seeds if args.seeds is not None else range(20)
+            rows = bench.bench_novice(
+                seeds, args.trial_seed, out_dir=args.out, out=line.say, advance=hook
+            )
+            return 0 if sum(bool(r.success) for r in rows) >= args.need else 1
+        if what == "tables":
+            return _bench_tables(args, line)
+        if what == "query":
+            bench.bench_query(
+                skills=args.skills, repeats=args.repeats, seed=args.seed, out=line.say, advance=hook
+            )
+            return 0
+        if what == "fuzz":
+            from ..fuzz import campaign
 
-        fuzzed = campaign(args.cases, args.seed, out=print)
-        print("\n".join(fuzzed.lines()))
-        d = fuzzed.as_dict()
-        if args.json:
-            print(json.dumps(d))
-        return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
-    if what == "services":
-        from ..services.bench import run_from_args  # zenoh only where the services are timed
+            fuzzed = campaign(args.cases, args.seed, out=line.say, advance=hook)
+            line.close()
+            print("\n".join(fuzzed.lines()))
+            d = fuzzed.as_dict()
+            if args.json:
+                print(json.dumps(d))
+            return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
+        if what == "services":
+            from ..services.bench import run_from_args  # zenoh only where the services are timed
 
-        run_from_args(args)
-        return 0
-    figures = bench.bench(
-        repeats=args.repeats,
-        seed=args.seed,
-        quick=args.quick,
-        with_eval=args.eval,
-        out=(lambda line: None) if args.json else print,
-    )
+            run_from_args(args)
+            return 0
+        figures = bench.bench(
+            repeats=args.repeats,
+            seed=args.seed,
+            quick=args.quick,
+            with_eval=args.eval,
+            out=(lambda line: None) if args.json else line.say,
+            advance=hook,
+        )
     if args.json:
         print(json.dumps(figures))
     return 0
 
 
-def _bench_tables(args: argparse.Namespace) -> int:
+def _bench_tables(args: argparse.Namespace, line: Progress) -> int:
     """``cobt bench tables``: exit status 0 when every task and style gets its table from at
     least 9 in 10 of the seeds."""
     from ..sim.tables import EXPECTED
@@ -258,7 +289,9 @@ def _bench_tables(args: argparse.Namespace) -> int:
     if unknown:
         return _refused(f"no expected table for {', '.join(unknown)}; tasks: {', '.join(EXPECTED)}")
     styles = ("paused", "continuous") if args.style == "both" else (args.style,)
-    rows = bench.bench_tables(tasks, seeds, styles, jobs=args.jobs, out=print)
+    rows = bench.bench_tables(
+        tasks, seeds, styles, jobs=args.jobs, out=line.say, advance=line.hook("bench tables")
+    )
     held = [
         10 * sum(r.ok for r in rows if (r.task, r.style) == (task, style)) >= 9 * len(seeds)
         for task in tasks

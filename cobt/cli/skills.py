@@ -71,7 +71,8 @@ def cmd_show(args: argparse.Namespace) -> int:
     for option in ("plot", "tree"):
         if getattr(args, option, None):
             common.figures().figure_path(getattr(args, option))
-    skill = common.kb(args).load(args.name)
+    kb = common.kb(args)
+    skill = kb.load(args.name)
     print(f"skill {skill.name}: target {skill.target}, goal {skill.goal}, from {skill.source}")
     print("states at the boundaries: " + " ".join(str(s) for s in skill.states))
     print()
@@ -85,7 +86,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     if args.tree:
         common.draw_tree(root, args.tree, f"skill {skill.name}: {skill.target} → {skill.goal}")
     if args.plot:
-        common.plot(skill, args.plot)
+        common.plot(skill, args.plot, trace=kb.trace(args.name))
     return 0
 
 

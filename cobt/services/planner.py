@@ -121,8 +121,9 @@ def _compose(planner: Planner, args: dict) -> dict:
 
 def _figure(planner: Planner, args: dict) -> dict:
     """``skills/figure``: the file :mod:`cobt.figures` draws (``cobt show NAME --plot/--tree``),
-    base64. The segmentation figure re-reads the demonstration from the skill's ``source`` file,
-    which only the planner's machine may have."""
+    base64. The segmentation figure is drawn from the trace stored with the skill; a skill stored
+    before traces were kept re-reads its ``source`` file, which only the planner's machine may
+    have."""
     from cobt import figures  # matplotlib only once a figure is asked for
 
     name, kind, fmt = args["name"], args["figure"], args["format"]
@@ -145,11 +146,12 @@ def _figure(planner: Planner, args: dict) -> dict:
                     f"{name!r} is a composite: it has no demonstration of its own; ask for the "
                     f"segmentation figure of a component ({components})",
                 )
-            root, skill = composite.tree(), None
+            root, skill, trace = composite.tree(), None, None
             title = f"composite {name}: {components}"
         else:
             skill = planner.kb.load(name)
             root, title = build_tree(skill), f"skill {skill.name}: {skill.target} → {skill.goal}"
+            trace = planner.kb.trace(name) if kind != "tree" else None
     with tempfile.TemporaryDirectory(prefix="cobt-figure-") as tmp, _FIGURE_LOCK:
         path = Path(tmp) / f"{name}.{fmt}"
         try:
@@ -157,8 +159,7 @@ def _figure(planner: Planner, args: dict) -> dict:
                 drawn: Any = figures.tree_figure(root, path, title=title)
             else:
                 assert skill is not None  # a composite's segmentation was refused above
-                demo = figures.source_demonstration(skill)
-                drawn = figures.segmentation_figure(demo, skill, path)
+                drawn = figures.skill_figure(skill, path, trace)
         except FigureError as exc:
             raise p.RequestError(p.NOT_AVAILABLE, str(exc)) from None
         data = path.read_bytes()

@@ -132,11 +132,13 @@ def _learn(
     seed: int,
     out_dir: Path,
     kb: KnowledgeBase,
-    progress: Callable[[str], None],
+    advance: Callable[[str, int, int], None],
 ) -> tuple[float, float, int]:
     """Record one demonstration of ``task`` and learn it as ``skill``: (its duration s, the
     programming time s, the number of actions)."""
+    advance(f"recording {task}" if skill == task else f"recording {skill}", 0, 0)
     rec = record(task, seed=seed)
+    advance(f"learning {skill}", 0, 0)
     csv = out_dir / f"{skill}.csv"
     write_csv(rec, csv)
     t0 = time.perf_counter()
@@ -153,16 +155,18 @@ def evaluate_task(
     jobs: int = 1,
     progress: Callable[[str], None] = lambda line: None,
     cell: str = "none",
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> TaskResult:
     """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
     ``reactive`` reactive trials; ``progress`` gets a line per step and per trial. ``cell``: the
-    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`)."""
+    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`). ``advance(what, trials
+    done, trials)`` is told what runs now (for a progress line)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     kb = KnowledgeBase(out_dir / "kb")
     spec = COMPOSITE_EVALUATIONS.get(task)
     if spec is None:
-        demo_s, programming, n = _learn(task, task, seed, out_dir, kb, progress)
+        demo_s, programming, n = _learn(task, task, seed, out_dir, kb, advance)
         result = TaskResult(
             task, demo_time_s=round(demo_s, 2), programming_time_s=round(programming, 3)
         )
@@ -175,9 +179,10 @@ def evaluate_task(
         demo_s = programming = 0.0
         for k, (skill, demo_task) in enumerate(spec.demonstrations):
             # separate demonstrations, each its own seed
-            d, p, n = _learn(demo_task, skill, seed + k, out_dir, kb, progress)
+            d, p, n = _learn(demo_task, skill, seed + k, out_dir, kb, advance)
             demo_s, programming = demo_s + d, programming + p
             progress(f"{task}: {skill} from one {demo_task} demonstration ({d:.1f} s), {n} actions")
+        advance(f"composing {task}", 0, 0)
         scene = goal_scene(task, seed)
         save_scene(scene, out_dir / "scene.json")
         t0 = time.perf_counter()
@@ -200,7 +205,14 @@ def evaluate_task(
         for k in range(reactive)
     ]
     run_trials(
-        result, _trial_job, jobs_list, [job[5] for job in jobs_list], kb.root, jobs, progress
+        result,
+        _trial_job,
+        jobs_list,
+        [job[5] for job in jobs_list],
+        kb.root,
+        jobs,
+        progress,
+        advance,
     )
     if result.failures:
         first = result.failures[0]
@@ -208,6 +220,7 @@ def evaluate_task(
             j for j in jobs_list if j[3] == first["seed"] and j[5] == (first["kind"] == "reactive")
         )
         sheet = out_dir / f"failed_trial_{first['seed']}.png"
+        advance(f"drawing the failed trial {first['seed']}", len(jobs_list), len(jobs_list))
         try:
             _trial_job(job, render=str(sheet))
             result.failure_sheet = str(sheet)
@@ -225,11 +238,13 @@ def run_trials(
     kb_root,
     jobs: int,
     progress: Callable[[str], None],
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
 ) -> None:
     """Run ``job_fn`` on each of ``jobs_list`` (``jobs`` processes), adding each trial to ``result``
     (``reactive[k]``: whether job k is a reactive trial), logging it, and recording each failure
-    with the command that replays it alone."""
+    with the command that replays it alone; ``advance("running", done, total)`` as they end."""
     task = result.task
+    advance("running", 0, len(jobs_list))
     pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
     try:
         results = pool.map(job_fn, jobs_list) if pool else map(job_fn, jobs_list)
@@ -258,6 +273,7 @@ def run_trials(
                 f"  {task} {n:>3}/{len(jobs_list)} {kind:<8} seed {r.seed:<6} "
                 f"{'ok  ' if r.success else 'FAIL'} {r.reason}"
             )
+            advance("running", n, len(jobs_list))
     finally:
         if pool:
             pool.shutdown()

@@ -27,6 +27,7 @@ from .robot import SimRobot
 from .tasks import get_task, success
 
 DT = 0.002  # s, the control period: one sample per step (500 Hz)
+ADVANCE_STEPS = 250  # record() reports its progress every 250 steps (0.5 s simulated)
 DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # TCP pointing down, yaw 0 (fingers close along base y)
 
 TREMOR_SPEED = 0.02  # m/s, RMS speed of the hand when "still"
@@ -646,7 +647,11 @@ def demonstrators() -> tuple[str, ...]:
 
 
 def record(
-    task: str = "pick_place", seed: int = 0, novice: bool = False, style: str = "paused"
+    task: str = "pick_place",
+    seed: int = 0,
+    novice: bool = False,
+    style: str = "paused",
+    advance: Callable[[str, int, int], None] | None = None,
 ) -> Recording:
     """Demonstrate ``task`` on a fresh simulated robot and record it (500 Hz).
 
@@ -655,7 +660,8 @@ def record(
     drawn from its own generator: the paused recording of a seed is unchanged by the style's
     existence). A ``novice`` makes one or two of the pilot study's mistakes (NOVICE_MISTAKES, drawn by the
     seed; listed in ``Recording.mistakes``) but still gets the task done. Raises SimulationError if
-    the demonstration did not accomplish the task.
+    the demonstration did not accomplish the task. ``advance("recording", samples done, samples)``
+    is told how far the recording is, every simulated half second.
     """
     get_task(task)
     if style not in STYLES:
@@ -713,6 +719,8 @@ def record(
     sample(0)
     event = 0
     for k in range(n):
+        if advance is not None and k % ADVANCE_STEPS == 0:
+            advance("recording", k + 1, n + 1)
         while event < len(gripper_at) and gripper_at[event][0] <= k:
             robot.command(gripper=gripper_at[event][1])
             event += 1
