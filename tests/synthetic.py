@@ -40,9 +40,11 @@ def pick_place(
     cube=(0.45, -0.2),
     tray=(0.5, 0.2),
     extra_pause_in_transport: bool = False,
+    tempo: float = 1.0,
 ) -> Demonstration:
     """A pick-and-place demonstration: idle, reach, grasp (pause, gripper closes), transport,
-    release (pause, gripper opens), retreat, idle. 500 Hz nominal."""
+    release (pause, gripper opens), retreat, idle. 500 Hz nominal. ``tempo`` > 1 moves faster
+    (each motion takes 1/tempo of its time; the pauses are unchanged)."""
     rng = np.random.default_rng(seed)
     hz = 500.0
     cube0 = np.array([cube[0], cube[1], 0.02])
@@ -61,7 +63,7 @@ def pick_place(
             grip_path.append(g0 + (g1 - g0) * ramp)
 
     def move(a, b, seconds, g, lift=0.0):
-        n = int(seconds * hz)
+        n = int(seconds / tempo * hz)
         s = _min_jerk(n)[:, None]
         p = a + (b - a) * s
         p[:, 2] += lift * np.sin(np.pi * s[:, 0])

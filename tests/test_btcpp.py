@@ -196,6 +196,8 @@ def test_an_edited_tree_is_imported_stored_and_runs(recorded, tmp_path, change, 
     )
     new = kb.load("edited")
     assert new.tree is not None
+    # the original's segmentation trace comes along: its figure needs no demonstration file
+    assert len(kb.trace("edited").boundaries) == len(new.boundaries) == len(skill.boundaries)
     assert check(render_text(build_tree(new)), render_text(build_tree(skill)))
     # The stored tree is what is exported again, and what runs.
     assert import_tree(new, to_xml(build_tree(new), "edited")) == new.tree

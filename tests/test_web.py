@@ -88,7 +88,7 @@ def live(tmp_path_factory):
     try:
         t0 = time.monotonic()
         demo = tmp / "pick_place.csv"
-        pick_place(seed=0).write_csv(demo)
+        pick_place(seed=0, tempo=1.5).write_csv(demo)  # runs ~9 s simulated, as a recorded one
         wait_ready(client, robots=("r1",), procs=procs)
         print(f"services up after {time.monotonic() - t0:.1f} s")
         learned = client.learn_file(demo, "cube_to_tray")

@@ -4,6 +4,7 @@ and the logic, no simulation."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -209,7 +210,10 @@ def cmd_tree_import(args: argparse.Namespace) -> int:
         print(f"cobt: error: cannot read {path}: {exc.strerror}", file=sys.stderr)
         return 2
     spec = import_tree(skill, text, str(path))
-    new = imported_skill(skill, spec, args.name, str(path))
+    # the same demonstration and boundaries: the new skill draws the original's figure
+    new = dataclasses.replace(
+        imported_skill(skill, spec, args.name, str(path)), trace=kb.trace(args.skill)
+    )
     stored = kb.save(new)
     print(f"imported the tree of {path} over skill {skill.name!r} as {new.name!r} -> {stored}")
     print(render_text(build_tree(new)))
