@@ -71,6 +71,7 @@ def test_saved_skill_loads_back_identical(synthetic_skill, tmp_path):
         "facts.lp",
         "primitives.npz",
         "skill.json",
+        "trace.json",
     ]
     back = kb.load("cube_to_tray")
     assert back.states == synthetic_skill.states
@@ -82,6 +83,10 @@ def test_saved_skill_loads_back_identical(synthetic_skill, tmp_path):
     assert kb.names() == ["cube_to_tray"]
     assert "holds(" in kb.facts("cube_to_tray")
     assert links(tmp_path / "kb") == []
+    trace = kb.trace("cube_to_tray")  # what the segmentation figure draws, to 1 ms and 0.1 mm/s
+    assert len(trace.boundaries) == len(back.boundaries)
+    assert np.allclose(trace.boundaries, synthetic_skill.trace.boundaries, atol=1e-6)
+    assert np.allclose(trace.speed, synthetic_skill.trace.speed, atol=1e-4)
 
 
 def test_the_loaded_skill_behaves_like_the_saved_one(synthetic_skill, tmp_path):

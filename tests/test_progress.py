@@ -103,23 +103,40 @@ def test_bench_json_prints_one_document_and_no_progress(monkeypatch, capsys):
     assert "advance" in seen
 
 
-@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
-def test_cobt_record_on_a_terminal_shows_progress_on_stderr_and_keeps_stdout_clean(tmp_path):
+# `cobt record` as a user runs it, under a pseudo-terminal; the simulation is replaced by a stand-in
+# that reports as record() does (tests/test_recorder.py checks record()'s own reports), so the
+# test takes the time of an interpreter start, not of a recording.
+FAST_RECORD = """
+import sys, time
+import numpy as np
+from cobt.cli import main, sim
+from cobt.sim.recorder import Recording
+
+def record(task, seed=0, novice=False, style="paused", advance=None):
+    n = 2001
+    for k in range(0, n - 1, 250):
+        advance("recording", k + 1, n)
+        time.sleep(0.05)
+    t = np.arange(n) * 0.002
+    pose = np.tile([0.4, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0], (n, 1))
+    return Recording(t, pose, np.zeros(n), {"cube": pose}, task, seed, {}, (), np.zeros((n, 6)), style)
+
+sim.record = record
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _run(argv: list[str], terminal: bool) -> tuple[int, str, str]:
+    """Run ``python -c FAST_RECORD argv`` with stderr a pseudo-terminal or a pipe: (exit status,
+    stdout, stderr)."""
+    command = [sys.executable, "-c", FAST_RECORD, *argv]
+    if not terminal:
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+        return done.returncode, done.stdout, done.stderr
     master, slave = pty.openpty()
     try:
         proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "cobt.cli",
-                "record",
-                "pick_place",
-                "-o",
-                str(tmp_path / "d.csv"),
-            ],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=slave,
+            command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave
         )
     finally:
         os.close(slave)
@@ -134,11 +151,26 @@ def test_cobt_record_on_a_terminal_shows_progress_on_stderr_and_keeps_stdout_cle
         err += chunk
     os.close(master)
     out = proc.stdout.read().decode()
-    assert proc.wait(timeout=120) == 0
-    assert re.fullmatch(
-        r"recorded pick_place \(seed 0\): \d+ samples, .* -> .*d\.csv  \(.* s\)\n", out
-    )
-    frames = _frames(err.decode())
+    return proc.wait(timeout=120), out, err.decode()
+
+
+RECORDED = r"recorded pick_place \(seed 0\): 2001 samples, .* -> .*d\.csv  \(.* s\)\n"
+
+
+@pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs a pseudo-terminal")
+def test_cobt_record_on_a_terminal_shows_progress_on_stderr_and_keeps_stdout_clean(tmp_path):
+    rc, out, err = _run(["record", "pick_place", "-o", str(tmp_path / "d.csv")], terminal=True)
+    assert rc == 0, err
+    assert re.fullmatch(RECORDED, out)
+    frames = _frames(err)
     assert any(
-        re.match(r"record pick_place: recording \d+/\d+ samples .* elapsed, ETA", f) for f in frames
+        re.match(r"record pick_place: recording \d+/2001 samples .* elapsed, ETA", f)
+        for f in frames
     ), frames[:5]
+    assert "record pick_place: writing the CSV 2001/2001 samples" in err
+
+
+def test_cobt_record_piped_prints_its_line_and_nothing_else(tmp_path):
+    rc, out, err = _run(["record", "pick_place", "-o", str(tmp_path / "d.csv")], terminal=False)
+    assert rc == 0 and err == ""
+    assert re.fullmatch(RECORDED, out)

@@ -20,9 +20,20 @@ HEADER = (
 )
 
 
+ADVANCED: list[tuple[str, int, int]] = []  # what record() told its progress hook
+
+
 @pytest.fixture(scope="module")
 def rec() -> Recording:
-    return record("pick_place", seed=0)
+    return record("pick_place", seed=0, advance=lambda *told: ADVANCED.append(told))
+
+
+def test_a_recording_tells_its_progress_every_half_second_simulated(rec):
+    samples = len(rec.t)
+    assert {what for what, _, _ in ADVANCED} == {"recording"}
+    assert {total for _, _, total in ADVANCED} == {samples}
+    done = [d for _, d, _ in ADVANCED]
+    assert done[0] == 1 and all(np.diff(done) == 250) and samples - 250 <= done[-1] < samples
 
 
 def speed(rec: Recording, smooth_s: float = 0.05) -> np.ndarray:
