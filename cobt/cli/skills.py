@@ -4,6 +4,7 @@ and the logic, no simulation."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -71,7 +72,8 @@ def cmd_show(args: argparse.Namespace) -> int:
     for option in ("plot", "tree"):
         if getattr(args, option, None):
             common.figures().figure_path(getattr(args, option))
-    skill = common.kb(args).load(args.name)
+    kb = common.kb(args)
+    skill = kb.load(args.name)
     print(f"skill {skill.name}: target {skill.target}, goal {skill.goal}, from {skill.source}")
     print("states at the boundaries: " + " ".join(str(s) for s in skill.states))
     print()
@@ -85,7 +87,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     if args.tree:
         common.draw_tree(root, args.tree, f"skill {skill.name}: {skill.target} → {skill.goal}")
     if args.plot:
-        common.plot(skill, args.plot)
+        common.plot(skill, args.plot, trace=kb.trace(args.name))
     return 0
 
 
@@ -208,7 +210,10 @@ def cmd_tree_import(args: argparse.Namespace) -> int:
         print(f"cobt: error: cannot read {path}: {exc.strerror}", file=sys.stderr)
         return 2
     spec = import_tree(skill, text, str(path))
-    new = imported_skill(skill, spec, args.name, str(path))
+    # the same demonstration and boundaries: the new skill draws the original's figure
+    new = dataclasses.replace(
+        imported_skill(skill, spec, args.name, str(path)), trace=kb.trace(args.skill)
+    )
     stored = kb.save(new)
     print(f"imported the tree of {path} over skill {skill.name!r} as {new.name!r} -> {stored}")
     print(render_text(build_tree(new)))
