@@ -370,7 +370,7 @@ def bench_long(
         advance("recording the bench demonstration", 0, 3)
         write_csv(record(BENCH_TASK, seed=seed), bench_csv)
         short = read_csv(bench_csv)
-        rows = {}
+        rows: dict[str, dict[str, Any]] = {}
         for label, demo in (("bench", short), ("long", long_recording(short, minutes))):
             csv = Path(tmp) / f"{label}.csv"
             advance(f"learning the {label} recording", 1 + len(rows), 3)
