@@ -19,6 +19,7 @@ Long because it is the whole wire contract (keys, envelopes, every method's argu
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import io
 import json
@@ -449,7 +450,7 @@ def decode_json(data: bytes, what: str = "request") -> Any:
             f"{what} payload is not UTF-8: byte {data[exc.start]:#04x} at offset {exc.start}",
         ) from None
     try:
-        return json.loads(text, parse_constant=_no_constants)
+        return _DECODER.decode(text)
     except json.JSONDecodeError as exc:
         raise RequestError(
             INVALID_JSON,
@@ -459,6 +460,9 @@ def decode_json(data: bytes, what: str = "request") -> Any:
         raise RequestError(INVALID_JSON, f"{what} payload nests too deeply") from None
     except ValueError as exc:  # NaN/Infinity, integers beyond the digit limit
         raise RequestError(INVALID_JSON, f"{what} payload is not valid JSON: {exc}") from None
+
+
+_DECODER = json.JSONDecoder(parse_constant=_no_constants)
 
 
 def parse_request(method: str, payload: bytes | None, methods: Mapping[str, Method]) -> Request:
@@ -497,22 +501,23 @@ def encode_request(args: Mapping[str, Any] | None = None, rid: str | None = None
     body: dict[str, Any] = {"version": VERSION, "args": dict(args or {})}
     if rid is not None:
         body["id"] = rid
-    return json.dumps(body, allow_nan=False, separators=(",", ":")).encode()
+    return _ENCODER.encode(body).encode()
 
 
 def encode_result(method: str, result: Any, rid: str | None) -> bytes:
-    return json.dumps(
-        {"version": VERSION, "id": rid, "method": method, "ok": True, "result": result},
-        allow_nan=False,
-        separators=(",", ":"),
-    ).encode()
+    body = {"version": VERSION, "id": rid, "method": method, "ok": True, "result": result}
+    return _ENCODER.encode(body).encode()
 
 
 def encode_error(method: str, error: ServiceError, rid: str | None) -> bytes:
-    return json.dumps(
-        {"version": VERSION, "id": rid, "method": method, "ok": False, "error": error.as_dict()},
-        separators=(",", ":"),
-    ).encode()
+    body = {"version": VERSION, "id": rid, "method": method, "ok": False, "error": error.as_dict()}
+    return _ERROR_ENCODER.encode(body).encode()
+
+
+# One encoder and decoder each, made once: json.dumps and json.loads with any option build a new
+# one per call, a fifth of a no-op RPC's time in the service.
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+_ERROR_ENCODER = json.JSONEncoder(separators=(",", ":"))
 
 
 def decode_reply(data: bytes, method: str, is_error: bool) -> Any:
@@ -723,6 +728,14 @@ def error_code(exc: CobtError) -> str:
     return FAILED
 
 
+@functools.cache
+def _json_encoding():
+    """zenoh's JSON encoding, made once (a string is parsed into one on every reply)."""
+    import zenoh  # the services only: the protocol's checks are used without a session too
+
+    return zenoh.Encoding.APPLICATION_JSON
+
+
 def answer(
     query, base: str, methods: Mapping[str, Method], serve: Callable[[Request], Any]
 ) -> None:
@@ -756,7 +769,7 @@ def answer(
         )
         rid = request.id
         result = serve(request)
-        query.reply(key, encode_result(method, result, rid), encoding="application/json")
+        query.reply(key, encode_result(method, result, rid), encoding=_json_encoding())
     except CobtError as exc:
         code = error_code(exc)
         if code == INTERNAL:
@@ -779,6 +792,6 @@ def answer(
 
 def _reply_err(query, method: str, error: ServiceError, rid: str | None) -> None:
     try:
-        query.reply_err(encode_error(method, error, rid), encoding="application/json")
+        query.reply_err(encode_error(method, error, rid), encoding=_json_encoding())
     except Exception as exc:  # the querier gave up (timeout) or its session closed
         log.warning("could not send the error reply to %s: %s", method or "?", exc)
