@@ -228,6 +228,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _silent(line: str) -> None:
+    """An ``out`` that prints nothing (``--json``)."""
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     what = getattr(args, "what", "learning")
     # With --json stdout is one document, and nothing else is printed (not even on stderr).
@@ -251,15 +255,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if what == "fuzz":
             from ..fuzz import campaign
 
-            fuzzed = campaign(args.cases, args.seed, out=line.say, advance=hook)
+            quiet = args.json  # --json: stdout is the one JSON object
+            fuzzed = campaign(
+                args.cases, args.seed, out=_silent if quiet else line.say, advance=hook
+            )
             line.close()
-            print("\n".join(fuzzed.lines()))
             d = fuzzed.as_dict()
-            if args.json:
-                print(json.dumps(d))
+            print(json.dumps(d) if quiet else "\n".join(fuzzed.lines()))
             return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
         if what == "long":
-            figures = bench.bench_long(args.minutes, args.seed, out=line.say, advance=hook)
+            out = _silent if args.json else line.say
+            figures = bench.bench_long(args.minutes, args.seed, out=out, advance=hook)
             line.close()
             if args.json:
                 print(json.dumps(figures))
@@ -274,7 +280,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             seed=args.seed,
             quick=args.quick,
             with_eval=args.eval,
-            out=(lambda line: None) if args.json else line.say,
+            out=_silent if args.json else line.say,
             advance=hook,
         )
     if args.json:
