@@ -9,13 +9,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
-from clorm import (
-    ConstantField,
-    IntegerField,
-    Predicate,
-    combine_fields,
-    field,
-)
+from clorm import ConstantStr, Predicate, field
 
 from .knowledge import KbSkill
 from .solver import NameField, fact_lines, solve, typed
@@ -23,216 +17,150 @@ from .solver import NameField, fact_lines, solve, typed
 COMPOSITION_PROGRAMS = ("composition.lp",)
 """The program that matches a goal scene to skills, picks references and orders them."""
 
-# Each field is annotated with the Python type of its value and defined by its clorm field
-# (``k: int = field(IntegerField)``): clorm reads the field, mypy the type of the atoms read back.
+# clorm infers each field from its annotation (``int`` an integer, ``ConstantStr`` a constant,
+# a union of predicates one of those terms), the type mypy sees on the atoms read back; a skill or
+# object name is ``field(NameField)``; ``name=`` is the predicate's name in the program.
 
 
-class SceneObject(Predicate):
+class SceneObject(Predicate, name="scene_object"):
     """scene_object(O,I): O is in the goal scene, the I-th object listed (1-based)."""
 
     o: str = field(NameField)
-    i: int = field(IntegerField)
-
-    class Meta:
-        name = "scene_object"
+    i: int
 
 
-class SceneRole(Predicate):
+class SceneRole(Predicate, name="role"):
     """role(O,R): the goal scene marks O with R = place or reference."""
 
     o: str = field(NameField)
-    role: str = field(ConstantField)
-
-    class Meta:
-        name = "role"
+    role: ConstantStr
 
 
-class SceneDistance(Predicate):
+class SceneDistance(Predicate, name="scene_distance"):
     """scene_distance(O1,O2,Mm): the scene positions of O1 and O2 are Mm millimetres apart."""
 
     o1: str = field(NameField)
     o2: str = field(NameField)
-    mm: int = field(IntegerField)
-
-    class Meta:
-        name = "scene_distance"
+    mm: int
 
 
-class CollisionDistance(Predicate):
+class CollisionDistance(Predicate, name="collision_distance"):
     """collision_distance(Mm): two placed objects closer than Mm millimetres collide."""
 
-    mm: int = field(IntegerField)
-
-    class Meta:
-        name = "collision_distance"
+    mm: int
 
 
-class Match(Predicate):
+class Match(Predicate, name="match"):
     """match(S,O): skill S places scene object O, its target."""
 
     s: str = field(NameField)
     o: str = field(NameField)
 
-    class Meta:
-        name = "match"
 
-
-class Alternative(Predicate):
+class Alternative(Predicate, name="alternative"):
     """alternative(S,O): S carries O too, but another skill was preferred."""
 
     s: str = field(NameField)
     o: str = field(NameField)
 
-    class Meta:
-        name = "alternative"
 
-
-class WhyMemorisedGoal(Predicate):
+class WhyMemorisedGoal(Predicate, name="memorised_goal"):
     """memorised_goal: the reference is the skill's memorised goal object, in the scene."""
 
-    class Meta:
-        name = "memorised_goal"
 
-
-class WhyNearest(Predicate):
+class WhyNearest(Predicate, name="nearest"):
     """nearest(Mm): the reference is the nearest scene object the skill's demonstration did not
     involve, Mm mm from the target."""
 
-    mm: int = field(IntegerField)
-
-    class Meta:
-        name = "nearest"
+    mm: int
 
 
-class Reference(Predicate):
+class Reference(Predicate, name="reference"):
     """reference(S,R,Why): skill S's new goal is expressed in the frame of R because Why."""
 
     s: str = field(NameField)
     r: str = field(NameField)
-    why: WhyMemorisedGoal | WhyNearest = field(
-        combine_fields([WhyMemorisedGoal.Field, WhyNearest.Field])
-    )
-
-    class Meta:
-        name = "reference"
+    why: WhyMemorisedGoal | WhyNearest
 
 
-class WhyGoalIsReference(Predicate):
+class WhyGoalIsReference(Predicate, name="goal_is_reference"):
     """goal_is_reference(R): the earlier skill's memorised goal R is the later one's borrowed
     reference (the paper's rule)."""
 
     r: str = field(NameField)
 
-    class Meta:
-        name = "goal_is_reference"
 
-
-class WhyReferenceIsTarget(Predicate):
+class WhyReferenceIsTarget(Predicate, name="reference_is_target"):
     """reference_is_target(R): the later skill's reference R is the earlier skill's target."""
 
     r: str = field(NameField)
 
-    class Meta:
-        name = "reference_is_target"
 
-
-class Before(Predicate):
+class Before(Predicate, name="before"):
     """before(A,B,Why): skill A must run before skill B because Why."""
 
     a: str = field(NameField)
     b: str = field(NameField)
-    why: WhyGoalIsReference | WhyReferenceIsTarget = field(
-        combine_fields([WhyGoalIsReference.Field, WhyReferenceIsTarget.Field])
-    )
-
-    class Meta:
-        name = "before"
+    why: WhyGoalIsReference | WhyReferenceIsTarget
 
 
-class Depth(Predicate):
+class Depth(Predicate, name="depth"):
     """depth(S,D): the longest chain of skills that must run before S has D skills."""
 
     s: str = field(NameField)
-    d: int = field(IntegerField)
-
-    class Meta:
-        name = "depth"
+    d: int
 
 
-class Position(Predicate):
+class Position(Predicate, name="position"):
     """position(S,P): skill S runs P-th (1-based)."""
 
     s: str = field(NameField)
-    p: int = field(IntegerField)
-
-    class Meta:
-        name = "position"
+    p: int
 
 
-class UnknownObject(Predicate):
+class UnknownObject(Predicate, name="unknown_object"):
     """unknown_object(O): O is in no skill's demonstration and not marked reference."""
 
     o: str = field(NameField)
 
-    class Meta:
-        name = "unknown_object"
 
-
-class NoSkill(Predicate):
+class NoSkill(Predicate, name="no_skill"):
     """no_skill(O): O is marked role=place but no skill carries it."""
 
     o: str = field(NameField)
 
-    class Meta:
-        name = "no_skill"
 
-
-class Collision(Predicate):
+class Collision(Predicate, name="collision"):
     """collision(O1,O2,Mm): placed objects O1 and O2 are only Mm millimetres apart."""
 
     o1: str = field(NameField)
     o2: str = field(NameField)
-    mm: int = field(IntegerField)
-
-    class Meta:
-        name = "collision"
+    mm: int
 
 
-class Circular(Predicate):
+class Circular(Predicate, name="circular"):
     """circular(A,B): skills A and B must each run before the other."""
 
     a: str = field(NameField)
     b: str = field(NameField)
 
-    class Meta:
-        name = "circular"
 
-
-class NoReference(Predicate):
+class NoReference(Predicate, name="no_reference"):
     """no_reference(S): no other scene object to express skill S's new goal in."""
 
     s: str = field(NameField)
 
-    class Meta:
-        name = "no_reference"
 
-
-class MissingObject(Predicate):
+class MissingObject(Predicate, name="missing_object"):
     """missing_object(S,A,O): action A of skill S moves relative to O, which the scene lacks."""
 
     s: str = field(NameField)
-    a: int = field(IntegerField)
+    a: int
     o: str = field(NameField)
 
-    class Meta:
-        name = "missing_object"
 
-
-class NothingPlaced(Predicate):
+class NothingPlaced(Predicate, name="nothing_placed"):
     """nothing_placed: no scene object is the target of a skill."""
-
-    class Meta:
-        name = "nothing_placed"
 
 
 COMPOSITION_OUTPUT = (

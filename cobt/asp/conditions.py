@@ -14,15 +14,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import cast
 
-from clorm import (
-    ConstantField,
-    IntegerField,
-    Predicate,
-    StringField,
-    combine_fields,
-    field,
-    unify,
-)
+from clorm import ConstantStr, Predicate, combine_fields, field, unify
 
 from cobt.grounding import VARIABLES, GroundedState
 
@@ -39,387 +31,270 @@ REPAIR_PROGRAMS = ("conditions.lp", "conflicts.lp", "repairs.lp", "output.lp")
 
 
 # --- input predicates (written by this module) -----------------------------------------------
-# Each field is annotated with the Python type of its value and defined by its clorm field
-# (``k: int = field(IntegerField)``): clorm reads the field, mypy the type of the atoms read back.
+# clorm infers each field from its annotation (``int`` an integer, ``ConstantStr`` a constant,
+# ``str`` a string, a union of predicates one of those terms), the type mypy sees on the atoms
+# read back; ``name=`` is the predicate's name in the programs.
 
 
-class Boundary(Predicate):
+class Boundary(Predicate, name="boundary"):
     """boundary(K): K = 0..N are the boundaries of the demonstration."""
 
-    k: int = field(IntegerField)
-
-    class Meta:
-        name = "boundary"
+    k: int
 
 
-class Variable(Predicate):
+class Variable(Predicate, name="variable"):
     """variable(V): a state variable (g, o, e)."""
 
-    v: str = field(ConstantField)
-
-    class Meta:
-        name = "variable"
+    v: ConstantStr
 
 
-class Holds(Predicate):
+class Holds(Predicate, name="holds"):
     """holds(K,V,X): V has the known value X at boundary K."""
 
-    k: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "holds"
+    k: int
+    v: ConstantStr
+    x: ConstantStr
 
 
-class Time(Predicate):
+class Time(Predicate, name="time"):
     """time(K,Ms): boundary K is at Ms milliseconds of the demonstration."""
 
-    k: int = field(IntegerField)
-    ms: int = field(IntegerField)
-
-    class Meta:
-        name = "time"
+    k: int
+    ms: int
 
 
-class Sample(Predicate):
+class Sample(Predicate, name="sample"):
     """sample(A,S): S = 1..M are the interior samples of segment A (boundary A-1 to A)."""
 
-    a: int = field(IntegerField)
-    s: int = field(IntegerField)
-
-    class Meta:
-        name = "sample"
+    a: int
+    s: int
 
 
-class Inside(Predicate):
+class Inside(Predicate, name="inside"):
     """inside(A,S,V,X): V has the known value X at interior sample S of segment A."""
 
-    a: int = field(IntegerField)
-    s: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "inside"
+    a: int
+    s: int
+    v: ConstantStr
+    x: ConstantStr
 
 
-class Drop(Predicate):
+class Drop(Predicate, name="drop"):
     """drop(A,V): the effect condition of action A on V is not checked (input or repair)."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-
-    class Meta:
-        name = "drop"
+    a: int
+    v: ConstantStr
 
 
-class Merge(Predicate):
+class Merge(Predicate, name="merge"):
     """merge(K): boundary K is dropped, the actions meeting at K become one (a repair)."""
 
-    k: int = field(IntegerField)
-
-    class Meta:
-        name = "merge"
+    k: int
 
 
-class Accept(Predicate):
+class Accept(Predicate, name="accept"):
     """accept(A,V): the flip of V inside action A is a retry of A's own change (a repair)."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-
-    class Meta:
-        name = "accept"
+    a: int
+    v: ConstantStr
 
 
-class Target(Predicate):
+class Target(Predicate, name="target"):
     """target(Name): the object carried in the demonstration."""
 
-    name: str = field(StringField)
-
-    class Meta:
-        name = "target"
+    name: str
 
 
-class Goal(Predicate):
+class Goal(Predicate, name="goal"):
     """goal(Name): the object the target ends up nearest to."""
 
-    name: str = field(StringField)
-
-    class Meta:
-        name = "goal"
+    name: str
 
 
 # --- output predicates (shown by logic/output.lp) --------------------------------------------
 
 
-class Action(Predicate):
+class Action(Predicate, name="action"):
     """action(A): A is an action (named by the boundary it ends at)."""
 
-    a: int = field(IntegerField)
-
-    class Meta:
-        name = "action"
+    a: int
 
 
-class Start(Predicate):
+class Start(Predicate, name="start"):
     """start(A,K): action A starts at boundary K."""
 
-    a: int = field(IntegerField)
-    k: int = field(IntegerField)
-
-    class Meta:
-        name = "start"
+    a: int
+    k: int
 
 
-class Pre(Predicate):
+class Pre(Predicate, name="pre"):
     """pre(A,V,X): precondition V = X of action A."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "pre"
+    a: int
+    v: ConstantStr
+    x: ConstantStr
 
 
-class Eff(Predicate):
+class Eff(Predicate, name="eff"):
     """eff(A,V,X): effect condition V = X of action A."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "eff"
+    a: int
+    v: ConstantStr
+    x: ConstantStr
 
 
-class Entails(Predicate):
+class Entails(Predicate, name="entails"):
     """entails(V,Y,X): a condition V = X is satisfied while V has the value Y (the domain
     knowledge of conditions.lp: o = on_goal entails o = near)."""
 
-    v: str = field(ConstantField)
-    y: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "entails"
+    v: ConstantStr
+    y: ConstantStr
+    x: ConstantStr
 
 
-class TaskGoal(Predicate):
+class TaskGoal(Predicate, name="task_goal"):
     """task_goal(V,G): the task aims at V = G (the target object on its goal)."""
 
-    v: str = field(ConstantField)
-    g: str = field(ConstantField)
-
-    class Meta:
-        name = "task_goal"
+    v: ConstantStr
+    g: ConstantStr
 
 
-class Livelock(Predicate):
+class Livelock(Predicate, name="livelock"):
     """livelock(A,V,X,Y): the next action changes A's effect V = X to Y, not entailing X."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-    y: str = field(ConstantField)
-
-    class Meta:
-        name = "livelock"
+    a: int
+    v: ConstantStr
+    x: ConstantStr
+    y: ConstantStr
 
 
-class NoChange(Predicate):
+class NoChange(Predicate, name="no_change"):
     """no_change(A): action A changes no variable."""
 
-    a: int = field(IntegerField)
-
-    class Meta:
-        name = "no_change"
+    a: int
 
 
-class GoalNotReached(Predicate):
+class GoalNotReached(Predicate, name="goal_not_reached"):
     """goal_not_reached(A,V,X): the last action A ends with V = X, short of the task goal."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "goal_not_reached"
+    a: int
+    v: ConstantStr
+    x: ConstantStr
 
 
-class FlipInside(Predicate):
+class FlipInside(Predicate, name="flip_inside"):
     """flip_inside(A,V,X,Y): inside action A, V goes from X to Y and back to X."""
 
-    a: int = field(IntegerField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-    y: str = field(ConstantField)
-
-    class Meta:
-        name = "flip_inside"
+    a: int
+    v: ConstantStr
+    x: ConstantStr
+    y: ConstantStr
 
 
-class WhyHoldsBefore(Predicate):
+class WhyHoldsBefore(Predicate, name="holds_before"):
     """holds_before(K): the value holds at boundary K, where the action starts."""
 
-    k: int = field(IntegerField)
-
-    class Meta:
-        name = "holds_before"
+    k: int
 
 
-class WhyChanged(Predicate):
+class WhyChanged(Predicate, name="changed"):
     """changed(F,K0,K1): the variable changed from F to the value between boundaries K0 and K1."""
 
-    previous: str = field(ConstantField)
-    k0: int = field(IntegerField)
-    k1: int = field(IntegerField)
-
-    class Meta:
-        name = "changed"
+    previous: ConstantStr
+    k0: int
+    k1: int
 
 
-class WhyNeededBy(Predicate):
+class WhyNeededBy(Predicate, name="needed_by"):
     """needed_by(B): the next action B needs the value and does not change it."""
 
-    b: int = field(IntegerField)
-
-    class Meta:
-        name = "needed_by"
+    b: int
 
 
-class WhyTaskGoal(Predicate):
+class WhyTaskGoal(Predicate, name="task_goal"):
     """task_goal: the value is the target's final relation, the task goal."""
 
-    class Meta:
-        name = "task_goal"
 
-
-class Reason(Predicate):
+class Reason(Predicate, name="reason"):
     """reason(A,Role,V,X,Why): condition V = X (Role pre or eff) of action A is there because Why."""
 
-    a: int = field(IntegerField)
-    role: str = field(ConstantField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-    why: WhyHoldsBefore | WhyChanged | WhyNeededBy | WhyTaskGoal = field(
-        combine_fields(
-            [WhyHoldsBefore.Field, WhyChanged.Field, WhyNeededBy.Field, WhyTaskGoal.Field]
-        )
-    )
-
-    class Meta:
-        name = "reason"
+    a: int
+    role: ConstantStr
+    v: ConstantStr
+    x: ConstantStr
+    why: WhyHoldsBefore | WhyChanged | WhyNeededBy | WhyTaskGoal
 
 
-class Ask(Predicate):
+class Ask(Predicate, name="ask"):
     """ask(A,Role,V,X): the condition V = X (Role pre or eff) of action A, asked why not."""
 
-    a: int = field(IntegerField)
-    role: str = field(ConstantField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
-
-    class Meta:
-        name = "ask"
+    a: int
+    role: ConstantStr
+    v: ConstantStr
+    x: ConstantStr
 
 
-class WhyNotPresent(Predicate):
+class WhyNotPresent(Predicate, name="present"):
     """present: the asked condition is there after all."""
 
-    class Meta:
-        name = "present"
 
-
-class WhyNotNoAction(Predicate):
+class WhyNotNoAction(Predicate, name="no_action"):
     """no_action(N): the asked action is not one of the actions 1..N."""
 
-    n: int = field(IntegerField)
-
-    class Meta:
-        name = "no_action"
+    n: int
 
 
-class WhyNotEntailedBy(Predicate):
+class WhyNotEntailedBy(Predicate, name="entailed_by"):
     """entailed_by(Y): the action has the condition V = Y instead, which entails V = X."""
 
-    y: str = field(ConstantField)
-
-    class Meta:
-        name = "entailed_by"
+    y: ConstantStr
 
 
-class WhyNotStartsOther(Predicate):
+class WhyNotStartsOther(Predicate, name="starts_other"):
     """starts_other(K,Y): V = Y (maybe unknown) at boundary K, where the action starts."""
 
-    k: int = field(IntegerField)
-    y: str = field(ConstantField)
-
-    class Meta:
-        name = "starts_other"
+    k: int
+    y: ConstantStr
 
 
-class WhyNotEndsOther(Predicate):
+class WhyNotEndsOther(Predicate, name="ends_other"):
     """ends_other(K,Y): V = Y (maybe unknown) at boundary K, where the action ends."""
 
-    k: int = field(IntegerField)
-    y: str = field(ConstantField)
-
-    class Meta:
-        name = "ends_other"
+    k: int
+    y: ConstantStr
 
 
-class WhyNotDropped(Predicate):
+class WhyNotDropped(Predicate, name="dropped"):
     """dropped: a repair stopped checking the action's effect on V."""
 
-    class Meta:
-        name = "dropped"
 
-
-class WhyNotUnchanged(Predicate):
+class WhyNotUnchanged(Predicate, name="unchanged"):
     """unchanged(K): V = X already holds at boundary K, where the action starts."""
 
-    k: int = field(IntegerField)
-
-    class Meta:
-        name = "unchanged"
+    k: int
 
 
-class WhyNotLast(Predicate):
+class WhyNotLast(Predicate, name="last"):
     """last: the action is the last one; no next action needs V = X."""
 
-    class Meta:
-        name = "last"
 
-
-class WhyNotNextChanges(Predicate):
+class WhyNotNextChanges(Predicate, name="next_changes"):
     """next_changes(B,Y): the next action B changes V, to Y."""
 
-    b: int = field(IntegerField)
-    y: str = field(ConstantField)
-
-    class Meta:
-        name = "next_changes"
+    b: int
+    y: ConstantStr
 
 
-class WhyNotNotLast(Predicate):
+class WhyNotNotLast(Predicate, name="not_last"):
     """not_last(B): V is the task goal's variable but action B follows."""
 
-    b: int = field(IntegerField)
-
-    class Meta:
-        name = "not_last"
+    b: int
 
 
-class WhyNotGoalOn(Predicate):
+class WhyNotGoalOn(Predicate, name="goal_on"):
     """goal_on(W): the task goal is on variable W, not on V."""
 
-    w: str = field(ConstantField)
-
-    class Meta:
-        name = "goal_on"
+    w: ConstantStr
 
 
 WHY_NOT_KINDS = (
@@ -438,18 +313,15 @@ WHY_NOT_KINDS = (
 """The Why terms of why_not/5, in the order logic/why_not.lp lists them."""
 
 
-class WhyNot(Predicate):
+class WhyNot(Predicate, name="why_not"):
     """why_not(A,Role,V,X,Why): the asked condition V = X of action A is absent because Why."""
 
-    a: int = field(IntegerField)
-    role: str = field(ConstantField)
-    v: str = field(ConstantField)
-    x: str = field(ConstantField)
+    a: int
+    role: ConstantStr
+    v: ConstantStr
+    x: ConstantStr
     # one of WHY_NOT_KINDS
     why: Predicate = field(combine_fields([kind.Field for kind in WHY_NOT_KINDS]))
-
-    class Meta:
-        name = "why_not"
 
 
 CONDITION_OUTPUT = (
