@@ -6,6 +6,9 @@ Typical session::
     cobt learn demo.csv --name cube_to_tray          # segment, ground, derive conditions, store
     cobt show cube_to_tray                           # the pre/effect table and the tree
     cobt run cube_to_tray --task pick_place --trials 20 --reverse
+
+Long because it declares the options of every command that has no module of its own for them
+(``cobt --help`` reads them here without importing any command's code).
 """
 
 from __future__ import annotations
