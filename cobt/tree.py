@@ -12,7 +12,7 @@ is rendered as text, exported to BehaviorTree.CPP v4 XML and drawn — the pictu
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import collections.abc
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -48,7 +48,204 @@ class TreeMemory:
     completed: dict[tuple[str, int], bool] = field(default_factory=dict)
 
 
-class Condition(py_trees.behaviour.Behaviour):
+# --- ticking -------------------------------------------------------------------------------------
+#
+# The tree ticks at 100 Hz inside a 2 ms control cycle (design §12). py_trees' own tick() is a
+# generator that formats a debug string in every tick() and stop() of every node, whether debug
+# logging is on or not; through a 15-action composite that machinery cost more than the
+# conditions and the primitive step together. Every node here therefore has a tick_once() that
+# runs the py_trees algorithm of its class (the same statuses, the same initialise/update/
+# terminate calls in the same order, the same current_child and so the same tip()) as plain
+# calls, and a stop() without the debug string. tick() is py_trees' generator, unchanged, for
+# py_trees' BehaviourTree and its visitors; both give the same tree.
+
+_RUNNING, _SUCCESS, _FAILURE, _INVALID = (
+    Status.RUNNING,
+    Status.SUCCESS,
+    Status.FAILURE,
+    Status.INVALID,
+)
+
+
+class Leaf(py_trees.behaviour.Behaviour):
+    """A py_trees behaviour whose :meth:`tick_once` and :meth:`stop` are py_trees' without the
+    generator and the debug strings (see the note above)."""
+
+    def tick_once(self) -> None:
+        if self.status != _RUNNING:
+            self.initialise()
+        new_status = self.update()
+        if new_status.__class__ is not Status:
+            self.logger.error(
+                f"A behaviour returned an invalid status, setting to INVALID [{new_status}][{self.name}]"
+            )
+            new_status = _INVALID
+        if new_status != _RUNNING:
+            self.stop(new_status)
+        self.status = new_status
+
+    def stop(self, new_status: Status) -> None:
+        # py_trees also renews self.iterator here, a generator nothing reads
+        self.terminate(new_status)
+        self.status = new_status
+
+
+def _stop_composite(node: py_trees.composites.Composite, new_status: Status) -> None:
+    """py_trees' Composite.stop, which our composites' stop() reaches without a debug string."""
+    if new_status == _INVALID:
+        node.current_child = None
+        for child in node.children:
+            if child.status != _INVALID:
+                child.stop(new_status)
+    node.terminate(new_status)
+    node.status = new_status
+
+
+class Selector(py_trees.composites.Selector):
+    """py_trees' Selector (the fallback), ticked by :meth:`tick_once` without generators."""
+
+    def tick_once(self) -> None:
+        children = self.children
+        if self.status != _RUNNING:
+            self.current_child = children[0] if children else None
+            self.initialise()
+        if not children:
+            self.current_child = None
+            self.stop(_FAILURE)
+            return
+        index = 0
+        if self.memory:
+            index = children.index(self.current_child)
+            for child in children[:index]:
+                if child.status != _INVALID:
+                    child.stop(_INVALID)
+        previous = self.current_child
+        for child in children[index:] if index else children:
+            child.tick_once()
+            status = child.status
+            if status == _RUNNING or status == _SUCCESS:
+                self.current_child = child
+                if previous is None or previous != child:
+                    # interrupted: invalidate everything of a lower priority
+                    passed = False
+                    for other in children:
+                        if passed and other.status != _INVALID:
+                            other.stop(_INVALID)
+                        passed = True if other == child else passed
+                if status == _SUCCESS:
+                    self.stop(status)
+                else:
+                    self.status = status
+                return
+        self.stop(_FAILURE)
+        self.current_child = children[-1]
+
+    def stop(self, new_status: Status = _INVALID) -> None:
+        _stop_composite(self, new_status)
+
+
+class Sequence(py_trees.composites.Sequence):
+    """py_trees' Sequence, ticked by :meth:`tick_once` without generators."""
+
+    def tick_once(self) -> None:
+        children = self.children
+        index = 0
+        if self.status != _RUNNING:
+            self.current_child = children[0] if children else None
+            for child in children:
+                if child.status != _INVALID:
+                    child.stop(_INVALID)
+            self.initialise()
+        elif self.memory and self.current_child is not None:
+            index = children.index(self.current_child)
+        else:
+            self.current_child = children[0] if children else None
+        if not children:
+            self.current_child = None
+            self.stop(_SUCCESS)
+            return
+        last = len(children) - 1
+        for child in children[index:] if index else children:
+            child.tick_once()
+            status = child.status
+            if status != _SUCCESS:
+                if not self.memory:
+                    # kill dangling runners
+                    for other in children[index + 1 :]:
+                        if other.status != _INVALID:
+                            other.stop(_INVALID)
+                if status != _RUNNING:
+                    self.stop(status)
+                else:
+                    self.status = status
+                return
+            if index < last:
+                index += 1
+                self.current_child = children[index]
+        self.stop(_SUCCESS)
+
+    def stop(self, new_status: Status = _INVALID) -> None:
+        _stop_composite(self, new_status)
+
+
+class Parallel(py_trees.composites.Parallel):
+    """py_trees' Parallel, ticked by :meth:`tick_once` without generators."""
+
+    def tick_once(self) -> None:
+        self.validate_policy_configuration()
+        children = self.children
+        if self.status != _RUNNING:
+            for child in children:
+                if child.status != _INVALID:
+                    child.stop(_INVALID)
+            self.current_child = None
+            self.initialise()
+        if not children:
+            self.current_child = None
+            self.stop(_SUCCESS)
+            return
+        synchronise = self.policy.synchronise
+        for child in children:
+            if synchronise and child.status == _SUCCESS:
+                continue
+            child.tick_once()
+        new_status = _RUNNING
+        self.current_child = children[-1]
+        failed = next((c for c in children if c.status == _FAILURE), None)
+        policy = self.policy
+        if failed is not None:
+            self.current_child = failed
+            new_status = _FAILURE
+        elif isinstance(policy, ParallelPolicy.SuccessOnAll):
+            if all(c.status == _SUCCESS for c in children):
+                new_status = _SUCCESS
+                self.current_child = children[-1]
+        elif isinstance(policy, ParallelPolicy.SuccessOnOne):
+            for child in reversed(children):
+                if child.status == _SUCCESS:
+                    new_status = _SUCCESS
+                    self.current_child = child
+                    break
+        elif isinstance(policy, ParallelPolicy.SuccessOnSelected):
+            if all(c.status == _SUCCESS for c in policy.children):
+                new_status = _SUCCESS
+                self.current_child = policy.children[-1]
+        else:
+            raise RuntimeError(
+                f"this parallel has been configured with an unrecognised policy [{type(policy)}]"
+            )
+        if new_status != _RUNNING:
+            self.stop(new_status)
+        self.status = new_status
+
+    def stop(self, new_status: Status = _INVALID) -> None:
+        for child in self.children:
+            if child.status == _RUNNING:
+                child.stop(_INVALID)
+        _stop_composite(self, new_status)
+
+
+class Condition(Leaf):
     """Checks ``variable=value`` of a skill's grounded state against the live world each tick;
     ``accepted`` the values under which it holds (the logic's ``entails/3``:
     :meth:`cobt.skill.Skill.accepted_values`)."""
@@ -72,7 +269,7 @@ class Condition(py_trees.behaviour.Behaviour):
         return Status.SUCCESS if ok else Status.FAILURE
 
 
-class Completed(py_trees.behaviour.Behaviour):
+class Completed(Leaf):
     """Succeeds once action ``index`` of ``skill`` has run to its end since it was last started."""
 
     def __init__(self, skill: str, index: int, memory: TreeMemory):
@@ -83,7 +280,7 @@ class Completed(py_trees.behaviour.Behaviour):
         return Status.SUCCESS if self.memory.completed.get(self.key) else Status.FAILURE
 
 
-class Action(py_trees.behaviour.Behaviour):
+class Action(Leaf):
     """Runs an action's primitive: one DMP step per tick towards (relative object) ∘ T, the goal
     following the object while it moves; succeeds when the motion has ended, the end effector is at
     its goal and the fingers have settled."""
@@ -155,20 +352,18 @@ def atomic_tree(
         for v, x in sorted(action.eff.items())
     ]
     checks.append(Completed(skill.name, action.index, memory))
-    done = py_trees.composites.Parallel(
+    done = Parallel(
         name=f"effects of {action.index} hold",
         policy=ParallelPolicy.SuccessOnAll(),
         children=checks,
     )
     act = Action(skill.name, action, memory)
-    run = py_trees.composites.Sequence(
+    run = Sequence(
         name=f"achieve {action.index}",
         memory=False,
         children=[previous, act] if previous is not None else [act],
     )
-    return py_trees.composites.Selector(
-        name=f"{action.index} {action.label}", memory=False, children=[done, run]
-    )
+    return Selector(name=f"{action.index} {action.label}", memory=False, children=[done, run])
 
 
 def build_tree(skill: Skill, memory: TreeMemory | None = None) -> py_trees.behaviour.Behaviour:
@@ -216,7 +411,7 @@ class CompositeMemory(TreeMemory):
     finished: dict[str, bool] = field(default_factory=dict)
 
 
-class SkillCompleted(py_trees.behaviour.Behaviour):
+class SkillCompleted(Leaf):
     """Succeeds once the chained tree of ``skill`` has ended since it was last started."""
 
     def __init__(self, skill: str, memory: CompositeMemory):
@@ -227,7 +422,7 @@ class SkillCompleted(py_trees.behaviour.Behaviour):
         return Status.SUCCESS if self.memory.finished.get(self.skill) else Status.FAILURE
 
 
-class MarkSkill(py_trees.behaviour.Behaviour):
+class MarkSkill(Leaf):
     """Records whether ``skill`` has completed: ``completed`` False where its chained tree starts
     (it is being run, again), True where that tree has ended."""
 
@@ -247,12 +442,12 @@ def skill_subtree(
     else its chained tree runs."""
     variable, value = skill.task_goal
     goal = Condition(skill.name, variable, value, skill.accepted_values(variable, value))
-    done = py_trees.composites.Parallel(
+    done = Parallel(
         name=f"{skill.name} done",
         policy=ParallelPolicy.SuccessOnAll(),
         children=[goal, SkillCompleted(skill.name, memory)],
     )
-    run = py_trees.composites.Sequence(
+    run = Sequence(
         name=f"run {skill.name}",
         memory=False,
         children=[
@@ -261,7 +456,7 @@ def skill_subtree(
             MarkSkill(skill.name, memory, completed=True),
         ],
     )
-    return py_trees.composites.Selector(
+    return Selector(
         name=f"{position}. {skill.name}: {skill.target} -> {skill.goal}",
         memory=False,
         children=[done, run],
@@ -269,14 +464,14 @@ def skill_subtree(
 
 
 def build_composite_tree(
-    name: str, skills: Sequence[Skill], memory: CompositeMemory | None = None
+    name: str, skills: collections.abc.Sequence[Skill], memory: CompositeMemory | None = None
 ) -> py_trees.behaviour.Behaviour:
     """The composite tree of goal-adapted ``skills`` in execution order (connect it to a robot's
     view with :func:`connect` to run it)."""
     if not skills:
         raise ExecutionError(f"composite {name!r} has no skills")
     memory = memory if memory is not None else CompositeMemory()
-    return py_trees.composites.Sequence(
+    return Sequence(
         name=f"composite {name}",
         memory=False,
         children=[skill_subtree(i, s, memory) for i, s in enumerate(skills, start=1)],
@@ -296,11 +491,11 @@ def build_stored(skill: Skill, spec: TreeSpec, memory: TreeMemory) -> py_trees.b
     else:
         children = [build_stored(skill, c, memory) for c in spec.children]
         if spec.kind == "fallback":
-            node = py_trees.composites.Selector(name="fallback", memory=False, children=children)
+            node = Selector(name="fallback", memory=False, children=children)
         elif spec.kind == "sequence":
-            node = py_trees.composites.Sequence(name="sequence", memory=False, children=children)
+            node = Sequence(name="sequence", memory=False, children=children)
         else:
-            node = py_trees.composites.Parallel(
+            node = Parallel(
                 name="parallel", policy=ParallelPolicy.SuccessOnAll(), children=children
             )
     if spec.name:

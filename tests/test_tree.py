@@ -1,3 +1,6 @@
+import dataclasses
+
+import numpy as np
 import py_trees
 from py_trees.common import Status
 
@@ -90,3 +93,57 @@ def _memory(root):
         if isinstance(node, Completed):
             return node.memory
     raise AssertionError("no Completed node")
+
+
+class ScriptedWorld(FakeWorld):
+    """A FakeWorld whose grounded state follows a script of (tick, state) changes, per skill."""
+
+    def __init__(self, script):
+        super().__init__(script[0][1])
+        self.script, self.ticks = dict(script), 0
+
+    def advance(self):
+        self.ticks += 1
+        self.s = self.script.get(self.ticks, self.s)
+
+
+def _snapshot(root):
+    tip = root.tip()
+    return [(n.name, n.status) for n in root.iterate()], tip.name if tip is not None else None
+
+
+def test_tick_once_runs_the_tree_exactly_as_py_trees_generator_tick_does(synthetic_skill):
+    # The same scripted world drives two copies of a chained and of a composite tree: one ticked
+    # by our tick_once, one by py_trees' own generator tick(); every node's status, the tip and
+    # the commanded pose agree at every tick, through reactive breaks and re-runs.
+    from cobt.tree import build_composite_tree
+
+    script = [
+        (0, GroundedState(None, None, "not_near")),
+        (250, GroundedState(None, None, "near")),
+        (500, GroundedState("close", None, "near")),
+        (800, GroundedState("close", "on_goal", "near")),
+        (900, GroundedState("open", None, "not_near")),  # someone takes the cube away
+        (1000, GroundedState("close", "on_goal", "near")),
+        (1300, GroundedState("open", "on_goal", "near")),
+        (1600, GroundedState("open", "on_goal", "not_near")),
+    ]
+    skills = [dataclasses.replace(synthetic_skill, name=n) for n in ("first", "second")]
+    makers = [lambda: build_tree(synthetic_skill), lambda: build_composite_tree("both", skills)]
+    for make in makers:
+        fast_world, slow_world = ScriptedWorld(script), ScriptedWorld(script)
+        fast, slow = connect(make(), fast_world), connect(make(), slow_world)
+        tips = set()
+        for _ in range(2500):
+            fast.tick_once()
+            for _node in slow.tick():
+                pass
+            assert _snapshot(fast) == _snapshot(slow)
+            assert np.array_equal(fast_world.pose.position, slow_world.pose.position)
+            tips.add(_snapshot(fast)[1])
+            fast_world.advance()
+            slow_world.advance()
+        assert {f"Action {a.index} {a.label}" for a in synthetic_skill.actions} <= tips
+    fast.stop(Status.INVALID)
+    slow.stop(Status.INVALID)
+    assert _snapshot(fast) == _snapshot(slow)
