@@ -97,7 +97,10 @@ def control_cycle(robot: SimRobot, root, max_ticks: int) -> dict[str, Any]:
     ticks, cycles, cpu = [], [], []
     wall0, sim0 = time.perf_counter(), robot.time
     for _ in range(max_ticks):
-        a, c = time.perf_counter(), time.thread_time()
+        # The CPU clock is a system call, where a loaded machine takes the CPU away most often:
+        # it brackets the wall clock, so that waiting is no part of the tick's wall time.
+        c = time.thread_time()
+        a = time.perf_counter()
         root.tick_once()
         tick = time.perf_counter() - a
         cpu.append(time.thread_time() - c)

@@ -45,40 +45,70 @@ class RobotWorld:
             tgt = robot.object_pose(s.target).position
             goal = s.grounder.goal_position(robot.object_pose(s.goal))
             self._start_distance[s.name] = float(np.linalg.norm(tgt - goal))
-        self._cache: dict[str, GroundedState] = {}
-        self._cache_time = -1.0
+        # The snapshot of the robot's current instant (robot.time): every leaf of a tick reads
+        # the same poses and grounded states, each measured or grounded once.
+        self._time = -1.0
+        self._states: dict[str, GroundedState] = {}
+        self._poses: dict[str, Pose] = {}
+        self._ee: Pose | None = None
+        self._gripper: float | None = None
+
+    def _now(self) -> None:
+        """Forget the snapshot when the robot's time has moved on."""
+        t = self.robot.time
+        if t != self._time:
+            self._time = t
+            self._states.clear()
+            self._poses.clear()
+            self._ee = self._gripper = None
 
     def state(self, skill: str) -> GroundedState:
-        if self.robot.time != self._cache_time:
-            self._cache.clear()
-            self._cache_time = self.robot.time
-        st = self._cache.get(skill)
+        self._now()
+        st = self._states.get(skill)
         if st is None:
             s = self.skills[skill]
             gr = s.grounder
-            g, ee = gr.gripper_value(self.robot.gripper()), self.robot.ee_pose().position
-            target, goal = self.robot.object_pose(s.target).position, self.robot.object_pose(s.goal)
-            st = gr.ground(g, ee, target, goal, self._start_distance[skill])
+            g, ee = gr.gripper_value(self.gripper()), self.ee_pose().position
+            target = self.object_pose(s.target).position
+            goal = gr.goal_position(self.object_pose(s.goal))
+            st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
             if not (st.g == "close" and st.e == "near"):
                 # On a live robot, design §4's "start" is where the target was last picked up:
                 # while it is not held its start distance follows it, so a target that someone
                 # moves (or that is put down) nearer its goal is not "near" it.
-                self._start_distance[skill] = float(np.linalg.norm(target - gr.goal_position(goal)))
-                st = gr.ground(g, ee, target, goal, self._start_distance[skill])
-            self._cache[skill] = st
+                self._start_distance[skill] = float(np.linalg.norm(target - goal))
+                st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
+            self._states[skill] = st
         return st
 
     def ee_pose(self) -> Pose:
-        return self.robot.ee_pose()
+        self._now()
+        if self._ee is None:
+            self._ee = _frozen(self.robot.ee_pose())
+        return self._ee
 
     def object_pose(self, name: str) -> Pose:
-        return self.robot.object_pose(name)
+        self._now()
+        pose = self._poses.get(name)
+        if pose is None:
+            pose = self._poses[name] = _frozen(self.robot.object_pose(name))
+        return pose
 
     def gripper(self) -> float:
-        return self.robot.gripper()
+        self._now()
+        if self._gripper is None:
+            self._gripper = self.robot.gripper()
+        return self._gripper
 
     def command(self, pose: Pose | None, gripper: float | None) -> None:
         self.robot.command(pose, gripper)
+
+
+def _frozen(pose: Pose) -> Pose:
+    """``pose`` with read-only arrays: a snapshot is shared by every leaf of a tick."""
+    pose.position.flags.writeable = False
+    pose.quaternion.flags.writeable = False
+    return pose
 
 
 def time_limit(skills: Sequence[Skill]) -> float:

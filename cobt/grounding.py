@@ -106,7 +106,20 @@ class Grounder:
     ) -> GroundedState:
         """One grounded state. ``start_distance``: the target's distance to its goal position at the
         start (design §4: ``near`` means at least the threshold closer than that)."""
-        gap = target_position[None] - self.goal_position(goal_pose)[None]
+        return self.ground_at(
+            g, ee_position, target_position, self.goal_position(goal_pose), start_distance
+        )
+
+    def ground_at(
+        self,
+        g: str | None,
+        ee_position: np.ndarray,
+        target_position: np.ndarray,
+        goal_position: np.ndarray,
+        start_distance: float,
+    ) -> GroundedState:
+        """:meth:`ground` with the target's goal position (3,) m (:meth:`goal_position`) given."""
+        gap = target_position[None] - goal_position[None]
         d = float(np.linalg.norm(gap, axis=-1)[0])  # = target_goal_distance, for one pose
         if d <= self.threshold:
             o = "on_goal"
