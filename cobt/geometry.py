@@ -62,7 +62,10 @@ def upright_yaw(q: npt.ArrayLike) -> np.ndarray:
     frame turned upside down or made Y-up (a rotation about its x axis) keeps its x axis and so
     its heading; any other constant rotation shifts every heading of that object by the same
     angle, which cancels between learning and running on the same tracker."""
-    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
+    q = np.asarray(q, float)
+    if q.shape == (4,):
+        return _upright_yaw_one(*q.tolist())
+    w, x, y, z = np.moveaxis(q, -1, 0)
     n = w * w + x * x + y * y + z * z
     s = 2.0 / np.where(n > 0, n, 1.0)
     # World directions of the body axes: columns of the rotation matrix.
@@ -77,6 +80,24 @@ def upright_yaw(q: npt.ArrayLike) -> np.ndarray:
     first = np.where(level[0], 0, np.where(level[1], 1, 2))
     chosen = np.take_along_axis(axes, first[None, None, ...], axis=0)[0]
     return np.arctan2(chosen[1], chosen[0])
+
+
+def _upright_yaw_one(w: float, x: float, y: float, z: float) -> np.float64:
+    """:func:`upright_yaw` of one quaternion, by the same floating-point operations in the same
+    order on Python floats (the executor asks every tick; numpy's per-call cost on 4-vectors was
+    most of a condition check)."""
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / (n if n > 0 else 1.0)
+    # the horizontal components and the squared vertical component of each body axis
+    axes = (
+        (1 - s * (y * y + z * z), s * (x * y + z * w), s * (x * z - y * w)),
+        (s * (x * y - z * w), 1 - s * (x * x + z * z), s * (y * z + x * w)),
+        (s * (x * z + y * w), s * (y * z - x * w), 1 - s * (x * x + y * y)),
+    )
+    chosen = next((a for a in axes[:2] if a[2] * a[2] <= 0.5), axes[2])
+    return np.arctan2(
+        chosen[1], chosen[0]
+    )  # numpy's arctan2, not math's: they differ in the last bit
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> float:

@@ -104,3 +104,14 @@ def test_the_upright_frame_of_a_pose_keeps_its_position():
     u = p.upright()
     np.testing.assert_array_equal(u.position, p.position)
     assert abs(u.quaternion[1]) < 1e-12 and abs(u.quaternion[2]) < 1e-12  # a turn about z only
+
+
+def test_the_heading_of_one_orientation_is_bit_for_bit_that_of_a_batch():
+    # The executor asks for one heading per tick by the scalar path; it must not change a bit of
+    # what learning computed for the whole demonstration at once.
+    rng = np.random.default_rng(2)
+    q = rng.normal(size=(20000, 4))
+    q[:5000] /= np.linalg.norm(q[:5000], axis=1)[:, None]
+    q[5000:5005] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0.5, 0.5, 0.5, 0.5]]
+    q[6000:7000, 1:] *= 1e-9
+    assert np.array_equal(upright_yaw(q), [upright_yaw(one) for one in q])
