@@ -8,9 +8,11 @@ physics advances one 2 ms step. Objects move only through contact.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Callable, Mapping
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -191,16 +193,33 @@ class _DifferentialIK:
         self.task.set_target(mink.SE3(np.concatenate([quaternion, position])))
 
     def velocity(self, horizon: float) -> np.ndarray:
-        """Joint velocities (rad/s) that move the TCP towards the target over ``horizon`` s."""
+        """Joint velocities (rad/s) that move the TCP towards the target over ``horizon`` s.
+
+        What ``mink.solve_ik(configuration, [task], horizon, "daqp", damping=1e-6, limits=...)``
+        returns, bit for bit: mink's QP, handed to DAQP as qpsolvers' DAQP interface hands it.
+        Called directly, because around the QP itself those layers (a joint-limit check that only
+        logs at debug level, the problem and solution objects) took as long as the solve, every
+        2 ms."""
         self.configuration.update()
-        try:
-            return mink.solve_ik(
-                self.configuration, [self.task], horizon, "daqp", damping=1e-6, limits=self.limits
-            )
-        except mink.NoSolutionFound as exc:
+        problem = mink.build_ik(
+            self.configuration, [self.task], horizon, damping=1e-6, limits=self.limits
+        )
+        g, h = problem.G, problem.h
+        if g is None:  # no limit active
+            g, h = np.zeros((0, problem.q.size)), np.zeros(0)
+        x, _, exitflag, _ = daqp.solve(
+            problem.P,
+            problem.q,
+            g,
+            h,
+            np.full(h.size, -1e30),  # no lower bounds: G x <= h only
+            np.zeros(h.size, dtype=ctypes.c_int),  # all inequalities; DAQP writes into it
+        )
+        if exitflag <= 0:
             raise SimulationError(
                 f"the IK has no solution within the joint limits at q = {np.round(self.q, 3)} rad"
-            ) from exc
+            )
+        return x / horizon
 
     def integrate(self, v: np.ndarray, dt: float) -> None:
         self.q[:] += v * dt
