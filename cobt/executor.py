@@ -16,7 +16,7 @@ import py_trees
 from py_trees.common import Status
 
 from .errors import ExecutionError
-from .geometry import Pose
+from .geometry import Pose, length
 from .grounding import GroundedState
 from .primitives import DMP_DT
 from .robot import Robot
@@ -76,7 +76,7 @@ class RobotWorld:
                 # On a live robot, design §4's "start" is where the target was last picked up:
                 # while it is not held its start distance follows it, so a target that someone
                 # moves (or that is put down) nearer its goal is not "near" it.
-                self._start_distance[skill] = float(np.linalg.norm(target - goal))
+                self._start_distance[skill] = length(target - goal)
                 st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
             self._states[skill] = st
         return st

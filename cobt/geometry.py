@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
+
+def length(v: np.ndarray) -> float:
+    """The Euclidean length of one float vector (n,): ``np.linalg.norm(v)`` bit for bit (numpy
+    takes the square root of ``v.dot(v)``), without numpy's per-call checks."""
+    return math.sqrt(v.dot(v))
 
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ e end effector ∈ {"near", "not_near"}. None is unknown (written ``_`` in table
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -15,7 +16,7 @@ import numpy as np
 
 from .demonstration import Demonstration, GripperEvents
 from .errors import GroundingError, SegmentationError
-from .geometry import Pose, upright_yaw
+from .geometry import Pose, length, upright_yaw
 from .segmentation import Segmentation, select_boundaries
 
 VARIABLES = ("g", "o", "e")
@@ -119,19 +120,17 @@ class Grounder:
         start_distance: float,
     ) -> GroundedState:
         """:meth:`ground` with the target's goal position (3,) m (:meth:`goal_position`) given."""
-        gap = target_position[None] - goal_position[None]
-        d = float(np.linalg.norm(gap, axis=-1)[0])  # = target_goal_distance, for one pose
+        # target_goal_distance for one pose: numpy's norm along an axis sums the squares left to
+        # right, as these Python floats do
+        dx, dy, dz = (target_position - goal_position).tolist()
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d <= self.threshold:
             o = "on_goal"
         elif d <= start_distance - self.threshold:
             o = "near"
         else:
             o = None
-        e = (
-            "near"
-            if np.linalg.norm(ee_position - target_position) <= self.threshold
-            else "not_near"
-        )
+        e = "near" if length(ee_position - target_position) <= self.threshold else "not_near"
         return GroundedState(g, o, e)
 
     def gripper_value(self, closedness: float) -> str:

@@ -16,12 +16,11 @@ import collections.abc
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import numpy as np
 import py_trees
 from py_trees.common import ParallelPolicy, Status
 
 from .errors import ExecutionError
-from .geometry import Pose
+from .geometry import Pose, length
 from .grounding import GroundedState
 from .primitives import DMP_DT, PrimitiveRunner
 from .skill import LearnedAction, Skill, TreeSpec
@@ -329,7 +328,7 @@ class Action(Leaf):
         gripper = self.world.gripper()
         settled = abs(gripper - self._last_gripper) < GRIPPER_SETTLED
         self._last_gripper = gripper
-        at_goal = np.linalg.norm(self.world.ee_pose().position - goal.position) < GOAL_TOLERANCE_M
+        at_goal = length(self.world.ee_pose().position - goal.position) < GOAL_TOLERANCE_M
         if (at_goal and settled) or self._overtime > SETTLE_TIMEOUT_S:
             self.memory.completed[(self.skill, self.action.index)] = True
             return Status.SUCCESS

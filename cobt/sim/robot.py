@@ -294,6 +294,7 @@ class SimRobot:
         self._arm_act = np.array([m.actuator(j).id for j in mdl.JOINT_NAMES])
         fingers = ("left_finger", "right_finger")
         self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f).id] for f in fingers])
+        self._finger_qpos_list = self._finger_qpos.tolist()
         self._finger_act = np.array([m.actuator(f).id for f in fingers])
         self._tcp = m.site("tcp").id
         self._base = m.body("base").id
@@ -375,8 +376,10 @@ class SimRobot:
 
     def gripper(self) -> float:
         """Measured closedness from the finger positions: 0 fully open … 1 fully closed."""
-        travel = self.data.qpos[self._finger_qpos].mean()
-        return float(np.clip(travel / mdl.FINGER_TRAVEL, 0.0, 1.0))
+        # the mean and the clip of numpy, on two floats: (a + b) / 2 is numpy's mean of two
+        qpos, (left, right) = self.data.qpos, self._finger_qpos_list
+        travel = (float(qpos[left]) + float(qpos[right])) / 2
+        return min(max(travel / mdl.FINGER_TRAVEL, 0.0), 1.0)
 
     def _body(self, name: str) -> int:
         if name not in self.object_names:
