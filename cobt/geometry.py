@@ -18,14 +18,33 @@ def length(v: np.ndarray) -> float:
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternion(s), sign chosen with w >= 0. q: (..., 4) wxyz."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):
+        w, x, y, z = q.tolist()
+        # numpy's norm along an axis sums the squares left to right, as these Python floats do
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if n > 0.0:
+            w, x, y, z = w / n, x / n, y / n, z / n
+            return np.array([-w, -x, -y, -z] if w < 0 else [w, x, y, z])
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
 
 
 def quat_multiply(a: npt.ArrayLike, b: npt.ArrayLike) -> np.ndarray:
     """Hamilton product a ⊗ b of wxyz quaternions (broadcasts over leading axes)."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape == b.shape == (4,):  # one product: the same arithmetic on Python floats
+        aw, ax, ay, az = a.tolist()
+        bw, bx, by, bz = b.tolist()
+        return np.array(
+            [
+                aw * bw - ax * bx - ay * by - az * bz,
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+            ]
+        )
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
     return np.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -44,7 +63,7 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit wxyz quaternion."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = quat_normalize(q).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

@@ -115,3 +115,27 @@ def test_the_heading_of_one_orientation_is_bit_for_bit_that_of_a_batch():
     q[5000:5005] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0.5, 0.5, 0.5, 0.5]]
     q[6000:7000, 1:] *= 1e-9
     assert np.array_equal(upright_yaw(q), [upright_yaw(one) for one in q])
+
+
+def test_one_quaternion_is_normalised_and_multiplied_bit_for_bit_as_a_batch():
+    from cobt.geometry import quat_normalize, quat_to_matrix
+
+    rng = np.random.default_rng(4)
+    a, b = rng.normal(size=(20000, 4)), rng.normal(size=(20000, 4))
+    a[:100, 0] = -0.0
+    a[100:200] *= 1e150
+    assert np.array_equal(quat_normalize(a), [quat_normalize(q) for q in a])
+    assert np.array_equal(
+        quat_multiply(a, b), [quat_multiply(p, q) for p, q in zip(a, b, strict=True)]
+    )
+    n = quat_normalize(a)
+    w, x, y, z = n.T
+    batch = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        1,
+    )
+    assert np.array_equal(batch, [quat_to_matrix(q) for q in a])

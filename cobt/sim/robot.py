@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from ..errors import SimulationError
-from ..geometry import Pose, quat_from_yaw, quat_multiply
+from ..geometry import Pose, length, quat_from_yaw, quat_multiply
 from . import model as mdl
 from .tasks import TASKS, TaskSpec
 
@@ -422,8 +422,8 @@ class SimRobot:
         Each is kept until changed; None leaves it as it is.
         """
         if pose is not None:
-            finite = np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.quaternion))
-            if not finite or np.linalg.norm(pose.quaternion) < 1e-9:
+            values = np.concatenate([pose.position, pose.quaternion]).tolist()
+            if not all(map(math.isfinite, values)) or length(np.asarray(pose.quaternion)) < 1e-9:
                 raise SimulationError(
                     f"commanded pose must be finite with a non-zero quaternion, got {pose}"
                 )
