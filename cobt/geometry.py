@@ -108,7 +108,7 @@ def upright_yaw(q: npt.ArrayLike) -> np.ndarray:
     return np.arctan2(chosen[1], chosen[0])
 
 
-def _upright_yaw_one(w: float, x: float, y: float, z: float) -> np.float64:
+def _upright_yaw_one(w: float, x: float, y: float, z: float) -> np.ndarray:
     """:func:`upright_yaw` of one quaternion, by the same floating-point operations in the same
     order on Python floats (the executor asks every tick; numpy's per-call cost on 4-vectors was
     most of a condition check)."""

@@ -114,6 +114,7 @@ class Selector(py_trees.composites.Selector):
             return
         index = 0
         if self.memory:
+            assert self.current_child is not None  # set above (as py_trees asserts)
             index = children.index(self.current_child)
             for child in children[:index]:
                 if child.status != _INVALID:

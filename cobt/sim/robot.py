@@ -205,7 +205,7 @@ class _DifferentialIK:
             self.configuration, [self.task], horizon, damping=1e-6, limits=self.limits
         )
         g, h = problem.G, problem.h
-        if g is None:  # no limit active
+        if g is None or h is None:  # no limit active
             g, h = np.zeros((0, problem.q.size)), np.zeros(0)
         x, _, exitflag, _ = daqp.solve(
             problem.P,
