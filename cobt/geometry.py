@@ -2,23 +2,49 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 
+def length(v: np.ndarray) -> float:
+    """The Euclidean length of one float vector (n,): ``np.linalg.norm(v)`` bit for bit (numpy
+    takes the square root of ``v.dot(v)``), without numpy's per-call checks."""
+    return math.sqrt(v.dot(v))
+
+
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternion(s), sign chosen with w >= 0. q: (..., 4) wxyz."""
     q = np.asarray(q, dtype=float)
+    if q.shape == (4,):
+        w, x, y, z = q.tolist()
+        # numpy's norm along an axis sums the squares left to right, as these Python floats do
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if n > 0.0:
+            w, x, y, z = w / n, x / n, y / n, z / n
+            return np.array([-w, -x, -y, -z] if w < 0 else [w, x, y, z])
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
 
 
 def quat_multiply(a: npt.ArrayLike, b: npt.ArrayLike) -> np.ndarray:
     """Hamilton product a ⊗ b of wxyz quaternions (broadcasts over leading axes)."""
-    aw, ax, ay, az = np.moveaxis(np.asarray(a, float), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b, float), -1, 0)
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape == b.shape == (4,):  # one product: the same arithmetic on Python floats
+        aw, ax, ay, az = a.tolist()
+        bw, bx, by, bz = b.tolist()
+        return np.array(
+            [
+                aw * bw - ax * bx - ay * by - az * bz,
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+            ]
+        )
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
     return np.stack(
         [
             aw * bw - ax * bx - ay * by - az * bz,
@@ -37,7 +63,7 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of a unit wxyz quaternion."""
-    w, x, y, z = quat_normalize(q)
+    w, x, y, z = quat_normalize(q).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -62,7 +88,10 @@ def upright_yaw(q: npt.ArrayLike) -> np.ndarray:
     frame turned upside down or made Y-up (a rotation about its x axis) keeps its x axis and so
     its heading; any other constant rotation shifts every heading of that object by the same
     angle, which cancels between learning and running on the same tracker."""
-    w, x, y, z = np.moveaxis(np.asarray(q, float), -1, 0)
+    q = np.asarray(q, float)
+    if q.shape == (4,):
+        return _upright_yaw_one(*q.tolist())
+    w, x, y, z = np.moveaxis(q, -1, 0)
     n = w * w + x * x + y * y + z * z
     s = 2.0 / np.where(n > 0, n, 1.0)
     # World directions of the body axes: columns of the rotation matrix.
@@ -77,6 +106,24 @@ def upright_yaw(q: npt.ArrayLike) -> np.ndarray:
     first = np.where(level[0], 0, np.where(level[1], 1, 2))
     chosen = np.take_along_axis(axes, first[None, None, ...], axis=0)[0]
     return np.arctan2(chosen[1], chosen[0])
+
+
+def _upright_yaw_one(w: float, x: float, y: float, z: float) -> np.ndarray:
+    """:func:`upright_yaw` of one quaternion, by the same floating-point operations in the same
+    order on Python floats (the executor asks every tick; numpy's per-call cost on 4-vectors was
+    most of a condition check)."""
+    n = w * w + x * x + y * y + z * z
+    s = 2.0 / (n if n > 0 else 1.0)
+    # the horizontal components and the squared vertical component of each body axis
+    axes = (
+        (1 - s * (y * y + z * z), s * (x * y + z * w), s * (x * z - y * w)),
+        (s * (x * y - z * w), 1 - s * (x * x + z * z), s * (y * z + x * w)),
+        (s * (x * z + y * w), s * (y * z - x * w), 1 - s * (x * x + y * y)),
+    )
+    chosen = next((a for a in axes[:2] if a[2] * a[2] <= 0.5), axes[2])
+    return np.arctan2(
+        chosen[1], chosen[0]
+    )  # numpy's arctan2, not math's: they differ in the last bit
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> float:

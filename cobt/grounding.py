@@ -7,6 +7,7 @@ e end effector ∈ {"near", "not_near"}. None is unknown (written ``_`` in table
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -15,7 +16,7 @@ import numpy as np
 
 from .demonstration import Demonstration, GripperEvents
 from .errors import GroundingError, SegmentationError
-from .geometry import Pose, upright_yaw
+from .geometry import Pose, length, upright_yaw
 from .segmentation import Segmentation, select_boundaries
 
 VARIABLES = ("g", "o", "e")
@@ -106,19 +107,30 @@ class Grounder:
     ) -> GroundedState:
         """One grounded state. ``start_distance``: the target's distance to its goal position at the
         start (design §4: ``near`` means at least the threshold closer than that)."""
-        gap = target_position[None] - self.goal_position(goal_pose)[None]
-        d = float(np.linalg.norm(gap, axis=-1)[0])  # = target_goal_distance, for one pose
+        return self.ground_at(
+            g, ee_position, target_position, self.goal_position(goal_pose), start_distance
+        )
+
+    def ground_at(
+        self,
+        g: str | None,
+        ee_position: np.ndarray,
+        target_position: np.ndarray,
+        goal_position: np.ndarray,
+        start_distance: float,
+    ) -> GroundedState:
+        """:meth:`ground` with the target's goal position (3,) m (:meth:`goal_position`) given."""
+        # target_goal_distance for one pose: numpy's norm along an axis sums the squares left to
+        # right, as these Python floats do
+        dx, dy, dz = (target_position - goal_position).tolist()
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
         if d <= self.threshold:
             o = "on_goal"
         elif d <= start_distance - self.threshold:
             o = "near"
         else:
             o = None
-        e = (
-            "near"
-            if np.linalg.norm(ee_position - target_position) <= self.threshold
-            else "not_near"
-        )
+        e = "near" if length(ee_position - target_position) <= self.threshold else "not_near"
         return GroundedState(g, o, e)
 
     def gripper_value(self, closedness: float) -> str:

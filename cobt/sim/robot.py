@@ -8,15 +8,17 @@ physics advances one 2 ms step. Objects move only through contact.
 
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Callable, Mapping
 
+import daqp
 import mink
 import mujoco
 import numpy as np
 
 from ..errors import SimulationError
-from ..geometry import Pose, quat_from_yaw, quat_multiply
+from ..geometry import Pose, length, quat_from_yaw, quat_multiply
 from . import model as mdl
 from .tasks import TASKS, TaskSpec
 
@@ -191,16 +193,33 @@ class _DifferentialIK:
         self.task.set_target(mink.SE3(np.concatenate([quaternion, position])))
 
     def velocity(self, horizon: float) -> np.ndarray:
-        """Joint velocities (rad/s) that move the TCP towards the target over ``horizon`` s."""
+        """Joint velocities (rad/s) that move the TCP towards the target over ``horizon`` s.
+
+        What ``mink.solve_ik(configuration, [task], horizon, "daqp", damping=1e-6, limits=...)``
+        returns, bit for bit: mink's QP, handed to DAQP as qpsolvers' DAQP interface hands it.
+        Called directly, because around the QP itself those layers (a joint-limit check that only
+        logs at debug level, the problem and solution objects) took as long as the solve, every
+        2 ms."""
         self.configuration.update()
-        try:
-            return mink.solve_ik(
-                self.configuration, [self.task], horizon, "daqp", damping=1e-6, limits=self.limits
-            )
-        except mink.NoSolutionFound as exc:
+        problem = mink.build_ik(
+            self.configuration, [self.task], horizon, damping=1e-6, limits=self.limits
+        )
+        g, h = problem.G, problem.h
+        if g is None or h is None:  # no limit active
+            g, h = np.zeros((0, problem.q.size)), np.zeros(0)
+        x, _, exitflag, _ = daqp.solve(
+            problem.P,
+            problem.q,
+            g,
+            h,
+            np.full(h.size, -1e30),  # no lower bounds: G x <= h only
+            np.zeros(h.size, dtype=ctypes.c_int),  # all inequalities; DAQP writes into it
+        )
+        if exitflag <= 0:
             raise SimulationError(
                 f"the IK has no solution within the joint limits at q = {np.round(self.q, 3)} rad"
-            ) from exc
+            )
+        return x / horizon
 
     def integrate(self, v: np.ndarray, dt: float) -> None:
         self.q[:] += v * dt
@@ -275,6 +294,7 @@ class SimRobot:
         self._arm_act = np.array([m.actuator(j).id for j in mdl.JOINT_NAMES])
         fingers = ("left_finger", "right_finger")
         self._finger_qpos = np.array([m.jnt_qposadr[m.joint(f).id] for f in fingers])
+        self._finger_qpos_list = self._finger_qpos.tolist()
         self._finger_act = np.array([m.actuator(f).id for f in fingers])
         self._tcp = m.site("tcp").id
         self._base = m.body("base").id
@@ -356,8 +376,10 @@ class SimRobot:
 
     def gripper(self) -> float:
         """Measured closedness from the finger positions: 0 fully open … 1 fully closed."""
-        travel = self.data.qpos[self._finger_qpos].mean()
-        return float(np.clip(travel / mdl.FINGER_TRAVEL, 0.0, 1.0))
+        # the mean and the clip of numpy, on two floats: (a + b) / 2 is numpy's mean of two
+        qpos, (left, right) = self.data.qpos, self._finger_qpos_list
+        travel = (float(qpos[left]) + float(qpos[right])) / 2
+        return min(max(travel / mdl.FINGER_TRAVEL, 0.0), 1.0)
 
     def _body(self, name: str) -> int:
         if name not in self.object_names:
@@ -400,8 +422,8 @@ class SimRobot:
         Each is kept until changed; None leaves it as it is.
         """
         if pose is not None:
-            finite = np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.quaternion))
-            if not finite or np.linalg.norm(pose.quaternion) < 1e-9:
+            values = np.concatenate([pose.position, pose.quaternion]).tolist()
+            if not all(map(math.isfinite, values)) or length(np.asarray(pose.quaternion)) < 1e-9:
                 raise SimulationError(
                     f"commanded pose must be finite with a non-zero quaternion, got {pose}"
                 )
