@@ -436,6 +436,10 @@ class Client:
         finished = threading.Event()
 
         def status(message: dict) -> None:
+            # A status of a run overtaken by its "finished" (they can arrive out of order) is
+            # stale: the caller never sees a run running again after it finished.
+            if finished.is_set() and message.get("state") != "finished":
+                return
             on_status(message)  # type: ignore[misc]
             if message.get("state") == "finished":
                 finished.set()
