@@ -170,7 +170,7 @@ def calibrate_held(
     frame, its end effector in the base frame. Raises CalibrationError when the gripper never
     closes, the held path is too short or straight to fix the rotation, or the fit is poor."""
     src = demo.source or "demonstration"
-    events = gripper_events(demo.gripper, gripper_threshold)
+    events = gripper_events(demo.gripper, gripper_threshold, demo.t)
     closed = demo.gripper > events.threshold_
     if not closed.any():
         raise CalibrationError(

@@ -126,10 +126,26 @@ class GripperEvents:
         return self.values[k] if k >= 0 else None
 
 
-def gripper_events(gripper: np.ndarray, threshold: float | None = None) -> GripperEvents:
+GRIPPER_HELD_S = 0.5  # a gripper level is one the signal holds this long, not a spike
+
+
+def gripper_events(
+    gripper: np.ndarray, threshold: float | None = None, t: np.ndarray | None = None
+) -> GripperEvents:
     """Split a raw gripper signal into open/close events with hysteresis around ``threshold``
-    (default: midway between the signal's low and high levels)."""
+    (default: midway between the signal's low and high levels).
+
+    The levels are its 1st and 99th percentiles, widened, when the sample times ``t`` (s) are
+    given, to the lowest and highest values it holds for GRIPPER_HELD_S (a running median): a
+    percentile is a fraction of the time, so a grasp of a few seconds in a long idle recording
+    would not reach the 99th."""
     lo, hi = float(np.percentile(gripper, 1)), float(np.percentile(gripper, 99))
+    if t is not None and gripper.shape[0] > 2:
+        step = float(np.median(np.diff(t)))
+        width = int(min(GRIPPER_HELD_S / step, gripper.shape[0])) if step > 0 else 1
+        if width > 1:
+            held = _running_median(gripper, width | 1)
+            lo, hi = min(lo, float(held.min())), max(hi, float(held.max()))
     if threshold is None:
         if hi - lo < 0.05:
             return GripperEvents(0.5 if hi < 0.5 else lo - 0.1, np.zeros(0, int), ())
@@ -146,6 +162,15 @@ def gripper_events(gripper: np.ndarray, threshold: float | None = None) -> Gripp
         outside[changes].astype(int),
         tuple("close" if c else "open" for c in level[changes]),
     )
+
+
+def _running_median(x: np.ndarray, width: int) -> np.ndarray:
+    """The median of ``x`` over each window of ``width`` (odd) samples that fits inside it."""
+    # Subsampled so that a window holds at most 25 samples: a 500 Hz signal's 0.5 s median is
+    # the level it holds either way, at a twentieth of the cost.
+    stride = max(1, width // 25)
+    windows = np.lib.stride_tricks.sliding_window_view(x[::stride], max(1, width // stride))
+    return np.median(windows, axis=1)
 
 
 def read_csv(path: str | Path) -> Demonstration:
@@ -486,7 +511,7 @@ def check_sense(demo: Demonstration) -> tuple[str, ...]:
     grid = np.arange(t[0], t[-1], SENSE_GRID_S)
     if grid.size < 3:
         return ()
-    events = gripper_events(demo.gripper)
+    events = gripper_events(demo.gripper, t=demo.t)
     closed = _closed(demo, events)
     at = np.clip(np.searchsorted(t, grid[1:]), 0, demo.n_samples - 1)
     ee = np.column_stack([np.interp(grid, t, demo.ee_positions[:, c]) for c in range(3)])

@@ -28,7 +28,9 @@ flat top (which never dips) and a slow-down to half the peak, which is no change
 floor of half the rest band keeps out rests, whose pieces lie below 0.35 of it (hand tremor,
 smoothed) in the paused recordings of every simulated demonstrator at seeds 0 and 1, novices
 included, while the continuous demonstrators' slow phases run at 10–25 % of the peak. Rests
-longer than LONG_REST_S are not searched inside.
+longer than LONG_REST_S are not searched inside, and the motion level (the 98th-percentile
+speed) and the noise σ are taken outside them, so that a long idle time before, between or after
+the motions does not sink the motion level into the rest.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import gaussian_filter1d, median_filter
 
 from .demonstration import Demonstration, GripperEvents, gripper_events
 from .errors import SegmentationError
@@ -50,6 +52,8 @@ GRID_HZ = 50.0  # speed grid; 20 ms resolves 0.5 s gripper pauses and keeps rupt
 SMOOTHING_S = 0.06  # Gaussian sigma on positions before differencing (hand tremor is ~1 mm)
 MIN_SEGMENT_S = 0.16
 LONG_REST_S = 20.0  # change points are sought on either side of a rest this long, not across it
+REST_BAND = 0.08  # of the span from the rest level up to the motion level: still resting below it
+MOTION_WINDOW_S = 0.5  # a motion's speed holds for this long; a median over it ignores spikes
 # A slow-down (see the module docstring for why these values): a piece of the detector's fit whose
 # speed is below SLOW_DOWN of the lower of the peaks around it and above SLOW_FLOOR of the rest
 # band; it spans the neighbouring pieces below SLOW_EDGE of the way from its speed up to that peak.
@@ -173,18 +177,22 @@ def segment(
     become 'state' candidates. The continuous variables (o, e) are grounded only where the speed
     changes.
     """
-    events = gripper_events(demo.gripper, gripper_threshold)
+    events = gripper_events(demo.gripper, gripper_threshold, demo.t)
     state_changes = events.indices
     prof = speed_profile(demo, grid_hz)
     v = prof.speed
     n = v.shape[0]
+    rest = float(np.percentile(v, 10))
+    # The motion level and the noise are the signal's outside its long rests: a percentile of the
+    # whole time span falls into the rest when a short motion sits in a long idle recording.
+    active = _outside_long_rests(v, rest, grid_hz)
     # Noise of the speed signal from the median absolute first difference: robust to the motions.
-    sigma = max(1.4826 * np.median(np.abs(np.diff(v))) / np.sqrt(2.0), 1e-4)
+    steps = np.abs(np.diff(v))[active[1:] & active[:-1]]
+    sigma = max(1.4826 * float(np.median(steps)) / np.sqrt(2.0), 1e-4)
     penalty = 2.0 * sigma**2 * np.log(n) * 10.0
     min_size = max(2, int(MIN_SEGMENT_S * grid_hz))
-    rest = float(np.percentile(v, 10))
-    peak = float(np.percentile(v, 98))
-    rest_band = rest + 0.08 * (peak - rest)
+    peak = float(np.percentile(v[active], 98))
+    rest_band = rest + REST_BAND * (peak - rest)
     bkps = [
         b
         for b in _between_long_rests(v, penalty, min_size, change_points, rest_band, grid_hz)
@@ -285,6 +293,23 @@ def _slow_downs(means: np.ndarray, rest_band: float) -> list[tuple[int, int]]:
         else:
             found.append((first, last))
     return found
+
+
+def _outside_long_rests(v: np.ndarray, rest: float, grid_hz: float) -> np.ndarray:
+    """Mask (M,) of the grid samples of speed ``v`` (m/s) outside every rest longer than
+    LONG_REST_S: what is left of the recording once its long rests, of any length, are cut out. A
+    rest here lies below the rest band drawn up from ``rest`` (m/s) to the fastest speed held for
+    MOTION_WINDOW_S (a median, so no single spike sets it), which, unlike a percentile, does not
+    depend on how long the rests are. Where no rest is that long, or nothing moves, every sample
+    is kept."""
+    width = max(1, int(MOTION_WINDOW_S * grid_hz)) | 1
+    held = float(np.max(median_filter(v, size=width, mode="nearest")))
+    band = rest + REST_BAND * (held - rest)
+    active = np.ones(v.shape[0], bool)
+    for a, b in _runs(v < band):
+        if b + 1 - a > LONG_REST_S * grid_hz:
+            active[a : b + 1] = False
+    return active if active.any() else ~active
 
 
 def _between_long_rests(

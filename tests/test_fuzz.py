@@ -42,9 +42,7 @@ def _check(harness, outcome, detail):
 def test_every_corpus_case_gets_what_it_must_over_the_planner(harness, name):
     make, expected = fuzz.SENSE_CASES[name]
     outcome, detail = harness.learn_rpc(make(harness.demo))
-    if name == "ten_minutes_mostly_idle":  # segmentation refuses it today (test_sense: xfail)
-        assert outcome in ("accepted", "error")
-    elif expected == "accepted":
+    if expected == "accepted":
         assert outcome == "accepted", detail
     else:
         assert outcome == expected, detail  # never silently accepted

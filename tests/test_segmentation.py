@@ -97,3 +97,62 @@ def test_a_slow_down_without_a_stop_is_a_boundary_that_the_change_points_find():
 def test_a_slow_down_to_half_the_peak_is_no_boundary():
     speed, _ = slow_down_speed(peak=0.3, slow=0.15)
     assert [c.kind for c in segment(along_x(speed)).candidates] == ["onset", "offset"]
+
+
+def _with_idle(demo, before_s, after_s, seed=0):
+    """``demo`` with the hand resting (tremor 0.2 mm, tracker noise 0.5 mm) ``before_s`` seconds
+    before its first sample and ``after_s`` after its last, at its own sample rate."""
+    rng = np.random.default_rng(seed)
+    step = float(np.median(np.diff(demo.t)))
+    nb, na = int(before_s / step), int(after_s / step)
+
+    def pad(first, last):
+        return np.vstack([np.repeat(first[None], nb, 0), last, np.repeat(last[-1][None], na, 0)])
+
+    t = np.concatenate(
+        [
+            demo.t[0] - step * np.arange(nb, 0, -1),
+            demo.t,
+            demo.t[-1] + step * np.arange(1, na + 1),
+        ]
+    )
+    n = t.shape[0]
+    ee = pad(demo.ee_positions[0], demo.ee_positions)
+    ee[:nb] += rng.normal(0, 2e-4, (nb, 3))
+    ee[n - na :] += rng.normal(0, 2e-4, (na, 3))
+    quat = pad(demo.ee_quaternions[0], demo.ee_quaternions)
+    grip = np.concatenate(
+        [np.full(nb, demo.gripper[0]), demo.gripper, np.full(na, demo.gripper[-1])]
+    )
+    objects = {}
+    for o in demo.objects:
+        p = pad(o.positions[0], o.positions)
+        p[:nb] += rng.normal(0, 5e-4, (nb, 3))
+        p[n - na :] += rng.normal(0, 5e-4, (na, 3))
+        objects[o.name] = np.hstack([p, pad(o.quaternions[0], o.quaternions)])
+    return from_arrays(t - t[0], np.hstack([ee, quat]), grip, objects)
+
+
+@pytest.mark.parametrize(("before_s", "after_s"), [(590, 0), (0, 590), (300, 290), (60, 0)])
+def test_a_short_motion_in_a_long_idle_recording_gives_the_same_boundaries(before_s, after_s):
+    demo = pick_place(0)
+    base = segment(demo)
+    idle = _with_idle(demo, before_s, after_s)
+    seg = segment(idle)
+    assert [c.kind for c in seg.candidates] == [c.kind for c in base.candidates]
+    times = [c.time - before_s for c in seg.candidates]
+    assert np.allclose(times, [c.time for c in base.candidates], atol=0.2)
+    assert seg.motion_level_ == pytest.approx(base.motion_level_, rel=0.05)
+    assert len(seg.gripper_events.indices) == len(base.gripper_events.indices)
+
+
+def test_a_ten_minute_recording_of_a_resting_hand_still_never_moves():
+    n = 600 * 500
+    rng = np.random.default_rng(0)
+    t = np.arange(n) / 500.0
+    ee = np.tile([0.4, 0.0, 0.2, 0.0, 1.0, 0.0, 0.0], (n, 1))
+    ee[:, :3] += rng.normal(0, 2e-4, (n, 3))
+    box = np.tile([0.5, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0], (n, 1))
+    box[:, 1] = np.linspace(0, 0.2, n)  # pushed by someone else
+    with pytest.raises(SegmentationError, match="never moves"):
+        segment(from_arrays(t, ee, np.zeros(n), {"box": box}))

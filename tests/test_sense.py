@@ -70,17 +70,18 @@ def test_each_class_of_nonsense_is_refused_or_warned_about_in_words(demo, name):
     assert all("\n" not in w for w in warned)
 
 
-@pytest.mark.parametrize("name", [n for n in ACCEPTED if n != "ten_minutes_mostly_idle"])
+@pytest.mark.parametrize("name", sorted(ACCEPTED))
 def test_valid_but_unusual_files_learn_the_same_table_without_warnings(demo, labels, name):
     d = parse_csv(fuzz.SENSE_CASES[name][0](demo))
     assert d.warnings == ()
     assert [a.label for a in pipeline.learn(d, "x").actions] == labels
 
 
-@pytest.mark.xfail(reason="segmentation refuses it: its speed peak is a percentile of the time")
-def test_a_ten_minute_mostly_idle_recording_is_learned(demo, labels):
+def test_a_ten_minute_mostly_idle_recording_learns_the_same_skill(demo):
     d = parse_csv(fuzz.SENSE_CASES["ten_minutes_mostly_idle"][0](demo))
-    assert [a.label for a in pipeline.learn(d, "x").actions] == labels
+    base, idle = pipeline.learn(demo, "base"), pipeline.learn(d, "idle")
+    assert [a.label for a in idle.actions] == [a.label for a in base.actions]
+    assert [(a.pre, a.eff) for a in idle.actions] == [(a.pre, a.eff) for a in base.actions]
 
 
 def test_millisecond_timestamps_learn_the_right_skill_within_ten_seconds(demo, labels, tmp_path):
