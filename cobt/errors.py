@@ -4,8 +4,23 @@ Messages name the input, the offending value and what would be valid.
 """
 
 
+def one_line(text: str) -> str:
+    """``text`` as one printable line: its lines (clingo's messages run over several) stripped and
+    joined with "; " (after a colon, with a space), blank ones dropped; the other control
+    characters (terminal escapes) shown as ``\\x1b``-style escapes."""
+    joined = ""
+    for line in (ln.strip() for ln in text.splitlines()):
+        if line:
+            joined += ("" if not joined else " " if joined.endswith(":") else "; ") + line
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in joined)
+
+
 class CobtError(Exception):
-    """Base class of every error CoBT raises on purpose."""
+    """Base class of every error CoBT raises on purpose. Its text is one printable line
+    (:func:`one_line`), whatever its message holds: it reaches a terminal or an RPC reply."""
+
+    def __str__(self) -> str:
+        return one_line(super().__str__())
 
 
 class DemonstrationError(CobtError):

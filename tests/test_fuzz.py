@@ -12,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cobt import fuzz
+from cobt.cli import main
 from cobt.services import protocol as p
 
 CLEAN = ("error", "warning", "accepted")
@@ -35,6 +36,8 @@ def harness(tmp_path_factory):
 
 def _check(harness, outcome, detail):
     assert outcome in CLEAN, detail
+    if outcome == "error":  # one printable line, whatever clingo or the input put in it
+        assert detail.isprintable(), detail
     assert not harness.data_lost(), "the stored skill changed or no longer loads"
 
 
@@ -156,6 +159,24 @@ def test_queries_get_answers_or_a_clean_error(harness, text):
         assert outcome == "error"
 
 
+@pytest.mark.parametrize(
+    "text",
+    [
+        "p(X) :- not q(X).",  # clingo: "unsafe variables in:", the rule, a note: three lines
+        "a :- b(X), X > Y.",
+        "\x1b[2J p(1).",  # a terminal escape, echoed by clingo's lexer error
+        "p(1). % \x1b]52;c;aGVsbG8=\x07\n q(",
+    ],
+)
+def test_a_query_error_is_one_printable_line_over_rpc_and_the_command_line(harness, text, capsys):
+    outcome, detail = harness.rpc("query", json.dumps({"args": {"query": text}}).encode())
+    assert outcome == "error" and detail.isprintable(), detail
+    assert main(["query", text, "--kb", str(harness.root / "kb")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("cobt: error: the query ") and err.count("\n") == 1, err
+    assert err.rstrip("\n").isprintable(), err
+
+
 def test_include_and_script_are_refused(harness):
     for text in ('#include "/etc/passwd".', "#script (python) import os #end."):
         outcome, detail = harness.rpc("query", json.dumps({"args": {"query": text}}).encode())
@@ -167,6 +188,7 @@ def test_the_campaign_counts_its_cases_in_a_worker_and_loses_nothing():
     d = figures.as_dict()
     assert d["tried"] == 40
     assert d["clean_errors"] + d["accepted_with_warning"] + d["accepted"] >= 38
+    assert d["multiline_errors"] == {}, figures.failures
     assert (d["tracebacks"], d["hangs"], d["data_lost"], d["silent"]) == (0, 0, 0, 0), (
         figures.failures
     )

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from cobt import errors
-from cobt.errors import CobtError
+from cobt.errors import CobtError, one_line
 
 log = logging.getLogger("cobt.services")
 
@@ -110,7 +110,7 @@ class ServiceError(CobtError):
     def __init__(self, code: str, message: str, method: str = ""):
         super().__init__(message)
         self.code = code
-        self.message = message
+        self.message = one_line(message)
         self.method = method
 
     def as_dict(self) -> dict[str, str]:
