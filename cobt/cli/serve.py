@@ -200,6 +200,36 @@ def register(sub, add, kb_arg) -> None:
         help="the only robot ids user NAME (a robot) may serve and claim; repeatable; default: any",
     )
 
+    sp = services.add_parser(
+        "tls",
+        help="create a certificate authority and a TLS certificate per process",
+        description="Create DIR/ca.pem and DIR/ca.key (the set-up's certificate authority; the "
+        "key stays in DIR) and, for each process NAME, DIR/NAME/ with cert.pem, key.pem "
+        "(readable by its owner only) and ca.pem: give that folder to the process with --tls "
+        "DIR/NAME. The certificates are valid for loopback and each --host; with --tls every "
+        "link is zenoh's tls/ transport with mutual authentication. Needs the openssl command.",
+        epilog=SERVE_EPILOG,
+        formatter_class=fmt,
+    )
+    sp.set_defaults(fn=_serve_tls)
+    sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
+    sp.add_argument(
+        "--name",
+        action="append",
+        metavar="NAME",
+        default=None,
+        help="a process to make a certificate for; repeatable; default: router planner robot "
+        "operator reader",
+    )
+    sp.add_argument(
+        "--host",
+        action="append",
+        metavar="HOST",
+        default=None,
+        help="a host name or IP address the listening processes are reached at (the router's, "
+        "across machines); repeatable; loopback is always included",
+    )
+
     call = add(
         "call",
         _no_service,
@@ -301,6 +331,13 @@ def _credentials_arg(parser, suppress: bool = False) -> None:
         help="a 'user:password' file (from `cobt serve credentials`) to authenticate with "
         "(default: $COBT_CREDENTIALS)",
     )
+    parser.add_argument(
+        "--tls",
+        metavar="DIR",
+        default=argparse.SUPPRESS if suppress else os.environ.get("COBT_TLS"),
+        help="this process's certificate folder (DIR/NAME from `cobt serve tls DIR`): every "
+        "link is tls/ with mutual authentication, endpoints are tls/HOST:PORT (default: $COBT_TLS)",
+    )
 
 
 def _access_args(parser) -> None:
@@ -364,9 +401,11 @@ def add_network_args(parser, suppress: bool = False) -> None:
 
 def network_from_args(args, mode: str | None = None) -> Network:
     from ..services.access import read_access, read_credentials
+    from ..services.tls import read_tls
 
     credentials = getattr(args, "credentials", None)
     access = getattr(args, "access", None)
+    tls = getattr(args, "tls", None)
     return Network(
         mode=mode or getattr(args, "mode", None),
         listen=tuple(getattr(args, "listen", None) or ()),
@@ -376,6 +415,7 @@ def network_from_args(args, mode: str | None = None) -> Network:
         access=read_access(access) if access else None,
         prefix=getattr(args, "prefix", "cobt"),
         insecure=getattr(args, "insecure", False),
+        tls=read_tls(tls) if tls else None,
     )
 
 
@@ -535,7 +575,18 @@ def _client(net, prefix: str):
         prefix,
         config_file=net.config_file,
         credentials=net.credentials,
+        tls=net.tls,
     )
+
+
+def _serve_tls(args) -> int:
+    from ..services.tls import DEFAULT_NAMES, write_tls
+
+    written = write_tls(args.directory, tuple(args.name or DEFAULT_NAMES), tuple(args.host or ()))
+    print(f"wrote {written[0]} and {written[0].with_suffix('.key')} (the CA: keep ca.key here)")
+    for folder in written[1:]:
+        print(f"wrote {folder}/ (cert.pem, key.pem, ca.pem: --tls {folder})")
+    return 0
 
 
 def _serve_credentials(args) -> int:

@@ -37,6 +37,7 @@ from cobt.knowledge_base import skill_from_record
 from . import protocol as p
 from .access import Credentials
 from .config import Network, open_session
+from .tls import Tls
 
 DEFAULT_TIMEOUT_S = 10.0
 LEARN_TIMEOUT_S = 120.0
@@ -217,11 +218,12 @@ class Client:
         timeout: float = DEFAULT_TIMEOUT_S,
         config_file: str | None = None,
         credentials: Credentials | None = None,
+        tls: Tls | None = None,
     ):
         self.prefix = p.check_prefix(prefix)
         self.timeout = timeout
         self.network = Network(
-            mode, tuple(listen), tuple(connect), config_file, credentials, prefix=prefix
+            mode, tuple(listen), tuple(connect), config_file, credentials, prefix=prefix, tls=tls
         )
         self.session = open_session(self.network, "caller")
         self.liveliness = Liveliness(self.session, self.prefix)

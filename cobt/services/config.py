@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 
 from .access import Access, AccessError, Credentials, acl_config, dictionary_file
 from .protocol import UNREACHABLE, Unreachable, log
+from .tls import Tls, TlsError
 
 LOCAL_ENDPOINT = "tcp/127.0.0.1:7448"
 """Where the planner listens, and the others connect, on one machine (zenoh's usual 7447 is left
@@ -64,6 +65,8 @@ class Network:
     """The prefix the access-control rules protect."""
     insecure: bool = False
     """Allow listening beyond loopback without an access file."""
+    tls: Tls | None = None
+    """This process's TLS files: every link is ``tls/`` with mutual authentication."""
 
     def effective_mode(self, role: str) -> str:
         if role == "router":
@@ -81,6 +84,8 @@ class Network:
             parts.append("listening on " + ", ".join(listen))
         if connect:
             parts.append("connecting to " + ", ".join(connect))
+        if self.tls is not None:
+            parts.append(f"mutual TLS with {self.tls.certificate}")
         if self.credentials is not None:
             parts.append(f"as user {self.credentials.user}")
         if self.access is not None:
@@ -107,6 +112,13 @@ class Network:
                 "with --credentials a robot or caller is a zenoh client of the planner or router "
                 "(peers would link to each other, past its access control): drop --mode peer"
             )
+        if self.tls is not None:
+            plain = [e for e in sum(self.endpoints(role), []) if not e.startswith("tls/")]
+            if plain:
+                raise TlsError(
+                    f"with --tls every endpoint is tls/HOST:PORT, not {plain[0]}: its traffic "
+                    "would go unencrypted, past the certificates"
+                )
         if self.access is not None or self.insecure:
             return
         exposed = [e for e in self.endpoints(role)[0] if not _loopback(e)]
@@ -136,6 +148,12 @@ class Network:
                 )
             if not connect and role != "planner":
                 connect = [LOCAL_ENDPOINT]
+        if self.tls is not None:  # the defaults over TLS (explicit endpoints are the user's)
+            defaults = (LOCAL_ENDPOINT, ROUTER_ENDPOINT, EPHEMERAL_LOOPBACK)
+            listen = [_over_tls(e) if e in defaults and e not in self.listen else e for e in listen]
+            connect = [
+                _over_tls(e) if e in defaults and e not in self.connect else e for e in connect
+            ]
         return listen, connect
 
 
@@ -181,7 +199,13 @@ def zenoh_config(network: Network, role: str, wait: bool, dictionary: str = "") 
         put("access_control", acl_config(network.access, network.prefix))
     if usrpwd:
         put("transport/auth/usrpwd", usrpwd)
+    if network.tls is not None:
+        put("transport/link/tls", network.tls.zenoh_config())
     return cfg
+
+
+def _over_tls(endpoint: str) -> str:
+    return "tls/" + endpoint.split("/", 1)[1]
 
 
 def _loopback(endpoint: str) -> bool:
