@@ -86,6 +86,9 @@ def add_bench_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--requests", type=int, default=50, help="requests per client (default 50)")
     ap.add_argument("--hostile", type=int, default=1000, help="malformed requests (default 1000)")
     ap.add_argument("--pings", type=int, default=1000, help="no-op round trips (default 1000)")
+    ap.add_argument(
+        "--sessions", type=int, default=20, help="transports: sessions opened (default 20)"
+    )
     ap.add_argument("--kills", type=int, default=3, help="robots killed mid-execution (default 3)")
     ap.add_argument("--json", action="store_true", help="also print the figures as one JSON object")
 
@@ -418,12 +421,14 @@ def build_parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         default="learning",
-        choices=("learning", "novice", "query", "services", "tables", "fuzz"),
+        choices=("learning", "novice", "query", "services", "transports", "tables", "fuzz"),
         help="learning (default): learning time, tree tick, control step; novice: novice "
         "demonstrations over --seeds, their conflicts, repairs and one trial each; tables: how "
         "many --seeds of each of --tasks in each --style learn the task's expected table; query: "
         "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
-        "round trip, concurrency, hostile requests and kill detection (services/bench.py); fuzz: "
+        "round trip, concurrency, hostile requests and kill detection (services/bench.py); "
+        "transports: session set-up and ping over tcp and mutual TLS, with and without user/"
+        "password (needs openssl); fuzz: "
         "--cases malformed inputs, counted as clean errors, tracebacks, hangs, warnings and "
         "data lost (cobt/fuzz.py)",
     )

@@ -5,6 +5,7 @@
     cobt serve router --access auth/access.json              # where zenohd is not installed
     cobt serve web [--http 127.0.0.1:8080] [--connect E]     # the live view in the browser
     cobt serve credentials auth                              # users, roles, passwords (0600)
+    cobt serve tls tls --host 10.0.0.2                       # a CA and a certificate per process
     cobt call ping [--count 1000]
     cobt call learn demo.csv --name cube_to_tray
     cobt call execute cube_to_tray --robot r1 --watch
@@ -46,7 +47,14 @@ refuses at the handshake any user or password not in it; each role (read, teach,
 robot) may use only its own methods, and a denied call gets no reply, reported as
 "not authorized or not reachable". Without --access nothing listens beyond 127.0.0.1 unless
 --insecure is given.
-COBT_CREDENTIALS and COBT_ACCESS name the files when the options are not given."""
+
+TLS (zenoh's tls/ transport, mutual authentication: a process without a certificate of the set-up's
+CA gets no session):
+  cobt serve tls tls --host 10.0.0.2   # tls/ca.pem, tls/ca.key, tls/router/, tls/planner/, tls/robot/, ...
+  cobt serve router --listen tls/0.0.0.0:7447 --tls tls/router --access auth/access.json
+  cobt serve robot --id r1 --task pick_place --connect tls/10.0.0.2:7447 --tls tls/robot --credentials auth/robot.cred
+With --tls every endpoint is tls/HOST:PORT.
+COBT_CREDENTIALS, COBT_ACCESS and COBT_TLS name the files when the options are not given."""
 
 CALL_EPILOG = """examples:
   cobt call ping --count 1000

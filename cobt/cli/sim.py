@@ -228,6 +228,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(d))
         return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
+    if what == "transports":
+        from ..services.bench import transports
+
+        figures = transports(sessions=args.sessions, pings=args.pings)
+        if args.json:
+            print(json.dumps(figures))
+        return 0
     if what == "services":
         from ..services.bench import run_from_args  # zenoh only where the services are timed
 

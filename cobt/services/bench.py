@@ -56,13 +56,13 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-AUTH_ENV = ("COBT_CREDENTIALS", "COBT_ACCESS")
+AUTH_ENV = ("COBT_CREDENTIALS", "COBT_ACCESS", "COBT_TLS")
 
 
 class ServiceProcess:
     """A ``cobt serve ...`` process whose output goes to ``log``. Only its ``argv`` says which
     credentials and access rules it uses: $COBT_CREDENTIALS and $COBT_ACCESS of the caller's
-    shell are not passed on (a credentialed process cannot join an open planner)."""
+    shell are not passed on (a credentialed process cannot join an open planner), nor is $COBT_TLS."""
 
     def __init__(self, name: str, argv: Sequence[str], log_dir: Path):
         self.name = name
@@ -595,6 +595,70 @@ def rpc_noop(pings: int = 1000, out: Callable[[str], None] = lambda line: None) 
         f"zenoh get on a bare queryable, interleaved: median {figures['bare_zenoh_ms']:.3f} ms, "
         f"p99 {figures['bare_zenoh_p99_ms']:.3f} ms; ratio {figures['rpc_ratio']:.2f}×"
     )
+    return figures
+
+
+TRANSPORTS = ("tcp", "tls", "tcp+usrpwd", "tls+usrpwd")
+"""What ``cobt bench transports`` compares: plain tcp, mutual TLS, each with and without user/
+password authentication and access control."""
+
+
+def transports(
+    sessions: int = 20, pings: int = 1000, out: Callable[[str], None] = print
+) -> dict[str, dict]:
+    """Session set-up and no-op round trip over each of :data:`TRANSPORTS`: a ``cobt serve
+    planner`` process on a free loopback port, configured for it, and from this process
+    ``sessions`` times a client session opened (with its liveliness subscriber) until its first
+    ping is answered, then ``pings`` pings on one session. Returns, per transport, the median
+    and p99 (ms) of both. Needs the openssl command (``cobt serve tls``)."""
+    from .access import read_credentials, write_credentials
+    from .tls import read_tls, write_tls
+
+    figures: dict[str, dict] = {}
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
+        write_tls(tmp / "tls", ("planner", "operator"))
+        write_credentials(tmp / "auth", {"planner": ("planner",), "operator": ("read", "teach")})
+        for transport in TRANSPORTS:
+            tls, auth = transport.startswith("tls"), transport.endswith("usrpwd")
+            ep = free_endpoint().replace("tcp/", "tls/" if tls else "tcp/")
+            argv = ["planner", "--kb", str(tmp / f"kb-{len(figures)}"), "--listen", ep]
+            argv += ["--tls", str(tmp / "tls" / "planner")] if tls else []
+            argv += ["--access", str(tmp / "auth" / "access.json")] if auth else []
+            planner = ServiceProcess("planner", argv, tmp)
+            options = {
+                "connect": [ep],
+                "tls": read_tls(tmp / "tls" / "operator") if tls else None,
+                "credentials": read_credentials(tmp / "auth" / "operator.cred") if auth else None,
+            }
+            try:
+                wait_listening(ep, [planner])
+                with Client(**options) as c:
+                    wait_ready(c, procs=[planner])
+                    setup = []
+                    for _ in range(sessions):
+                        t0 = time.perf_counter()
+                        with Client(**options) as fresh:
+                            fresh.ping()
+                            setup.append(1e3 * (time.perf_counter() - t0))
+                    rt = c.round_trip(pings)
+            finally:
+                planner.kill()
+            setup.sort()
+            figures[transport] = {
+                "sessions": sessions,
+                "setup_median_ms": round(statistics.median(setup), 2),
+                "setup_p99_ms": round(setup[min(sessions - 1, int(0.99 * sessions))], 2),
+                "pings": pings,
+                "ping_median_ms": rt["median_ms"],
+                "ping_p99_ms": rt["p99_ms"],
+            }
+            f = figures[transport]
+            out(
+                f"{transport:<11} session set-up + first ping ({sessions}×): median "
+                f"{f['setup_median_ms']:.1f} ms, p99 {f['setup_p99_ms']:.1f} ms; ping ({pings}×): "
+                f"median {f['ping_median_ms']:.3f} ms, p99 {f['ping_p99_ms']:.3f} ms"
+            )
     return figures
 
 
