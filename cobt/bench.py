@@ -626,3 +626,98 @@ def bench_tables(
             cells.append(f"{sum(r.ok for r in mine)}/{len(mine)}")
         out(f"{task:<14}" + "".join(f"{c:>12}" for c in cells))
     return rows
+
+
+# --- kill -9 during learns ----------------------------------------------------------------------
+
+KILL_NAMES = ("a", "b", "c")
+"""The skills the killed learns write: two stored before, one new."""
+
+
+def _tmp_entries(root: Path) -> int:
+    """``.tmp-`` entries (interrupted writes) anywhere under ``root``."""
+    return sum(n.startswith(".tmp-") for _, dirs, files in os.walk(root) for n in (*dirs, *files))
+
+
+def bench_kills(
+    kills: int = 100, seed: int = 0, out: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """``cobt learn`` processes killed with SIGKILL at a random moment of their run, ``kills``
+    times, on one knowledge base holding two skills learned before; then the knowledge base
+    opened again and every skill and version read. The moment is uniform over the last 60 % of
+    an unkilled learn's wall time (the first part is Python starting and importing, which
+    writes nothing), so most kills fall in learning or storing. Counts the kills that hit a write
+    in progress (a ``.tmp-`` entry present at the kill), the learns that finished first, and after
+    the reopen: leftovers, unreadable versions, and lost skills (stored before, or by a learn that
+    exited 0, and no longer loading, or with fewer versions than learns that finished)."""
+    import random
+    import signal
+
+    rng = random.Random(seed)
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
+        write_csv(record("pick_place", seed=seed), tmp / "demo.csv")
+        root = tmp / "kb"
+        kb = KnowledgeBase(root)
+        for name in KILL_NAMES[:2]:
+            learn_file(tmp / "demo.csv", name, kb)
+        command = [sys.executable, "-m", "cobt.cli", "learn", str(tmp / "demo.csv"), "--kb"]
+
+        def start(name: str) -> subprocess.Popen:
+            return subprocess.Popen(
+                [*command, str(root), "--name", name],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+
+        t0 = time.perf_counter()
+        start("warm").wait()
+        wall = time.perf_counter() - t0
+        finished = dict.fromkeys(KILL_NAMES, 0)
+        finished.update(a=1, b=1)
+        mid_write = 0
+        for _ in range(kills):
+            name = rng.choice(KILL_NAMES)
+            proc = start(name)
+            try:
+                proc.wait(rng.uniform(0.4 * wall, wall))
+            except subprocess.TimeoutExpired:
+                mid_write += _tmp_entries(root) > 0
+                os.kill(proc.pid, signal.SIGKILL)
+            if proc.wait() == 0:
+                finished[name] += 1
+        before = _tmp_entries(root)
+        kb = KnowledgeBase(root)  # the next open cleans what the kills left
+        after = _tmp_entries(root)
+        unreadable, lost = 0, []
+        for name, done in finished.items():
+            if not done:
+                continue
+            try:
+                kb.load(name)
+                versions = kb.history(name)
+            except CobtError:
+                lost.append(name)
+                continue
+            unreadable += sum(v.problem != "" for v in versions)
+            if len(versions) < done:
+                lost.append(name)
+    figures = {
+        "kills": kills,
+        "learn_wall_s": round(wall, 2),
+        "killed": kills - sum(finished.values()) + 2,
+        "finished_first": sum(finished.values()) - 2,
+        "killed_mid_write": mid_write,
+        "leftovers_before_open": before,
+        "leftovers_after_open": after,
+        "unreadable_versions": unreadable,
+        "lost_skills": len(lost),
+    }
+    out(
+        f"{kills} `cobt learn` processes killed with SIGKILL at a random moment of their last 60 % "
+        f"(an unkilled learn takes {wall:.2f} s): {figures['killed']} killed "
+        f"({mid_write} with a write in progress), {figures['finished_first']} finished first; "
+        f"leftovers {before} before the next open, {after} after; {unreadable} unreadable "
+        f"versions; {len(lost)} lost skills"
+    )
+    return figures

@@ -89,7 +89,12 @@ def add_bench_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument(
         "--sessions", type=int, default=20, help="transports: sessions opened (default 20)"
     )
-    ap.add_argument("--kills", type=int, default=3, help="robots killed mid-execution (default 3)")
+    ap.add_argument(
+        "--kills",
+        type=int,
+        default=None,
+        help="services: robots killed mid-execution (default 3); kills: learns killed (default 100)",
+    )
     ap.add_argument("--json", action="store_true", help="also print the figures as one JSON object")
 
 
@@ -421,14 +426,24 @@ def build_parser() -> argparse.ArgumentParser:
         "what",
         nargs="?",
         default="learning",
-        choices=("learning", "novice", "query", "services", "transports", "tables", "fuzz"),
+        choices=(
+            "learning",
+            "novice",
+            "query",
+            "services",
+            "transports",
+            "kills",
+            "tables",
+            "fuzz",
+        ),
         help="learning (default): learning time, tree tick, control step; novice: novice "
         "demonstrations over --seeds, their conflicts, repairs and one trial each; tables: how "
         "many --seeds of each of --tasks in each --style learn the task's expected table; query: "
         "cobt query over a knowledge base of --skills skills; services: the zenoh services' "
         "round trip, concurrency, hostile requests and kill detection (services/bench.py); "
         "transports: session set-up and ping over tcp and mutual TLS, with and without user/"
-        "password (needs openssl); fuzz: "
+        "password (needs openssl); kills: --kills `cobt learn` processes killed with SIGKILL, "
+        "then leftovers, unreadable versions and lost skills counted; fuzz: "
         "--cases malformed inputs, counted as clean errors, tracebacks, hangs, warnings and "
         "data lost (cobt/fuzz.py)",
     )

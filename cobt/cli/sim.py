@@ -228,6 +228,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps(d))
         return 1 if d["tracebacks"] or d["hangs"] or d["data_lost"] or d["silent"] else 0
+    if what == "kills":
+        figures = bench.bench_kills(kills=args.kills or 100, seed=args.seed)
+        if args.json:
+            print(json.dumps(figures))
+        bad = figures["leftovers_after_open"] or figures["unreadable_versions"]
+        return 1 if bad or figures["lost_skills"] else 0
     if what == "transports":
         from ..services.bench import transports
 

@@ -837,7 +837,12 @@ def bench_services(
 
 def run_from_args(args) -> dict:
     figures = bench_services(
-        args.clients, args.requests, args.hostile, args.pings, args.kills, getattr(args, "seed", 0)
+        args.clients,
+        args.requests,
+        args.hostile,
+        args.pings,
+        3 if args.kills is None else args.kills,
+        getattr(args, "seed", 0),
     )
     if args.json:
         print(json.dumps(figures))
