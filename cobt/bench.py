@@ -642,14 +642,14 @@ def _tmp_entries(root: Path) -> int:
 def bench_kills(
     kills: int = 100, seed: int = 0, out: Callable[[str], None] = print
 ) -> dict[str, Any]:
-    """``cobt learn`` processes killed with SIGKILL at a random moment of their run, ``kills``
-    times, on one knowledge base holding two skills learned before; then the knowledge base
-    opened again and every skill and version read. The moment is uniform over the last 60 % of
-    an unkilled learn's wall time (the first part is Python starting and importing, which
-    writes nothing), so most kills fall in learning or storing. Counts the kills that hit a write
-    in progress (a ``.tmp-`` entry present at the kill), the learns that finished first, and after
-    the reopen: leftovers, unreadable versions, and lost skills (stored before, or by a learn that
-    exited 0, and no longer loading, or with fewer versions than learns that finished)."""
+    """``cobt learn`` processes killed with SIGKILL while they store, ``kills`` times, on one
+    knowledge base holding two skills learned before; then the knowledge base opened again and
+    every skill and version read. Each learn is watched (a poll of the knowledge base's folders
+    every 0.5 ms) until its write begins (a ``.tmp-`` entry appears) and killed a random 0–30 ms
+    later, so kills land anywhere from the first file written to after the pointer swap; a learn
+    whose write is not seen before it exits counts as finished. Counts, after the reopen:
+    leftovers, unreadable versions, and lost skills (stored before, or by a learn that exited
+    0, and no longer loading, or with fewer versions than learns that finished)."""
     import random
     import signal
 
@@ -662,28 +662,25 @@ def bench_kills(
         for name in KILL_NAMES[:2]:
             learn_file(tmp / "demo.csv", name, kb)
         command = [sys.executable, "-m", "cobt.cli", "learn", str(tmp / "demo.csv"), "--kb"]
-
-        def start(name: str) -> subprocess.Popen:
-            return subprocess.Popen(
+        finished = dict.fromkeys(KILL_NAMES, 0)
+        finished.update(a=1, b=1)
+        killed, unseen = 0, 0
+        for _ in range(kills):
+            name = rng.choice(KILL_NAMES)
+            proc = subprocess.Popen(
                 [*command, str(root), "--name", name],
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,
             )
-
-        t0 = time.perf_counter()
-        start("warm").wait()
-        wall = time.perf_counter() - t0
-        finished = dict.fromkeys(KILL_NAMES, 0)
-        finished.update(a=1, b=1)
-        mid_write = 0
-        for _ in range(kills):
-            name = rng.choice(KILL_NAMES)
-            proc = start(name)
-            try:
-                proc.wait(rng.uniform(0.4 * wall, wall))
-            except subprocess.TimeoutExpired:
-                mid_write += _tmp_entries(root) > 0
-                os.kill(proc.pid, signal.SIGKILL)
+            while proc.poll() is None and not _tmp_entries(root):
+                time.sleep(0.0005)
+            if proc.poll() is None:
+                time.sleep(rng.uniform(0.0, 0.03))
+                if proc.poll() is None:
+                    os.kill(proc.pid, signal.SIGKILL)
+                    killed += 1
+            else:
+                unseen += 1
             if proc.wait() == 0:
                 finished[name] += 1
         before = _tmp_entries(root)
@@ -702,22 +699,23 @@ def bench_kills(
             unreadable += sum(v.problem != "" for v in versions)
             if len(versions) < done:
                 lost.append(name)
+        stored = sum(len(kb.history(n)) for n in kb.names())
     figures = {
-        "kills": kills,
-        "learn_wall_s": round(wall, 2),
-        "killed": kills - sum(finished.values()) + 2,
+        "learns": kills,
+        "killed_while_storing": killed,
         "finished_first": sum(finished.values()) - 2,
-        "killed_mid_write": mid_write,
+        "write_not_seen": unseen,
+        "versions_stored": stored,
         "leftovers_before_open": before,
         "leftovers_after_open": after,
         "unreadable_versions": unreadable,
         "lost_skills": len(lost),
     }
     out(
-        f"{kills} `cobt learn` processes killed with SIGKILL at a random moment of their last 60 % "
-        f"(an unkilled learn takes {wall:.2f} s): {figures['killed']} killed "
-        f"({mid_write} with a write in progress), {figures['finished_first']} finished first; "
-        f"leftovers {before} before the next open, {after} after; {unreadable} unreadable "
-        f"versions; {len(lost)} lost skills"
+        f"{kills} `cobt learn` processes, each killed with SIGKILL 0–30 ms after its write began: "
+        f"{killed} killed while storing, {figures['finished_first']} finished first "
+        f"({unseen} without their write seen); {stored} versions stored in all; leftovers "
+        f"{before} before the next open, {after} after; {unreadable} unreadable versions; "
+        f"{len(lost)} lost skills"
     )
     return figures
