@@ -15,6 +15,10 @@ zenoh client of it: the planner's access-control rules then see every link, and 
 user and password the planner (or router) does not know cannot join at all. A listener on an
 address other than loopback is refused without an access file (``--insecure`` allows it).
 
+With TLS files (:mod:`services.tls`, ``--tls DIR/NAME``) every link is zenoh's ``tls/`` transport
+with mutual authentication: the defaults above become ``tls/`` endpoints, and a ``tcp/`` endpoint
+given by hand is refused (it would bypass the certificates).
+
 The link lease is short (:data:`LEASE_MS`) so that a service whose machine dies or whose network
 goes silent is declared gone — its liveliness token dropped — within 2 s, not zenoh's default 10 s.
 """
