@@ -632,6 +632,7 @@ def bench_tables(
 
 KILL_NAMES = ("a", "b", "c")
 """The skills the killed learns write: two stored before, one new."""
+KILL_WINDOW_S = 0.1  # a learn's store stage takes 35–65 ms on the loaded 2-core machine
 
 
 def _tmp_entries(root: Path) -> int:
@@ -645,8 +646,9 @@ def bench_kills(
     """``cobt learn`` processes killed with SIGKILL while they store, ``kills`` times, on one
     knowledge base holding two skills learned before; then the knowledge base opened again and
     every skill and version read. Each learn is watched (a poll of the knowledge base's folders
-    every 0.5 ms) until its write begins (a ``.tmp-`` entry appears) and killed a random 0–30 ms
-    later, so kills land anywhere from the first file written to after the pointer swap; a learn
+    every 0.5 ms, after the previous kill's leftovers were cleaned by opening it) until its write
+    begins (a ``.tmp-`` entry appears) and killed a random 0–KILL_WINDOW_S later, so kills land
+    anywhere from the first file written to after the pointer swap; a learn
     whose write is not seen before it exits counts as finished. Counts, after the reopen:
     leftovers, unreadable versions, and lost skills (stored before, or by a learn that exited
     0, and no longer loading, or with fewer versions than learns that finished)."""
@@ -664,8 +666,13 @@ def bench_kills(
         command = [sys.executable, "-m", "cobt.cli", "learn", str(tmp / "demo.csv"), "--kb"]
         finished = dict.fromkeys(KILL_NAMES, 0)
         finished.update(a=1, b=1)
-        killed, unseen = 0, 0
+        killed, unseen, left, not_cleaned = 0, 0, 0, 0
         for _ in range(kills):
+            # what the last kill left, cleaned by the next open (so no stale entry is taken for
+            # the next learn's write)
+            left += _tmp_entries(root) > 0
+            KnowledgeBase(root)
+            not_cleaned += _tmp_entries(root)
             name = rng.choice(KILL_NAMES)
             proc = subprocess.Popen(
                 [*command, str(root), "--name", name],
@@ -675,7 +682,7 @@ def bench_kills(
             while proc.poll() is None and not _tmp_entries(root):
                 time.sleep(0.0005)
             if proc.poll() is None:
-                time.sleep(rng.uniform(0.0, 0.03))
+                time.sleep(rng.uniform(0.0, KILL_WINDOW_S))
                 if proc.poll() is None:
                     os.kill(proc.pid, signal.SIGKILL)
                     killed += 1
@@ -706,16 +713,18 @@ def bench_kills(
         "finished_first": sum(finished.values()) - 2,
         "write_not_seen": unseen,
         "versions_stored": stored,
-        "leftovers_before_open": before,
-        "leftovers_after_open": after,
+        "kills_that_left_leftovers": left + (before > 0),
+        "leftovers_after_open": after + not_cleaned,
         "unreadable_versions": unreadable,
         "lost_skills": len(lost),
     }
     out(
-        f"{kills} `cobt learn` processes, each killed with SIGKILL 0–30 ms after its write began: "
+        f"{kills} `cobt learn` processes, each killed with SIGKILL 0–{1e3 * KILL_WINDOW_S:.0f} ms "
+        "after its write began: "
         f"{killed} killed while storing, {figures['finished_first']} finished first "
-        f"({unseen} without their write seen); {stored} versions stored in all; leftovers "
-        f"{before} before the next open, {after} after; {unreadable} unreadable versions; "
-        f"{len(lost)} lost skills"
+        f"({unseen} without their write seen); {stored} versions stored in all; "
+        f"{figures['kills_that_left_leftovers']} kills left .tmp- leftovers, "
+        f"{figures['leftovers_after_open']} remained after the next open; {unreadable} "
+        f"unreadable versions; {len(lost)} lost skills"
     )
     return figures
