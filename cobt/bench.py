@@ -791,3 +791,105 @@ def bench_tables(
             cells.append(f"{sum(r.ok for r in mine)}/{len(mine)}")
         out(f"{task:<14}" + "".join(f"{c:>12}" for c in cells))
     return rows
+
+
+# --- kill -9 during learns ----------------------------------------------------------------------
+
+KILL_NAMES = ("a", "b", "c")
+"""The skills the killed learns write: two stored before, one new."""
+KILL_WINDOW_S = 0.1  # a learn's store stage takes 35–65 ms on the loaded 2-core machine
+
+
+def _tmp_entries(root: Path) -> int:
+    """``.tmp-`` entries (interrupted writes) anywhere under ``root``."""
+    return sum(n.startswith(".tmp-") for _, dirs, files in os.walk(root) for n in (*dirs, *files))
+
+
+def bench_kills(
+    kills: int = 100, seed: int = 0, out: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """``cobt learn`` processes killed with SIGKILL while they store, ``kills`` times, on one
+    knowledge base holding two skills learned before; then the knowledge base opened again and
+    every skill and version read. Each learn is watched (a poll of the knowledge base's folders
+    every 0.5 ms, after the previous kill's leftovers were cleaned by opening it) until its write
+    begins (a ``.tmp-`` entry appears) and killed a random 0–KILL_WINDOW_S later, so kills land
+    anywhere from the first file written to after the pointer swap; a learn
+    whose write is not seen before it exits counts as finished. Counts, after the reopen:
+    leftovers, unreadable versions, and lost skills (stored before, or by a learn that exited
+    0, and no longer loading, or with fewer versions than learns that finished)."""
+    import random
+    import signal
+
+    rng = random.Random(seed)
+    with tempfile.TemporaryDirectory() as tmp_dir:
+        tmp = Path(tmp_dir)
+        write_csv(record("pick_place", seed=seed), tmp / "demo.csv")
+        root = tmp / "kb"
+        kb = KnowledgeBase(root)
+        for name in KILL_NAMES[:2]:
+            learn_file(tmp / "demo.csv", name, kb)
+        command = [sys.executable, "-m", "cobt.cli", "learn", str(tmp / "demo.csv"), "--kb"]
+        finished = dict.fromkeys(KILL_NAMES, 0)
+        finished.update(a=1, b=1)
+        killed, unseen, left, not_cleaned = 0, 0, 0, 0
+        for _ in range(kills):
+            # what the last kill left, cleaned by the next open (so no stale entry is taken for
+            # the next learn's write)
+            left += _tmp_entries(root) > 0
+            KnowledgeBase(root)
+            not_cleaned += _tmp_entries(root)
+            name = rng.choice(KILL_NAMES)
+            proc = subprocess.Popen(
+                [*command, str(root), "--name", name],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            while proc.poll() is None and not _tmp_entries(root):
+                time.sleep(0.0005)
+            if proc.poll() is None:
+                time.sleep(rng.uniform(0.0, KILL_WINDOW_S))
+                if proc.poll() is None:
+                    os.kill(proc.pid, signal.SIGKILL)
+                    killed += 1
+            else:
+                unseen += 1
+            if proc.wait() == 0:
+                finished[name] += 1
+        before = _tmp_entries(root)
+        kb = KnowledgeBase(root)  # the next open cleans what the kills left
+        after = _tmp_entries(root)
+        unreadable, lost = 0, []
+        for name, done in finished.items():
+            if not done:
+                continue
+            try:
+                kb.load(name)
+                versions = kb.history(name)
+            except CobtError:
+                lost.append(name)
+                continue
+            unreadable += sum(v.problem != "" for v in versions)
+            if len(versions) < done:
+                lost.append(name)
+        stored = sum(len(kb.history(n)) for n in kb.names())
+    figures = {
+        "learns": kills,
+        "killed_while_storing": killed,
+        "finished_first": sum(finished.values()) - 2,
+        "write_not_seen": unseen,
+        "versions_stored": stored,
+        "kills_that_left_leftovers": left + (before > 0),
+        "leftovers_after_open": after + not_cleaned,
+        "unreadable_versions": unreadable,
+        "lost_skills": len(lost),
+    }
+    out(
+        f"{kills} `cobt learn` processes, each killed with SIGKILL 0–{1e3 * KILL_WINDOW_S:.0f} ms "
+        "after its write began: "
+        f"{killed} killed while storing, {figures['finished_first']} finished first "
+        f"({unseen} without their write seen); {stored} versions stored in all; "
+        f"{figures['kills_that_left_leftovers']} kills left .tmp- leftovers, "
+        f"{figures['leftovers_after_open']} remained after the next open; {unreadable} "
+        f"unreadable versions; {len(lost)} lost skills"
+    )
+    return figures

@@ -236,7 +236,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     what = getattr(args, "what", "learning")
     # With --json stdout is one document, and nothing else is printed (not even on stderr).
     # `bench services` has no line: it prints each of its parts as it ends, and counts none.
-    enabled = wanted(sys.stderr, args.json) and what != "services"
+    enabled = wanted(sys.stderr, args.json) and what not in ("services", "kills", "transports")
     with Progress(f"bench {what}", enabled=enabled) as line:
         hook = line.hook(f"bench {what}")
         if what == "novice":
@@ -267,6 +267,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
             out = _silent if args.json else line.say
             figures = bench.bench_long(args.minutes, args.seed, out=out, advance=hook)
             line.close()
+            if args.json:
+                print(json.dumps(figures))
+            return 0
+        if what == "kills":
+            line.close()
+            figures = bench.bench_kills(kills=args.kills or 100, seed=args.seed)
+            if args.json:
+                print(json.dumps(figures))
+            bad = figures["leftovers_after_open"] or figures["unreadable_versions"]
+            return 1 if bad or figures["lost_skills"] else 0
+        if what == "transports":
+            from ..services.bench import transports
+
+            line.close()
+            figures = transports(sessions=args.sessions, pings=args.pings)
             if args.json:
                 print(json.dumps(figures))
             return 0
