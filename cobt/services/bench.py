@@ -626,7 +626,7 @@ def transports(
             argv += ["--tls", str(tmp / "tls" / "planner")] if tls else []
             argv += ["--access", str(tmp / "auth" / "access.json")] if auth else []
             planner = ServiceProcess("planner", argv, tmp)
-            options = {
+            options: dict[str, Any] = {
                 "connect": [ep],
                 "tls": read_tls(tmp / "tls" / "operator") if tls else None,
                 "credentials": read_credentials(tmp / "auth" / "operator.cred") if auth else None,
