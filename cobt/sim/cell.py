@@ -35,6 +35,7 @@ import numpy as np
 
 from ..errors import ExecutionError
 from ..geometry import Pose, quat_multiply, quat_normalize
+from . import tasks
 from .robot import SimRobot
 
 
@@ -49,6 +50,10 @@ class CellModel:
     drop_rate: float = 0.0
     mass_spread: float = 0.0
     friction_spread: float = 0.0
+    size_spread: float = 0.0
+    wider_x_m: float = 0.0
+    wider_y_m: float = 0.0
+    max_yaw_rad: float = tasks.MAX_YAW
 
     @property
     def tracks_exactly(self) -> bool:
@@ -56,11 +61,42 @@ class CellModel:
             self.position_noise_m or self.angle_noise_rad or self.latency_s or self.drop_rate
         )
 
+    @property
+    def start_area(self) -> tasks.StartArea:
+        """Where this level's trials place objects: the workspace, or wider."""
+        if not (self.wider_x_m or self.wider_y_m) and self.max_yaw_rad == tasks.MAX_YAW:
+            return tasks.WORKSPACE
+        return tasks.WORKSPACE.widened(self.wider_x_m, self.wider_y_m, self.max_yaw_rad)
+
 
 LEVELS: dict[str, CellModel] = {
     "none": CellModel("none"),
-    "realistic": CellModel("realistic", 0.001, np.radians(0.5), 0.020, 0.02, 0.2, 0.2),
-    "hard": CellModel("hard", 0.003, np.radians(2.0), 0.050, 0.10, 0.5, 0.4),
+    "realistic": CellModel(
+        "realistic",
+        position_noise_m=0.001,
+        angle_noise_rad=np.radians(0.5),
+        latency_s=0.020,
+        drop_rate=0.02,
+        mass_spread=0.2,
+        friction_spread=0.2,
+        size_spread=0.05,
+        wider_x_m=0.02,
+        wider_y_m=0.04,
+        max_yaw_rad=np.radians(45.0),
+    ),
+    "hard": CellModel(
+        "hard",
+        position_noise_m=0.003,
+        angle_noise_rad=np.radians(2.0),
+        latency_s=0.050,
+        drop_rate=0.10,
+        mass_spread=0.5,
+        friction_spread=0.4,
+        size_spread=0.15,
+        wider_x_m=0.04,
+        wider_y_m=0.08,
+        max_yaw_rad=np.radians(60.0),
+    ),
 }
 
 
@@ -77,6 +113,30 @@ def cell_model(level: str) -> CellModel:
 def cell_rng(seed: int) -> np.random.Generator:
     """The perturbations' own random stream for trial ``seed`` (apart from the placements')."""
     return np.random.default_rng([seed, 0xCE11])
+
+
+def size_rng(seed: int) -> np.random.Generator:
+    """The object sizes' own random stream for trial ``seed``."""
+    return np.random.default_rng([seed, 0xCE11, 0x5])
+
+
+def object_sizes(task: str, model: CellModel, rng: np.random.Generator) -> dict[str, float]:
+    """A size factor for each object the robot carries in ``task`` (``TaskSpec.carried_objects``),
+    uniform in 1 ± the level's spread and clipped to the object's ``TaskSpec.max_size``; empty
+    when the level keeps sizes. For ``SimRobot(sizes=...)``."""
+    if not model.size_spread:
+        return {}
+    spec = tasks.get_task(task)
+    caps = dict(spec.max_size)
+    return {
+        name: round(
+            min(
+                1.0 + float(rng.uniform(-model.size_spread, model.size_spread)), caps.get(name, 9.0)
+            ),
+            4,
+        )
+        for name in spec.carried_objects
+    }
 
 
 def vary_objects(robot: SimRobot, model: CellModel, rng: np.random.Generator) -> dict[str, dict]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+import mujoco
 import numpy as np
 
 from ..errors import SimulationError
@@ -342,6 +343,49 @@ def scene_xml(objects: Mapping[str, str]) -> str:
   </actuator>
 </mujoco>
 """
+
+
+def scaled_scene(xml: str, sizes: Mapping[str, float]) -> mujoco.MjModel:
+    """The scene ``xml`` compiled with each free body named in ``sizes`` (and its loose bodies,
+    named "NAME/...") scaled by its factor about the body's frame: geom sizes and positions,
+    inner bodies' positions, sites, and the travel (range, spring reference) of slide joints.
+    Masses stay as given; MuJoCo derives the inertias from the scaled shapes. Raises
+    SimulationError for a name the scene lacks or a factor that is not positive."""
+    spec = mujoco.MjSpec.from_string(xml)
+    for name, factor in sizes.items():
+        body = spec.body(name)
+        if body is None or not np.isfinite(factor) or factor <= 0:
+            raise SimulationError(
+                f"cannot scale object {name!r} by {factor!r}: it must be a body of the scene "
+                "and the factor a positive number"
+            )
+        _scale_body(body, factor)
+        origin = np.array(body.pos)
+        for loose in spec.worldbody.bodies:
+            if loose.name.startswith(f"{name}/"):
+                loose.pos = origin + (np.array(loose.pos) - origin) * factor
+                _scale_body(loose, factor)
+    try:
+        return spec.compile()
+    except ValueError as exc:  # MuJoCo reports compile errors as ValueError
+        raise SimulationError(f"scaled scene does not compile: {exc}") from exc
+
+
+def _scale_body(body, factor: float) -> None:
+    """Scale what ``body`` (an MjsBody) holds about its own frame; its own position stays."""
+    for geom in body.geoms:
+        geom.size = np.array(geom.size) * factor
+        geom.pos = np.array(geom.pos) * factor
+    for site in body.sites:
+        site.size = np.array(site.size) * factor
+        site.pos = np.array(site.pos) * factor
+    for joint in body.joints:
+        if joint.type == mujoco.mjtJoint.mjJNT_SLIDE:
+            joint.range = np.array(joint.range) * factor
+            joint.springref = joint.springref * factor
+    for child in body.bodies:
+        child.pos = np.array(child.pos) * factor
+        _scale_body(child, factor)
 
 
 def arm_xml() -> str:

@@ -29,8 +29,10 @@ _HOME_SEED = np.array([np.pi, -1.9, 1.9, -1.57, -1.57, -1.57])
 _HOME_Q: np.ndarray | None = None
 
 
-def _compile(task: TaskSpec) -> mujoco.MjModel:
+def _compile(task: TaskSpec, sizes: Mapping[str, float]) -> mujoco.MjModel:
     xml = mdl.scene_xml(dict(task.objects))
+    if sizes:
+        return mdl.scaled_scene(xml, sizes)
     try:
         return mujoco.MjModel.from_xml_string(xml)
     except ValueError as exc:  # MuJoCo reports compile errors as ValueError
@@ -239,7 +241,8 @@ class SimRobot:
     named keep the task's default layout. ``seed`` is reserved for randomised scene details; the
     pick-and-place scene has none. Poses are in the robot base frame; the end-effector pose is the
     ``tcp`` site pose. The robot starts at home (HOME_TCP), gripper open. ``object_names`` lists
-    every body whose pose is tracked: the task's free objects (``free_objects``, the ones that can be
+    every body whose pose is tracked (``sizes``: name → factor, objects built that much larger
+    or smaller than their kind, see ``model.scaled_scene``): the task's free objects (``free_objects``, the ones that can be
     placed) and its tracked inner bodies (``TaskSpec.tracked``).
 
     ``command`` sets the TCP target and the gripper command; ``step`` runs control and physics.
@@ -256,12 +259,20 @@ class SimRobot:
         task: str = "pick_place",
         placements: Mapping[str, tuple[float, float, float]] | None = None,
         seed: int = 0,
+        sizes: Mapping[str, float] | None = None,
     ):
         if task not in TASKS:
             raise SimulationError(f"unknown task {task!r}; valid tasks: {', '.join(TASKS)}")
         self.task = TASKS[task]
         self.seed = seed
-        self.model = _compile(self.task)
+        unknown = sorted(set(sizes or {}) - set(self.task.object_names))
+        if unknown:
+            raise SimulationError(
+                f"sizes name unknown objects {unknown}; objects of task {task!r}: "
+                f"{', '.join(self.task.object_names)}"
+            )
+        self.sizes: dict[str, float] = {n: float(f) for n, f in (sizes or {}).items() if f != 1.0}
+        self.model = _compile(self.task, self.sizes)
         self.data = mujoco.MjData(self.model)
         self.free_objects: tuple[str, ...] = self.task.object_names
         self.object_names: tuple[str, ...] = self.free_objects + tuple(self.task.tracked)
@@ -384,6 +395,11 @@ class SimRobot:
         mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_XBODY, body, twist, 1)
         return _rotate(self.data.xquat[body], twist[3:]), twist[:3].copy()
 
+    def size(self, name: str) -> float:
+        """Object ``name``'s size as a factor of its kind's nominal size (``sizes``; 1 unless
+        scaled): the success checks measure a scaled object with it."""
+        return self.sizes.get(name, 1.0)
+
     def joint_positions(self) -> np.ndarray:
         """Arm joint angles (6,), rad, measured."""
         return self.data.qpos[self._arm_qpos].copy()
@@ -467,7 +483,8 @@ class SimRobot:
         adr, dof, before = self._free_pose(self._body(name))
         loose = [(self._free_pose(b), b) for b in self._loose[name]]
         kind = dict(self.task.objects)[name]
-        self.data.qpos[adr : adr + 3] = (x, y, mdl.TABLE_TOP_Z + mdl.REST_HEIGHT[kind])
+        rest = mdl.REST_HEIGHT[kind] * self.size(name)
+        self.data.qpos[adr : adr + 3] = (x, y, mdl.TABLE_TOP_Z + rest)
         self.data.qpos[adr + 3 : adr + 7] = quat_from_yaw(yaw)
         self.data.qvel[dof : dof + 6] = 0.0
         after = self._free_pose(self._body(name))[2]

@@ -35,8 +35,54 @@ MIN_DIRECTION_DY = 0.10  # m
 
 Placement = tuple[float, float, float]
 Region = tuple[tuple[float, float], tuple[float, float]]  # ((x min, x max), (y min, y max)), m
-# (rng, reverse, reference layout) -> placements of the task's free objects; see TaskSpec.sampler.
-Sampler = Callable[[np.random.Generator, bool, Mapping[str, Placement]], dict[str, Placement]]
+
+
+@dataclass(frozen=True)
+class StartArea:
+    """Where trials put objects: frames inside ``x`` × ``y`` (m, base frame) and, when ``reach``
+    is set, within ``reach`` m of the base's axis; yaws within ±``max_yaw`` rad. ``WORKSPACE``
+    is the area of the demonstrations' trials (level ``none``); a cell's perturbation level
+    widens it (:func:`StartArea.widened`)."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+    max_yaw: float
+    reach: float | None = None
+
+    @property
+    def lower(self) -> tuple[float, float]:
+        return (self.x[0], self.y[0])
+
+    @property
+    def upper(self) -> tuple[float, float]:
+        return (self.x[1], self.y[1])
+
+    def reachable(self, x: float, y: float) -> bool:
+        """Whether a frame at (x, y) m is within ``reach`` (always, without one)."""
+        return self.reach is None or float(np.hypot(x, y)) <= self.reach
+
+    def widened(self, margin_x: float, margin_y: float, max_yaw: float) -> StartArea:
+        """This area grown by ``margin_x`` (towards the robot only: the far edge is already at
+        the arm's reach) and ``margin_y`` m on either side, yaws up to ±``max_yaw`` rad, kept
+        within REACH of the base's axis."""
+        return StartArea(
+            (self.x[0] - margin_x, self.x[1]),
+            (self.y[0] - margin_y, self.y[1] + margin_y),
+            max_yaw,
+            REACH,
+        )
+
+
+WORKSPACE = StartArea(WORKSPACE_X, WORKSPACE_Y, MAX_YAW)
+# m from the base's axis: the workspace's far corners, which the UR5e reaches with the gripper
+# pointing down (a wider area keeps every frame this close).
+REACH = float(np.hypot(WORKSPACE_X[1], WORKSPACE_Y[1]))
+
+# (rng, reverse, reference layout, start area) -> placements of the task's free objects; see
+# TaskSpec.sampler.
+Sampler = Callable[
+    [np.random.Generator, bool, Mapping[str, Placement], StartArea], dict[str, Placement]
+]
 
 
 @dataclass(frozen=True)
@@ -70,6 +116,12 @@ class TaskSpec:
     # returned callable in robot.observers[name], called after every physics step (for success
     # checks that need the history of the physics, not only its final state).
     observers: tuple[tuple[str, Callable[[SimRobot], Callable[[], None]]], ...] = ()
+    # The objects the robot carries, whose size a cell varies (``--perturb``); None: the target,
+    # when it is a free object.
+    carried: tuple[str, ...] | None = None
+    # (name, scale) pairs: the largest size scale at which a carried object still does its task
+    # (insert: the peg must fit its hole); a cell's size draws are clipped to it.
+    max_size: tuple[tuple[str, float], ...] = ()
 
     @property
     def object_names(self) -> tuple[str, ...]:
@@ -82,6 +134,13 @@ class TaskSpec:
     def region(self, name: str) -> Region:
         """Where ``name``'s frame may be placed: its entry in ``regions``, else the workspace."""
         return dict(self.regions).get(name, (WORKSPACE_X, WORKSPACE_Y))
+
+    @property
+    def carried_objects(self) -> tuple[str, ...]:
+        """The objects the robot carries (``carried``, else the target if it is free)."""
+        if self.carried is not None:
+            return self.carried
+        return (self.target,) if self.target in self.object_names else ()
 
     @property
     def separation(self) -> float:
@@ -126,18 +185,19 @@ def sample_placements(
     rng: np.random.Generator,
     reverse: bool = False,
     reference: Mapping[str, Placement] | None = None,
+    area: StartArea = WORKSPACE,
 ) -> dict[str, Placement]:
-    """Random placements of the task's target and goal inside the workspace (or those of the
-    task's own ``TaskSpec.sampler``, when it has one).
+    """Random placements of the task's target and goal inside ``area`` (or those of the task's
+    own ``TaskSpec.sampler``, when it has one).
 
-    The two are at least TaskSpec.separation apart, yaws within ±MAX_YAW. The target→goal direction in y
+    The two are at least TaskSpec.separation apart, yaws within ±area.max_yaw. The target→goal direction in y
     follows that of ``reference`` (the demonstration's layout; default: the task's default layout),
     or opposes it when ``reverse``.
     """
     spec = get_task(task)
     reference = dict(spec.layout()) if reference is None else dict(reference)
     if spec.sampler is not None:
-        return spec.sampler(rng, reverse, reference)
+        return spec.sampler(rng, reverse, reference, area)
     for name in (spec.target, spec.goal):
         if name not in reference:
             raise SimulationError(
@@ -152,10 +212,11 @@ def sample_placements(
         )
     sign = -np.sign(demo_dy) if reverse else np.sign(demo_dy)
     for _ in range(10_000):
-        xy = rng.uniform((WORKSPACE_X[0], WORKSPACE_Y[0]), (WORKSPACE_X[1], WORKSPACE_Y[1]), (2, 2))
+        xy = rng.uniform(area.lower, area.upper, (2, 2))
         dy = xy[1, 1] - xy[0, 1]
-        if np.hypot(*(xy[1] - xy[0])) >= spec.separation and sign * dy >= MIN_DIRECTION_DY:
-            yaw = rng.uniform(-MAX_YAW, MAX_YAW, 2)
+        apart = np.hypot(*(xy[1] - xy[0])) >= spec.separation and sign * dy >= MIN_DIRECTION_DY
+        if apart and area.reachable(*xy[0]) and area.reachable(*xy[1]):
+            yaw = rng.uniform(-area.max_yaw, area.max_yaw, 2)
             return {
                 spec.target: (float(xy[0, 0]), float(xy[0, 1]), float(yaw[0])),
                 spec.goal: (float(xy[1, 0]), float(xy[1, 1]), float(yaw[1])),

@@ -24,7 +24,16 @@ from ..primitives import DMP_DT
 from ..skill import Skill
 from . import model as mdl
 from . import tasks
-from .cell import LEVELS, CellModel, TrackedRobot, cell_model, cell_rng, vary_objects
+from .cell import (
+    LEVELS,
+    CellModel,
+    TrackedRobot,
+    cell_model,
+    cell_rng,
+    object_sizes,
+    size_rng,
+    vary_objects,
+)
 from .reactive import ReactiveHarness
 from .robot import SimRobot
 
@@ -45,6 +54,9 @@ MISSED_MOVE = "reactive move missing"  # a reactive trial's planned move did not
 FAULT_SPEED = 3.0  # m/s
 FAULT_SPIN = 60.0  # rad/s
 FAULT_DROP_M = 0.1  # m below the table top
+
+# Placements drawn for a trial before one has no two objects overlapping (wider areas, sizes).
+START_ATTEMPTS = 100
 
 Perturb = Callable[[SimRobot, py_trees.behaviour.Behaviour, int], None]
 
@@ -86,6 +98,25 @@ def physics_fault(robot: SimRobot) -> str | None:
                 f"{name} moves at {speed:.1f} m/s, {spin:.1f} rad/s at "
                 f"{np.round(position, 2).tolist()} m: faster than the cell can move it"
             )
+    return None
+
+
+def start_overlap(robot: SimRobot) -> str | None:
+    """Which two objects (an object's loose bodies, "NAME/...", count as it) interpenetrate in
+    the scene as placed, else None."""
+    import mujoco
+
+    m, d = robot.model, robot.data
+    mujoco.mj_forward(m, d)
+    owners = {}
+    for name in robot.free_objects:
+        root = m.body(name).id
+        owners.update({b: name for b in range(m.nbody) if int(m.body_rootid[b]) == root})
+        owners.update({b: name for b in range(m.nbody) if m.body(b).name.startswith(f"{name}/")})
+    for c in d.contact[: d.ncon]:
+        a, b = (owners.get(int(m.geom_bodyid[g])) for g in (c.geom1, c.geom2))
+        if a is not None and b is not None and a != b and c.dist < 0:
+            return f"{a} and {b} overlap by {-c.dist * 1000:.1f} mm"
     return None
 
 
@@ -162,24 +193,22 @@ def trial_verdict(
     return task_ok, f"{task}: {task_why} (composed places, not judged: {why})"
 
 
-def scene_placements(task: str, rng: np.random.Generator) -> dict[str, tuple[float, float, float]]:
+def scene_placements(
+    task: str, rng: np.random.Generator, area: tasks.StartArea = tasks.WORKSPACE
+) -> dict[str, tuple[float, float, float]]:
     """Random (x, y, yaw) of every object of ``task`` on the table, for a composite's trial: the
-    task's own sampler (``TaskSpec.sampler``) when it has one, else inside the workspace, every two
-    at least ``MIN_SEPARATION`` apart, yaws within ±``MAX_YAW`` (the single-skill trial rules,
+    task's own sampler (``TaskSpec.sampler``) when it has one, else inside ``area``, every two
+    at least ``MIN_SEPARATION`` apart, yaws within ±``area.max_yaw`` (the single-skill trial rules,
     applied to all objects of a multi-object scene)."""
     spec = tasks.get_task(task)
     if spec.sampler is not None:  # the task's own rules (kitting: pieces clear of the tray)
-        return tasks.sample_placements(task, rng)
+        return tasks.sample_placements(task, rng, area=area)
     names = spec.object_names
-    lo, hi = (
-        (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
-        (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1]),
-    )
     for _ in range(10_000):
-        xy = rng.uniform(lo, hi, (len(names), 2))
+        xy = rng.uniform(area.lower, area.upper, (len(names), 2))
         gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(len(names))
-        if gaps.min() >= tasks.MIN_SEPARATION:
-            yaw = rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW, len(names))
+        if gaps.min() >= tasks.MIN_SEPARATION and all(area.reachable(*p) for p in xy):
+            yaw = rng.uniform(-area.max_yaw, area.max_yaw, len(names))
             return {
                 n: (float(x), float(y), float(a))
                 for n, (x, y), a in zip(names, xy, yaw, strict=True)
@@ -219,9 +248,10 @@ def run_trial(
     """
     parts = [skills] if isinstance(skills, Skill) else list(skills)
     rng = np.random.default_rng(seed)
-    if composite is None:
-        placements = tasks.sample_placements(task, rng, reverse=reverse)
-    else:
+    model = cell_model(cell) if isinstance(cell, str) else cell
+    area = model.start_area
+    sizes = object_sizes(task, model, size_rng(seed))
+    if composite is not None:
         spec = tasks.get_task(task)
         present = (*spec.object_names, *spec.tracked)
         needed = sorted({o for s in parts for o in (s.target, s.goal)} - set(present))
@@ -230,10 +260,22 @@ def run_trial(
                 f"composite {composite!r} needs object(s) {', '.join(needed)}, which task {task!r} "
                 f"lacks; its objects are {', '.join(present)}"
             )
-        placements = scene_placements(task, rng)
         reverse = False
-    robot = SimRobot(task=task, placements=placements, seed=seed)
-    model = cell_model(cell) if isinstance(cell, str) else cell
+    for _ in range(START_ATTEMPTS):
+        if composite is None:
+            placements = tasks.sample_placements(task, rng, reverse=reverse, area=area)
+        else:
+            placements = scene_placements(task, rng, area)
+        robot = SimRobot(task=task, placements=placements, seed=seed, sizes=sizes)
+        # The workspace's own separations keep nominal objects apart; a wider area (larger
+        # yaws) or larger objects are checked on the built scene.
+        if (area == tasks.WORKSPACE and not sizes) or start_overlap(robot) is None:
+            break
+    else:
+        raise SimulationError(
+            f"no start of task {task!r} at seed {seed} without objects overlapping in "
+            f"{START_ATTEMPTS} attempts (last: {start_overlap(robot)})"
+        )
     observed: SimRobot | TrackedRobot = robot
     if model != LEVELS["none"] or frames:
         rng_cell = cell_rng(seed)

@@ -219,9 +219,13 @@ def _handle_xy(x: float, y: float, yaw: float) -> np.ndarray:
 
 
 def _sample(
-    rng: np.random.Generator, reverse: bool, reference: Mapping[str, tasks.Placement]
+    rng: np.random.Generator,
+    reverse: bool,
+    reference: Mapping[str, tasks.Placement],
+    area: tasks.StartArea = tasks.WORKSPACE,
 ) -> dict[str, tasks.Placement]:
-    """A random cabinet placement: see the module docstring (Trials)."""
+    """A random cabinet placement: see the module docstring (Trials). The cabinet keeps its
+    region whatever ``area`` (the drawer must open within reach); its yaw follows ``area``."""
     if "cabinet" not in reference:
         raise SimulationError(
             f"reference layout lacks 'cabinet'; it names {sorted(reference)}, task 'drawer' needs it"
@@ -237,7 +241,7 @@ def _sample(
     (x0, x1), (y0, y1) = CABINET_REGION
     for _ in range(10_000):
         x, y = rng.uniform((x0, y0), (x1, y1))
-        yaw = rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)
+        yaw = rng.uniform(-area.max_yaw, area.max_yaw)
         if sign * (_handle_xy(x, y, yaw)[1] - home_y) >= tasks.MIN_DIRECTION_DY:
             return {"cabinet": (float(x), float(y), float(yaw))}
     raise SimulationError("could not sample a cabinet placement")  # pragma: no cover

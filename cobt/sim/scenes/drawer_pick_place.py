@@ -77,24 +77,20 @@ def layout_ok(
     return _outline_gap(placements["cube"][:2], placements["cabinet"]) >= FINGER_CLEARANCE
 
 
-def _sample(rng: np.random.Generator, reverse: bool, reference) -> dict[str, tasks.Placement]:
+def _sample(
+    rng: np.random.Generator, reverse: bool, reference, area: tasks.StartArea = tasks.WORKSPACE
+) -> dict[str, tasks.Placement]:
     (x0, x1), (y0, y1) = dr.CABINET_REGION
     for _ in range(20_000):
         cabinet = (
             float(rng.uniform(x0, x1)),
             float(rng.uniform(y0, y1)),
-            float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)),
+            float(rng.uniform(-area.max_yaw, area.max_yaw)),
         )
-        x, y = (
-            float(v)
-            for v in rng.uniform(
-                (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0]),
-                (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1]),
-            )
-        )
-        cube = (x, y, float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
+        x, y = (float(v) for v in rng.uniform(area.lower, area.upper))
+        cube = (x, y, float(rng.uniform(-area.max_yaw, area.max_yaw)))
         layout = {"cabinet": cabinet, "cube": cube}
-        if layout_ok(layout):
+        if layout_ok(layout) and area.reachable(x, y):
             return layout
     raise SimulationError("could not place the cabinet and the cube")  # pragma: no cover
 
@@ -105,24 +101,26 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
     local = cube.relative_to(robot.object_pose("drawer")).position
     length, half_w = dr.DRAWER_INNER
     centre_x = INTERIOR_FRONT + length / 2
+    half = mdl.CUBE_HALF * robot.size("cube")  # a cell's cube may be larger or smaller
+    standing = CUBE_IN_DRAWER[2] - mdl.CUBE_HALF + half  # its centre's height when it stands
     problems = []
     if opening < dr.OPEN_REQUIRED:
         problems.append(
             f"drawer open {opening * 100:.1f} cm, less than {dr.OPEN_REQUIRED * 100:.1f} cm"
         )
     if (
-        abs(local[0] - centre_x) > length / 2 - mdl.CUBE_HALF
-        or abs(local[1]) > half_w - mdl.CUBE_HALF
+        abs(local[0] - centre_x) > length / 2 - half
+        or abs(local[1]) > half_w - half
     ):
         problems.append(
             f"cube centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the drawer frame is "
-            f"outside the drawer's interior ({INTERIOR_FRONT + mdl.CUBE_HALF:.3f}…"
-            f"{INTERIOR_FRONT + length - mdl.CUBE_HALF:.3f}, ±{half_w - mdl.CUBE_HALF:.3f})"
+            f"outside the drawer's interior ({INTERIOR_FRONT + half:.3f}…"
+            f"{INTERIOR_FRONT + length - half:.3f}, ±{half_w - half:.3f})"
         )
-    elif abs(local[2] - CUBE_IN_DRAWER[2]) > FLOOR_TOLERANCE:
+    elif abs(local[2] - standing) > FLOOR_TOLERANCE:
         problems.append(
-            f"cube centre {local[2] - CUBE_IN_DRAWER[2] + mdl.CUBE_HALF:.3f} m above "
-            f"the drawer floor, not standing on it ({mdl.CUBE_HALF:.3f} m)"
+            f"cube centre {local[2] - standing + half:.3f} m above "
+            f"the drawer floor, not standing on it ({half:.3f} m)"
         )
     # The cube at rest comes before the cabinet's tilt among the reasons.
     problems += [p for p in [tasks.moving_problem(robot, "cube")] if p]

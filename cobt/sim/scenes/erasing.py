@@ -133,6 +133,8 @@ class WipeTracker:
     def __init__(self, robot: SimRobot, duster: str = "duster", board: str = "board"):
         self.model, self.data = robot.model, robot.data
         self._felt = self.model.geom(f"{duster}_felt").id
+        # The felt as built (a cell may scale the duster), m: half its length and width.
+        self._felt_half = self.model.geom_size[self._felt][:2].copy()
         self._board = self.model.geom(board).id
         self._board_body = self.model.body(board).id
         cells = strip_cells()
@@ -169,7 +171,8 @@ class WipeTracker:
         world = d.xpos[self._board_body] + self._local @ board_rot.T
         felt_rot = d.geom_xmat[self._felt].reshape(3, 3)
         in_felt = (world - d.geom_xpos[self._felt]) @ felt_rot
-        under = (np.abs(in_felt[:, 0]) <= FELT_HALF[0]) & (np.abs(in_felt[:, 1]) <= FELT_HALF[1])
+        fx, fy = self._felt_half
+        under = (np.abs(in_felt[:, 0]) <= fx) & (np.abs(in_felt[:, 1]) <= fy)
         self.wiped |= under
 
     def __call__(self) -> None:

@@ -139,6 +139,8 @@ tasks.register_task(
         ("slot", "slot"),
         "insert the 35 mm cube (peg) into the 40 mm square hole of the slotted block",
         target_y=0.2,
+        # A cell's peg no larger than 38 mm: 1 mm of play each side in the 40 mm hole.
+        max_size=(("peg", (HOLE_HALF - 0.001) / PEG_HALF),),
         reactive_moves=(
             ("reach", "target", 0.4),
             ("transport", "goal", 0.3),

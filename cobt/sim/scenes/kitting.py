@@ -136,7 +136,7 @@ def layout_ok(
     )
 
 
-def _tray_in_workspace(tray: tuple[float, float, float]) -> bool:
+def _tray_in_area(tray: tuple[float, float, float], area: tasks.StartArea) -> bool:
     x, y, yaw = tray
     rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
     hx, hy = KIT_TRAY_INNER_HALF
@@ -146,12 +146,12 @@ def _tray_in_workspace(tray: tuple[float, float, float]) -> bool:
     )
     return bool(
         np.all(
-            (corners[:, 0] >= tasks.WORKSPACE_X[0])
-            & (corners[:, 0] <= tasks.WORKSPACE_X[1])
-            & (corners[:, 1] >= tasks.WORKSPACE_Y[0])
-            & (corners[:, 1] <= tasks.WORKSPACE_Y[1])
+            (corners[:, 0] >= area.x[0])
+            & (corners[:, 0] <= area.x[1])
+            & (corners[:, 1] >= area.y[0])
+            & (corners[:, 1] <= area.y[1])
         )
-    )
+    ) and all(area.reachable(*c) for c in corners)
 
 
 def _sampler(pieces: tuple[str, ...], directed: bool):
@@ -159,27 +159,26 @@ def _sampler(pieces: tuple[str, ...], directed: bool):
     −y of the one piece as in the demonstration (+y when reversed)."""
 
     def sample(
-        rng: np.random.Generator, reverse: bool, reference
+        rng: np.random.Generator, reverse: bool, reference, area: tasks.StartArea = tasks.WORKSPACE
     ) -> dict[str, tuple[float, float, float]]:
-        lo = (tasks.WORKSPACE_X[0], tasks.WORKSPACE_Y[0])
-        hi = (tasks.WORKSPACE_X[1], tasks.WORKSPACE_Y[1])
+        lo, hi, max_yaw = area.lower, area.upper, area.max_yaw
         sign = 1.0
         if directed:
             demo_dy = reference[TRAY][1] - reference[pieces[0]][1]
             sign = -np.sign(demo_dy) if reverse else np.sign(demo_dy)
         for _ in range(20_000):
-            tray = (*rng.uniform(lo, hi), rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW))
-            if not _tray_in_workspace(tray):
+            tray = (*rng.uniform(lo, hi), rng.uniform(-max_yaw, max_yaw))
+            if not _tray_in_area(tray, area):
                 continue
             layout: dict[str, tuple[float, float, float]] = {
                 TRAY: (float(tray[0]), float(tray[1]), float(tray[2]))
             }
             for name in pieces:
                 x, y = (float(v) for v in rng.uniform(lo, hi))
-                layout[name] = (x, y, float(rng.uniform(-tasks.MAX_YAW, tasks.MAX_YAW)))
+                layout[name] = (x, y, float(rng.uniform(-max_yaw, max_yaw)))
             if directed and sign * (tray[1] - layout[pieces[0]][1]) < tasks.MIN_DIRECTION_DY:
                 continue
-            if layout_ok(layout):
+            if layout_ok(layout) and all(area.reachable(*layout[n][:2]) for n in pieces):
                 return layout
         raise SimulationError(
             f"could not place the kit tray and {', '.join(pieces)} in the workspace"
@@ -205,16 +204,17 @@ def _in_tray_success(piece: str):
     def check(robot: SimRobot) -> tuple[bool, str]:
         local = robot.object_pose(piece).relative_to(robot.object_pose(TRAY)).position
         hx, hy = KIT_TRAY_INNER_HALF
+        half = PIECE_HALF_HEIGHT[piece] * robot.size(piece)
         problems = []
         if abs(local[0]) > hx or abs(local[1]) > hy:
             problems.append(
                 f"{piece} centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the tray "
                 f"frame is outside the inner floor ±{hx:.3f} × ±{hy:.3f} m"
             )
-        elif abs(local[2] - PIECE_HALF_HEIGHT[piece]) > FLOOR_TOLERANCE:
+        elif abs(local[2] - half) > FLOOR_TOLERANCE:
             problems.append(
                 f"{piece} centre is {local[2]:.3f} m above the tray floor, not standing "
-                f"on it ({PIECE_HALF_HEIGHT[piece]:.3f} m)"
+                f"on it ({half:.3f} m)"
             )
         problems += _common_problems(robot, (piece,))
         return tasks.verdict(
@@ -228,17 +228,18 @@ def _in_tray_success(piece: str):
     return check
 
 
-def place_of(piece: str, tray: Pose) -> np.ndarray:
-    """Where ``piece``'s centre belongs in the kit (base frame, m), for the tray at ``tray``."""
+def place_of(piece: str, tray: Pose, size: float = 1.0) -> np.ndarray:
+    """Where ``piece``'s centre belongs in the kit (base frame, m), for the tray at ``tray`` and
+    the piece ``size`` times its nominal size."""
     x, y = SLOTS[piece]
-    return tray.compose(Pose.of([x, y, PIECE_HALF_HEIGHT[piece]])).position
+    return tray.compose(Pose.of([x, y, PIECE_HALF_HEIGHT[piece] * size])).position
 
 
 def _kitting_success(robot: SimRobot) -> tuple[bool, str]:
     tray = robot.object_pose(TRAY)
     problems, offs = [], []
     for piece in PIECES:
-        off = float(np.linalg.norm(robot.object_pose(piece).position - place_of(piece, tray)))
+        off = float(np.linalg.norm(robot.object_pose(piece).position - place_of(piece, tray, robot.size(piece))))
         offs.append(f"{piece} {off * 100:.1f} cm")
         if off > PLACE_TOLERANCE:
             problems.append(
@@ -324,6 +325,7 @@ tasks.register_task(
         description="place the cube, the cylinder and the block at their places in the kit tray "
         "(composed from kit_cube, kit_cylinder and kit_block)",
         sampler=_sampler(PIECES, directed=False),
+        carried=PIECES,
     ),
     _kitting_success,
 )

@@ -24,16 +24,17 @@ def success(robot: SimRobot) -> tuple[bool, str]:
     cube, tray = robot.object_pose("cube"), robot.object_pose("tray")
     in_tray = cube.relative_to(tray).position
     hx, hy = mdl.TRAY_INNER_HALF
+    half = mdl.CUBE_HALF * robot.size("cube")  # a cell's cube may be larger or smaller
     problems = []
     if abs(in_tray[0]) > hx or abs(in_tray[1]) > hy:
         problems.append(
             f"cube centre ({in_tray[0]:+.3f}, {in_tray[1]:+.3f}) m in the tray frame is outside "
             f"the inner bounds ±{hx:.3f} × ±{hy:.3f} m"
         )
-    elif abs(in_tray[2] - mdl.CUBE_HALF) > tasks.FLOOR_TOLERANCE:
+    elif abs(in_tray[2] - half) > tasks.FLOOR_TOLERANCE:
         problems.append(
             f"cube centre is {in_tray[2]:.3f} m above the tray floor, not resting on it "
-            f"({mdl.CUBE_HALF:.3f} m)"
+            f"({half:.3f} m)"
         )
     return tasks.put_in_verdict(
         robot,

@@ -137,14 +137,15 @@ def balls_in_bowl(robot: SimRobot, cup: str = "cup", bowl: str = "bowl") -> int:
     cup (a cup full of balls standing in the bowl has poured nothing)."""
     frame, cup_frame = robot.object_pose(bowl), robot.object_pose(cup)
     rot, cup_rot = quat_to_matrix(frame.quaternion), quat_to_matrix(cup_frame.quaternion)
+    s = robot.size(cup)  # a cell's cup may be larger or smaller
     inside = 0
     for k in range(N_BALLS):
         position = robot.data.xpos[robot.model.body(ball_body(cup, k)).id]
         local = rot.T @ (position - frame.position) + [BOWL_FRAME_X, 0.0, 0.0]
         in_cup = cup_rot.T @ (position - cup_frame.position)
         if (
-            max(abs(in_cup[0]), abs(in_cup[1])) <= CUP_HALF - CUP_WALL
-            and -GRASP_HEIGHT <= in_cup[2] <= CUP_HEIGHT - GRASP_HEIGHT
+            max(abs(in_cup[0]), abs(in_cup[1])) <= (CUP_HALF - CUP_WALL) * s
+            and -GRASP_HEIGHT * s <= in_cup[2] <= (CUP_HEIGHT - GRASP_HEIGHT) * s
         ):
             continue
         if max(abs(local[0]), abs(local[1])) <= BOWL_INNER_HALF and local[2] <= BOWL_WALL_HEIGHT:
