@@ -108,10 +108,7 @@ def _success(robot: SimRobot) -> tuple[bool, str]:
         problems.append(
             f"drawer open {opening * 100:.1f} cm, less than {dr.OPEN_REQUIRED * 100:.1f} cm"
         )
-    if (
-        abs(local[0] - centre_x) > length / 2 - half
-        or abs(local[1]) > half_w - half
-    ):
+    if abs(local[0] - centre_x) > length / 2 - half or abs(local[1]) > half_w - half:
         problems.append(
             f"cube centre ({local[0]:+.3f}, {local[1]:+.3f}) m in the drawer frame is "
             f"outside the drawer's interior ({INTERIOR_FRONT + half:.3f}…"

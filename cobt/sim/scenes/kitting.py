@@ -239,7 +239,11 @@ def _kitting_success(robot: SimRobot) -> tuple[bool, str]:
     tray = robot.object_pose(TRAY)
     problems, offs = [], []
     for piece in PIECES:
-        off = float(np.linalg.norm(robot.object_pose(piece).position - place_of(piece, tray, robot.size(piece))))
+        off = float(
+            np.linalg.norm(
+                robot.object_pose(piece).position - place_of(piece, tray, robot.size(piece))
+            )
+        )
         offs.append(f"{piece} {off * 100:.1f} cm")
         if off > PLACE_TOLERANCE:
             problems.append(
