@@ -134,8 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
             default="none",
             metavar="LEVEL",
             help="what a real cell brings: none (default); realistic: tracking noise 1 mm / 0.5°, "
-            "20 ms latency, 2%% dropped frames, object mass and friction ±20%%; hard: 3 mm / 2°, "
-            "50 ms, 10%%, mass ±50%%, friction ±40%% (cobt.sim.cell)",
+            "20 ms latency, 2%% dropped frames, object mass and friction ±20%%, carried objects' "
+            "size ±5%%, starts over a wider area (2 cm nearer the robot, 4 cm further to each "
+            "side, within reach) with yaws to ±45°; hard: 3 mm / 2°, 50 ms, 10%%, mass ±50%%, "
+            "friction ±40%%, size ±15%% (the insert's peg at most 38 mm), area 4 cm / 8 cm wider, "
+            "yaws to ±60° (cobt.sim.cell)",
         )
 
     sp = add(

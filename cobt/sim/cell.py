@@ -5,23 +5,33 @@ noise, late, now and then not at all (a dropped frame repeats the last report), 
 axis convention its rigid bodies were defined with. The objects themselves are not the ones of
 the demonstration: heavier or lighter, more or less slippery. :class:`TrackedRobot` puts the
 tracker between the tree and a :class:`~cobt.sim.robot.SimRobot`; :func:`vary_objects` changes
-the objects' masses and friction. The success checks keep judging the true simulated state.
+the objects' masses and friction, :func:`object_sizes` the size of the objects the robot carries
+(``SimRobot(sizes=...)`` builds them so), and :attr:`CellModel.start_area` widens where trials
+put the objects. The success checks keep judging the true simulated state, measuring a scaled
+object by its actual size.
 
 Levels (``LEVELS``), each value the standard deviation of a normal draw or the half-width of a
 uniform one:
 
-=============  ===========  ========  =======  =======  ============  ==============
-level          position     angle     latency  dropped  mass          friction
-=============  ===========  ========  =======  =======  ============  ==============
-``none``       0            0         0        0        ×1            ×1
-``realistic``  1 mm         0.5°      20 ms    2 %      ×(1 ± 0.2)    ×(1 ± 0.2)
-``hard``       3 mm         2°        50 ms    10 %     ×(1 ± 0.5)    ×(1 ± 0.4)
-=============  ===========  ========  =======  =======  ============  ==============
+=============  ========  =====  =======  =======  ==========  ==========  ===========  ==========  ====
+level          position  angle  latency  dropped  mass        friction    size         area        yaw
+=============  ========  =====  =======  =======  ==========  ==========  ===========  ==========  ====
+``none``       0         0      0        0        ×1          ×1          ×1           workspace   ±30°
+``realistic``  1 mm      0.5°   20 ms    2 %      ×(1 ± 0.2)  ×(1 ± 0.2)  ×(1 ± 0.05)  +2 / +4 cm  ±45°
+``hard``       3 mm      2°     50 ms    10 %     ×(1 ± 0.5)  ×(1 ± 0.4)  ×(1 ± 0.15)  +4 / +8 cm  ±60°
+=============  ========  =====  =======  =======  ==========  ==========  ===========  ==========  ====
+
+*size* scales each object the robot carries (``TaskSpec.carried_objects``), clipped to its
+``TaskSpec.max_size`` (the insert's peg must fit its hole). *area*: the workspace
+(``tasks.WORKSPACE``) grown towards the robot / on either side, every frame within ``tasks.REACH``
+of the base's axis (the workspace's far corners, which the arm reaches pointing down); yaws up to
+the value given. The drawer's cabinet keeps its region; its yaw widens.
 
 "realistic" is a good optical tracker (OptiTrack, Vicon: sub-millimetre noise, one or two frames
 of latency at 100–240 Hz, occasional occlusion) and hand-made parts; "hard" a poor one. Every draw
-comes from the trial's seed on its own stream, so a trial's placements do not change with the
-level and the same seed gives the same trial.
+comes from the trial's seed on its own stream (tracker, masses and friction on one, sizes on
+another; placements on the trial's own, so that a level without a wider area places objects as
+``none`` does) and the same seed gives the same trial.
 """
 
 from __future__ import annotations
