@@ -44,8 +44,8 @@ DURATION_RANGE = (17.0, 24.0)  # s, a demonstration's length is drawn from this 
 STYLES = ("paused", "continuous")
 # The slow phase's speed, as a fraction of the slower neighbouring motion's peak (drawn per pause).
 SLOW_FRACTION = (0.2, 0.35)
-# m, at most: how far the slow phase strays from where the pause was, and where the held object
-# is held in a tight fit (a peg in its hole, Plan.tight)
+# m, at most: how far the slow phase strays from where the pause was, and where the hand must
+# hold still (Plan.tight: a peg in its hole, or a grasp that a precise place aims with)
 SLOW_REACH, SLOW_REACH_TIGHT = 0.008, 0.001
 SLOW_RAMP = 0.25  # s, the slow phase fades in over the end of one motion and out over the next
 SLOW_MAX_HZ = 1.5  # figures of eight per second, at most
@@ -218,15 +218,16 @@ FIGURE_OF_EIGHT = 2 * np.pi * float(np.mean(np.hypot(np.cos(_THETA), np.cos(2 * 
 class Plan:
     """What the hand intends: motions from ``start`` (position m, yaw rad), one after the other,
     gripper commands as (time s, value), the whole length ``duration`` s, and ``tight``: times (s)
-    in pauses where the hand holds something in a tight fit (the continuous style's slow phase
-    then stays within SLOW_REACH_TIGHT)."""
+    in pauses where the hand must hold still — it holds something in a tight fit, or grasps a part
+    that a precise place aims with (the continuous style's slow phase then stays within
+    SLOW_REACH_TIGHT)."""
 
     start: np.ndarray
     start_yaw: float
     moves: list[Move] = field(default_factory=list)
     gripper: list[tuple[float, float]] = field(default_factory=list)
     duration: float = 0.0
-    # Times (s) at which the hand is in a tight fit: a slow phase there strays SLOW_REACH_TIGHT.
+    # Times (s) at which the hand must hold still: a slow phase there strays SLOW_REACH_TIGHT.
     tight: list[float] = field(default_factory=list)
 
     def at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -64,7 +64,12 @@ def plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
     t = reach.end
 
     # Grasp: rest, close, rest while the fingers settle on the peg (they centre it between them,
-    # along the TCP's y axis; along its x axis the peg stays where the hand put it).
+    # along the TCP's y axis; along its x axis the peg stays where the hand put it). The hand
+    # holds still while it closes (a tight fit for the continuous style's slow phase): the place
+    # aims with the planned grasp, and a hand that drifted 8 mm while the pads closed held the
+    # peg up to 6 mm off it, put it 4 mm off the hole's axis (2.5 mm of play) and jammed it
+    # tilted in the hole (continuous seeds 2, 7 and 8).
+    plan.tight.append(t)
     t = rec.grasp_in_pause(plan, t, rng)
     # m, the peg's centre from the TCP along the TCP's x axis
     in_hand = float((peg.position - plan.start - grasp) @ _finger_x(plan.end_yaw()))
