@@ -196,3 +196,12 @@ def test_a_scaled_cup_holds_its_balls_and_the_bowl_counts_none_of_them():
             ball = Pose.of(robot.data.xpos[robot.model.body(ball_body("cup", k)).id])
             assert np.max(np.abs(ball.relative_to(cup).position[:2])) < CUP_HALF * factor
         assert balls_in_bowl(robot) == 0
+
+
+def test_sizes_for_objects_the_scene_lacks_or_below_zero_are_refused_by_name():
+    from cobt.errors import SimulationError
+
+    with pytest.raises(SimulationError, match="unknown objects.*mug.*cube, tray"):
+        SimRobot(task="pick_place", sizes={"mug": 1.1})
+    with pytest.raises(SimulationError, match="cannot scale object 'cube' by -1"):
+        SimRobot(task="pick_place", sizes={"cube": -1.0})
