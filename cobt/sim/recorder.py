@@ -346,6 +346,7 @@ def finish(plan: Plan, t: float, rng: np.random.Generator, duration_range=DURATI
     lead = rng.uniform(0.3, 0.7) * extra
     plan.moves[:] = [m.shifted(m.start + lead) for m in plan.moves]
     plan.gripper[:] = [(tg + lead, g) for tg, g in plan.gripper]
+    plan.tight[:] = [tt + lead for tt in plan.tight]  # they mark pauses between the moves
     plan.duration = t + lead + idle_end + (extra - lead)
     return plan
 
