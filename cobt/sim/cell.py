@@ -137,14 +137,9 @@ def object_sizes(task: str, model: CellModel, rng: np.random.Generator) -> dict[
     if not model.size_spread:
         return {}
     spec = tasks.get_task(task)
-    caps = dict(spec.max_size)
+    caps, spread = dict(spec.max_size), model.size_spread
     return {
-        name: round(
-            min(
-                1.0 + float(rng.uniform(-model.size_spread, model.size_spread)), caps.get(name, 9.0)
-            ),
-            4,
-        )
+        name: round(min(1.0 + float(rng.uniform(-spread, spread)), caps.get(name, np.inf)), 4)
         for name in spec.carried_objects
     }
 
