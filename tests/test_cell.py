@@ -205,3 +205,11 @@ def test_sizes_for_objects_the_scene_lacks_or_below_zero_are_refused_by_name():
         SimRobot(task="pick_place", sizes={"mug": 1.1})
     with pytest.raises(SimulationError, match="cannot scale object 'cube' by -1"):
         SimRobot(task="pick_place", sizes={"cube": -1.0})
+
+
+def test_varying_the_objects_keeps_the_arm_at_home_and_the_objects_where_they_were_placed():
+    robot = SimRobot(task="pick_place", placements={"cube": (0.3, 0.1, 0.2)}, seed=0)
+    q, cube = robot.joint_positions(), robot.object_pose("cube").position.copy()
+    vary_objects(robot, LEVELS["realistic"], cell_rng(0))
+    np.testing.assert_allclose(robot.joint_positions(), q)
+    np.testing.assert_allclose(robot.object_pose("cube").position, cube)

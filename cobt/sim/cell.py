@@ -164,7 +164,13 @@ def vary_objects(robot: SimRobot, model: CellModel, rng: np.random.Generator) ->
             if b == body or _descends(m, b, body):
                 m.geom_friction[g, 0] *= friction
         factors[name] = {"mass": round(float(mass), 3), "friction": round(float(friction), 3)}
-    mujoco.mj_setConst(m, robot.data)
+    # mj_setConst recomputes the model's constants at qpos0 and leaves the data there: the arm at
+    # zero joint angles and every object at its MJCF default pose. The scene as placed is kept.
+    d = robot.data
+    qpos, qvel, ctrl = d.qpos.copy(), d.qvel.copy(), d.ctrl.copy()
+    mujoco.mj_setConst(m, d)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = qpos, qvel, ctrl
+    mujoco.mj_forward(m, d)
     return factors
 
 
