@@ -5,23 +5,33 @@ noise, late, now and then not at all (a dropped frame repeats the last report), 
 axis convention its rigid bodies were defined with. The objects themselves are not the ones of
 the demonstration: heavier or lighter, more or less slippery. :class:`TrackedRobot` puts the
 tracker between the tree and a :class:`~cobt.sim.robot.SimRobot`; :func:`vary_objects` changes
-the objects' masses and friction. The success checks keep judging the true simulated state.
+the objects' masses and friction, :func:`object_sizes` the size of the objects the robot carries
+(``SimRobot(sizes=...)`` builds them so), and :attr:`CellModel.start_area` widens where trials
+put the objects. The success checks keep judging the true simulated state, measuring a scaled
+object by its actual size.
 
 Levels (``LEVELS``), each value the standard deviation of a normal draw or the half-width of a
 uniform one:
 
-=============  ===========  ========  =======  =======  ============  ==============
-level          position     angle     latency  dropped  mass          friction
-=============  ===========  ========  =======  =======  ============  ==============
-``none``       0            0         0        0        ×1            ×1
-``realistic``  1 mm         0.5°      20 ms    2 %      ×(1 ± 0.2)    ×(1 ± 0.2)
-``hard``       3 mm         2°        50 ms    10 %     ×(1 ± 0.5)    ×(1 ± 0.4)
-=============  ===========  ========  =======  =======  ============  ==============
+=============  ========  =====  =======  =======  ==========  ==========  ===========  ==========  ====
+level          position  angle  latency  dropped  mass        friction    size         area        yaw
+=============  ========  =====  =======  =======  ==========  ==========  ===========  ==========  ====
+``none``       0         0      0        0        ×1          ×1          ×1           workspace   ±30°
+``realistic``  1 mm      0.5°   20 ms    2 %      ×(1 ± 0.2)  ×(1 ± 0.2)  ×(1 ± 0.05)  +2 / +4 cm  ±45°
+``hard``       3 mm      2°     50 ms    10 %     ×(1 ± 0.5)  ×(1 ± 0.4)  ×(1 ± 0.15)  +4 / +8 cm  ±60°
+=============  ========  =====  =======  =======  ==========  ==========  ===========  ==========  ====
+
+*size* scales each object the robot carries (``TaskSpec.carried_objects``), clipped to its
+``TaskSpec.max_size`` (the insert's peg must fit its hole). *area*: the workspace
+(``tasks.WORKSPACE``) grown towards the robot / on either side, every frame within ``tasks.REACH``
+of the base's axis (the workspace's far corners, which the arm reaches pointing down); yaws up to
+the value given. The drawer's cabinet keeps its region; its yaw widens.
 
 "realistic" is a good optical tracker (OptiTrack, Vicon: sub-millimetre noise, one or two frames
 of latency at 100–240 Hz, occasional occlusion) and hand-made parts; "hard" a poor one. Every draw
-comes from the trial's seed on its own stream, so a trial's placements do not change with the
-level and the same seed gives the same trial.
+comes from the trial's seed on its own stream (tracker, masses and friction on one, sizes on
+another; placements on the trial's own, so that a level without a wider area places objects as
+``none`` does) and the same seed gives the same trial.
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ import numpy as np
 
 from ..errors import ExecutionError
 from ..geometry import Pose, quat_multiply, quat_normalize
+from . import tasks
 from .robot import SimRobot
 
 
@@ -49,6 +60,10 @@ class CellModel:
     drop_rate: float = 0.0
     mass_spread: float = 0.0
     friction_spread: float = 0.0
+    size_spread: float = 0.0
+    wider_x_m: float = 0.0
+    wider_y_m: float = 0.0
+    max_yaw_rad: float = tasks.MAX_YAW
 
     @property
     def tracks_exactly(self) -> bool:
@@ -56,11 +71,42 @@ class CellModel:
             self.position_noise_m or self.angle_noise_rad or self.latency_s or self.drop_rate
         )
 
+    @property
+    def start_area(self) -> tasks.StartArea:
+        """Where this level's trials place objects: the workspace, or wider."""
+        if not (self.wider_x_m or self.wider_y_m) and self.max_yaw_rad == tasks.MAX_YAW:
+            return tasks.WORKSPACE
+        return tasks.WORKSPACE.widened(self.wider_x_m, self.wider_y_m, self.max_yaw_rad)
+
 
 LEVELS: dict[str, CellModel] = {
     "none": CellModel("none"),
-    "realistic": CellModel("realistic", 0.001, np.radians(0.5), 0.020, 0.02, 0.2, 0.2),
-    "hard": CellModel("hard", 0.003, np.radians(2.0), 0.050, 0.10, 0.5, 0.4),
+    "realistic": CellModel(
+        "realistic",
+        position_noise_m=0.001,
+        angle_noise_rad=np.radians(0.5),
+        latency_s=0.020,
+        drop_rate=0.02,
+        mass_spread=0.2,
+        friction_spread=0.2,
+        size_spread=0.05,
+        wider_x_m=0.02,
+        wider_y_m=0.04,
+        max_yaw_rad=np.radians(45.0),
+    ),
+    "hard": CellModel(
+        "hard",
+        position_noise_m=0.003,
+        angle_noise_rad=np.radians(2.0),
+        latency_s=0.050,
+        drop_rate=0.10,
+        mass_spread=0.5,
+        friction_spread=0.4,
+        size_spread=0.15,
+        wider_x_m=0.04,
+        wider_y_m=0.08,
+        max_yaw_rad=np.radians(60.0),
+    ),
 }
 
 
@@ -77,6 +123,25 @@ def cell_model(level: str) -> CellModel:
 def cell_rng(seed: int) -> np.random.Generator:
     """The perturbations' own random stream for trial ``seed`` (apart from the placements')."""
     return np.random.default_rng([seed, 0xCE11])
+
+
+def size_rng(seed: int) -> np.random.Generator:
+    """The object sizes' own random stream for trial ``seed``."""
+    return np.random.default_rng([seed, 0xCE11, 0x5])
+
+
+def object_sizes(task: str, model: CellModel, rng: np.random.Generator) -> dict[str, float]:
+    """A size factor for each object the robot carries in ``task`` (``TaskSpec.carried_objects``),
+    uniform in 1 ± the level's spread and clipped to the object's ``TaskSpec.max_size``; empty
+    when the level keeps sizes. For ``SimRobot(sizes=...)``."""
+    if not model.size_spread:
+        return {}
+    spec = tasks.get_task(task)
+    caps, spread = dict(spec.max_size), model.size_spread
+    return {
+        name: round(min(1.0 + float(rng.uniform(-spread, spread)), caps.get(name, np.inf)), 4)
+        for name in spec.carried_objects
+    }
 
 
 def vary_objects(robot: SimRobot, model: CellModel, rng: np.random.Generator) -> dict[str, dict]:
@@ -99,7 +164,13 @@ def vary_objects(robot: SimRobot, model: CellModel, rng: np.random.Generator) ->
             if b == body or _descends(m, b, body):
                 m.geom_friction[g, 0] *= friction
         factors[name] = {"mass": round(float(mass), 3), "friction": round(float(friction), 3)}
-    mujoco.mj_setConst(m, robot.data)
+    # mj_setConst recomputes the model's constants at qpos0 and leaves the data there: the arm at
+    # zero joint angles and every object at its MJCF default pose. The scene as placed is kept.
+    d = robot.data
+    qpos, qvel, ctrl = d.qpos.copy(), d.qvel.copy(), d.ctrl.copy()
+    mujoco.mj_setConst(m, d)
+    d.qpos[:], d.qvel[:], d.ctrl[:] = qpos, qvel, ctrl
+    mujoco.mj_forward(m, d)
     return factors
 
 
