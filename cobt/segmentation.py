@@ -31,6 +31,10 @@ included, while the continuous demonstrators' slow phases run at 10–25 % of th
 longer than LONG_REST_S are not searched inside, and the motion level (the 98th-percentile
 speed) and the noise σ are taken outside them, so that a long idle time before, between or after
 the motions does not sink the motion level into the rest.
+
+Long because it holds the whole of segmentation: the speed profile, the change-point detector
+and its rest and slow-down rules, the candidates and the boundaries kept, and the trace the
+segmentation figure is drawn from.
 """
 
 from __future__ import annotations

@@ -84,6 +84,13 @@ def _with_rests(demo, seconds: float):
 def test_long_rests_do_not_change_the_candidates(monkeypatch):
     demo = _with_rests(pick_place(seed=3, realistic=True), 60.0)
     split = segmentation.segment(demo)
-    monkeypatch.setattr(segmentation, "LONG_REST_S", 1e7)
+    # the detector run over the whole signal, long rests included (the quadratic way)
+    monkeypatch.setattr(
+        segmentation,
+        "_between_long_rests",
+        lambda v, penalty, min_size, change_points, rest_band, grid_hz: change_points(
+            v, penalty, min_size
+        ),
+    )
     assert segmentation.segment(demo).candidates == split.candidates
     assert len(split.candidates) >= 6

@@ -318,11 +318,11 @@ def test_an_include_on_the_command_line_is_an_error_message(kb, capsys) -> None:
 @pytest.fixture(scope="module")
 def planner(kb):
     """A planner in this process (3 query workers, 1 s limit) and a client, over loopback."""
-    from services import protocol as p
-    from services.bench import free_endpoint, wait_ready
-    from services.client import Client
-    from services.config import Network, open_session
-    from services.planner import Planner
+    from cobt.services import protocol as p
+    from cobt.services.bench import free_endpoint, wait_ready
+    from cobt.services.client import Client
+    from cobt.services.config import Network, open_session
+    from cobt.services.planner import Planner
 
     endpoint = free_endpoint()
     session = open_session(Network("peer", (endpoint,)), "planner")

@@ -4,6 +4,10 @@ Each control step: mink's differential IK (a QP on the arm's kinematic model wit
 and 180 °/s speed limits, solved by daqp) gives joint velocities towards the commanded TCP pose;
 they are integrated into joint position targets, which stiff joint servos track in MuJoCo; then
 physics advances one 2 ms step. Objects move only through contact.
+
+Long because the robot is one boundary (observe, command, step) with everything behind it: the
+scene model, the IK and its QP, the gripper, the tracker, the object variations and the
+physics-fault watch.
 """
 
 from __future__ import annotations
