@@ -416,6 +416,9 @@ def mutate_csv(text: str, rng: random.Random) -> str | bytes:
 
 # --- RPC payloads and queries -------------------------------------------------------------------
 
+LEARN_NAME = "fz_file"
+"""The name the file cases learn under: one the RPC cases never use, so that a composite an RPC
+case stored under their names cannot refuse a valid file."""
 _NAMES = ("fz", "fz2", "composites", "keep\n", "../x", "", "a" * 65, "Ünï", "x y", "1a", "fz-3")
 _QUERIES = (
     "skill(S)",
@@ -663,7 +666,7 @@ class Harness:
         path.write_bytes(data if isinstance(data, bytes) else data.encode("utf-8", "replace"))
         err, out = io.StringIO(), io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            rc = main(["learn", str(path), "--name", "fz", "--kb", str(self.root / "kb")])
+            rc = main(["learn", str(path), "--name", LEARN_NAME, "--kb", str(self.root / "kb")])
         lines = [ln for ln in err.getvalue().splitlines() if ln.strip()]
         errors = [ln for ln in lines if not ln.startswith("cobt: warning: ")]
         if rc != 0:
@@ -690,7 +693,7 @@ class Harness:
 
     def learn_rpc(self, data: str | bytes) -> tuple[str, str]:
         text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
-        payload = json.dumps({"args": {"name": "fz", "csv": text}}).encode()
+        payload = json.dumps({"args": {"name": LEARN_NAME, "csv": text}}).encode()
         return self.rpc("learn", payload)
 
 
