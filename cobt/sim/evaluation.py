@@ -11,9 +11,11 @@ chart.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from importlib import import_module
 from pathlib import Path
@@ -221,12 +223,17 @@ def evaluate_task(
         )
         sheet = out_dir / f"failed_trial_{first['seed']}.png"
         advance(f"drawing the failed trial {first['seed']}", len(jobs_list), len(jobs_list))
+        # In a process of its own: a second offscreen GL context after a failed one aborted the
+        # whole evaluation in libc++ (seen at the end of a 175-trial run), losing its results.
         try:
-            _trial_job(job, render=str(sheet))
+            with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as one:
+                one.submit(_trial_job, job, str(sheet)).result()
             result.failure_sheet = str(sheet)
             progress(f"{task}: key frames of the failed trial {first['seed']} -> {sheet}")
         except SimulationError as exc:  # no offscreen GL: the figures stand without the sheet
             progress(f"{task}: could not draw the failed trial {first['seed']}: {exc}")
+        except BrokenProcessPool:
+            progress(f"{task}: could not draw the failed trial {first['seed']}: the renderer died")
     return result
 
 
