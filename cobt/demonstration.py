@@ -452,12 +452,14 @@ def _check_holes(t: np.ndarray, source: str, warnings: list[str]) -> float:
     return med
 
 
-def _rolling_median(x: np.ndarray, half: int) -> np.ndarray:
-    """The median of each row of ``x`` (N, 3) and its ``half`` neighbours on either side (the
-    ends repeated)."""
-    from scipy.ndimage import median_filter  # scipy is loaded by segmentation anyway
-
-    return median_filter(x, size=(2 * half + 1, 1), mode="nearest")
+def edge_median(x: np.ndarray, width: int) -> np.ndarray:
+    """The median of each sample of ``x`` (N,) or (N, k) and its neighbours, over a window of
+    ``width`` (odd) samples along the first axis, the ends repeated: what
+    ``scipy.ndimage.median_filter(x, size=(width, 1), mode="nearest")`` computes, without loading
+    scipy.ndimage into learning."""
+    half = width // 2
+    padded = np.concatenate([np.repeat(x[:1], half, 0), x, np.repeat(x[-1:], half, 0)])
+    return np.median(np.lib.stride_tricks.sliding_window_view(padded, width, axis=0), axis=-1)
 
 
 def _without_glitches(
@@ -476,7 +478,7 @@ def _without_glitches(
     if half * float(np.linalg.norm(largest)) <= tol:
         dev = np.zeros(len(pos))
     else:
-        dev = np.linalg.norm(clipped - _rolling_median(clipped, half), axis=1)
+        dev = np.linalg.norm(clipped - edge_median(clipped, 2 * half + 1), axis=1)
     bad = (dev > tol) | (np.abs(pos) > MAX_POSITION_M).any(axis=1)
     if bad.any():
         k = int(bad.sum())

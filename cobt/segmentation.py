@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .demonstration import Demonstration, GripperEvents, gripper_events
+from .demonstration import Demonstration, GripperEvents, edge_median, gripper_events
 from .errors import SegmentationError
 
 GRID_HZ = 50.0  # speed grid; 20 ms resolves 0.5 s gripper pauses and keeps ruptures fast
@@ -323,10 +323,7 @@ def _outside_long_rests(v: np.ndarray, rest: float, grid_hz: float) -> np.ndarra
     depend on how long the rests are. Where no rest is that long, or nothing moves, every sample
     is kept."""
     width = max(1, int(MOTION_WINDOW_S * grid_hz)) | 1
-    half = width // 2
-    padded = np.concatenate([np.repeat(v[:1], half), v, np.repeat(v[-1:], half)])
-    windows = np.lib.stride_tricks.sliding_window_view(padded, width)
-    held = float(np.max(np.median(windows, axis=1)))  # scipy's median_filter, mode "nearest"
+    held = float(np.max(edge_median(v, width)))
     band = rest + REST_BAND * (held - rest)
     active = np.ones(v.shape[0], bool)
     for a, b in _runs(v < band):
