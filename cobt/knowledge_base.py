@@ -999,6 +999,7 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
                     "gripper_before": a.primitive.gripper_before,
                     "gripper_after": a.primitive.gripper_after,
                     "switch_fraction": _r(a.primitive.switch_fraction, FRACTION_DIGITS),
+                    "orientation_frame": a.primitive.orientation_frame,
                 },
             }
             for a in skill.actions
@@ -1018,6 +1019,12 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
     if skill.warnings:
         meta["warnings"] = list(skill.warnings)
     return meta, arrays
+
+
+def _orientation_frame(value: object) -> str:
+    if value not in ("task", "base"):
+        raise ValueError(f"primitive orientation_frame {value!r} is neither 'task' nor 'base'")
+    return str(value)
 
 
 def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> Skill:
@@ -1043,6 +1050,8 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
             gripper_before=float(p["gripper_before"]),
             gripper_after=float(p["gripper_after"]),
             switch_fraction=float(p["switch_fraction"]),
+            # Skills stored before the orientation turned with the task frame ran it in the base.
+            orientation_frame=_orientation_frame(p.get("orientation_frame", "base")),
         )
         actions.append(
             LearnedAction(

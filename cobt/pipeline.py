@@ -84,11 +84,14 @@ def learn(
             cset = fixes[0].conditions
     with timer.stage("primitives"):
         actions = []
+        bumps: list[str] = []
         for ac in cset.actions:
             s, e = grounded.boundaries[ac.index - 1], grounded.boundaries[ac.index]
             prim = primitives.learn_primitive(
                 demo, ac.index, s, e, grounded.closed, sampling.fit_dt
             )
+            bump = primitives.moved_unheld(demo, prim, s, e, grounded.closed)
+            bumps += [bump] if bump else []
             actions.append(
                 LearnedAction(
                     ac.index,
@@ -120,7 +123,7 @@ def learn(
         repairs=repairs,
         entails=cset.entails,
         task_goal=cset.task_goal,
-        warnings=demo.warnings,
+        warnings=demo.warnings + tuple(bumps),
         trace=segmentation.segmentation_trace(demo, seg, grounded.boundaries),
     )
     with timer.stage("tree"):

@@ -4,7 +4,16 @@ the end-effector pose at the segment end in that object's frame.
 A DMP is learned in a *task frame*: origin at the motion's start, x axis along the horizontal
 start→goal direction. At run time the same frame is laid along the new start→goal direction, so a
 motion demonstrated left-to-right runs right-to-left unchanged in shape (the reverse trials) instead
-of mirroring the demonstrated detour. Orientation is learned and run in the base frame.
+of mirroring the demonstrated detour. Orientation turns with the same frame: a tilt demonstrated
+towards the goal's side (the pour of a cup over the bowl, towards where it is set down) tilts
+towards it from any direction of approach, while turns about the vertical are the same in either
+frame. (Skills stored before this was so keep their base-frame orientation:
+``Primitive.orientation_frame``.)
+
+An action gets one forcing-term weight per dimension for every WEIGHT_PERIOD of its duration and at
+least N_WEIGHTS: the 12 of a short reach reproduce it within a few millimetres, and a 12 s pour,
+set-down included, needs about four times as many (43 mm off its demonstrated path with 12, 12 mm
+with 48).
 """
 
 from __future__ import annotations
@@ -17,12 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .demonstration import Demonstration
-from .geometry import Pose, quat_normalize
+from .geometry import Pose, quat_from_yaw, quat_multiply, quat_normalize
 from .grounding import NEAR_THRESHOLD_M
 
 DMP_DT = 0.01  # s; the tree ticks and the DMP advances at 100 Hz, the servo runs at 500 Hz
 FIT_DT = 0.04  # s; the forcing term lives on the phase, so a coarse fitting grid loses nothing
 N_WEIGHTS = 12
+WEIGHT_PERIOD = 0.25  # s of an action's duration per forcing-term weight, beyond N_WEIGHTS
 REGULARIZATION = 1e-6  # ridge coefficient of the forcing-term regression
 MIN_HEADING_TRAVEL_M = 0.02
 DECREASE_M = 0.025  # the end effector "approaches" an object when its distance falls by this much
@@ -36,7 +46,9 @@ class Primitive:
     orientation); ``duration`` s; ``heading`` rad, the demonstrated horizontal start→goal direction
     in the base frame; ``relative_object`` name; ``goal_offset`` the end-effector pose at the segment
     end in the relative object's frame (metres, wxyz); gripper command ``gripper_before`` until
-    ``switch_fraction`` of the duration, ``gripper_after`` from then on (closedness 0/1).
+    ``switch_fraction`` of the duration, ``gripper_after`` from then on (closedness 0/1);
+    ``orientation_frame`` "task" (orientation learned and run in the task frame) or "base" (skills
+    stored before the orientation turned with the task frame).
     """
 
     action: int
@@ -49,6 +61,7 @@ class Primitive:
     gripper_before: float
     gripper_after: float
     switch_fraction: float
+    orientation_frame: str = "task"
 
     def gripper_at(self, fraction: float) -> float:
         return self.gripper_after if fraction >= self.switch_fraction else self.gripper_before
@@ -87,6 +100,29 @@ def relative_object(demo: Demonstration, start: int, end: int, held: str | None 
     return min(pool, key=lambda n: dist[n][-1])
 
 
+BUMP_M = 0.01  # m an action's relative object may move, unheld, before its goal is in doubt
+
+
+def moved_unheld(
+    demo: Demonstration, primitive: Primitive, start: int, end: int, gripper_closed: np.ndarray
+) -> str | None:
+    """A warning when the relative object of ``primitive`` (samples ``start..end``) moved more
+    than BUMP_M during the action without being in the hand: bumped, most likely, so the goal
+    learned relative to where it ended is not where the action was aimed. None otherwise."""
+    name = primitive.relative_object
+    if name == held_object(demo, start, gripper_closed):
+        return None
+    p = demo.object(name).positions[start : end + 1]
+    moved = float(np.linalg.norm(p - p[0], axis=1).max())
+    if moved <= BUMP_M:
+        return None
+    return (
+        f"{name} moved {moved * 100:.1f} cm during action {primitive.action} (rows {start + 2}–"
+        f"{end + 2}) without being held: was it bumped? Action {primitive.action}'s goal is "
+        f"learned relative to where {name} ended"
+    )
+
+
 def learn_primitive(
     demo: Demonstration,
     action: int,
@@ -110,10 +146,11 @@ def learn_primitive(
         quat = np.vstack([quat[0], quat[0]])
     p = np.column_stack([np.interp(grid, ts, pos[:, i]) for i in range(3)])
     nearest = np.clip(np.searchsorted(ts, grid), 0, ts.shape[0] - 1)
-    q = _continuous(quat[nearest])
     heading = _heading(p[-1] - p[0])
     p_task = (p - p[0]) @ _rot_z(heading)  # row vectors: R(-heading) applied to each
-    weights = _imitate(grid, np.hstack([p_task, q]), N_WEIGHTS, REGULARIZATION)
+    q_task = _continuous(quat_multiply(quat_from_yaw(-heading), quat[nearest]))
+    n_weights = max(N_WEIGHTS, int(np.ceil(duration / WEIGHT_PERIOD)))
+    weights = _imitate(grid, np.hstack([p_task, q_task]), n_weights, REGULARIZATION)
 
     rel = relative_object(demo, start, end, held_object(demo, start, gripper_closed))
     obj = demo.object(rel)
@@ -133,7 +170,7 @@ def learn_primitive(
         float(grid[-1]),
         heading,
         weights,
-        N_WEIGHTS,
+        n_weights,
         before,
         after,
         switch,
@@ -148,28 +185,18 @@ its forcing terms' basis functions (tests/test_bench_equivalence.py checks them 
 def _imitate(grid: np.ndarray, y: np.ndarray, n_weights: int, regularization: float) -> np.ndarray:
     """The forcing-term weights (6 * ``n_weights``,) that movement_primitives' ``CartesianDMP(
     execution_time=grid[-1], n_weights_per_dim=n_weights).imitate(grid, y, regularization)``
-    fits: the same position fit (its ``dmp_imitate``), and the same orientation fit with its
-    forces computed for all samples at once instead of sample by sample (the per-sample loop was
-    most of the learning time). ``y`` (M, 7): task-frame position, metres, then the unit
+    fits, to rounding (tests/test_bench_equivalence.py): the same position forces (its
+    ``determine_forces``), the same orientation forces computed for all samples at once instead of
+    sample by sample (the per-sample loop was most of the learning time), and the same ridge
+    regression. ``y`` (M, 7): task-frame position, metres, then the unit
     quaternion (w, x, y, z). Built from the library's forcing term and regression without its
     CartesianDMP class, whose package loads scipy.interpolate and pytransform3d for the coupling
     terms (the largest import of a ``cobt learn`` process)."""
-    dmp_imitate = _dmp_module("_dmp").dmp_imitate
+    determine_forces = _dmp_module("_dmp").determine_forces
     forcing_term = _dmp_module("_forcing_term").ForcingTerm
     alpha_z = _dmp_module("_canonical_system").canonical_system_alpha(0.01, float(grid[-1]), 0.0)
     alpha_y, beta_y = np.full(3, ALPHA_Y), np.full(3, BETA_Y)
-    weights_pos = dmp_imitate(
-        grid,
-        y[:, :3],
-        n_weights_per_dim=n_weights,
-        regularization_coefficient=regularization,
-        alpha_y=alpha_y,
-        beta_y=beta_y,
-        overlap=OVERLAP,
-        alpha_z=alpha_z,
-        allow_final_velocity=False,
-        smooth_scaling=False,
-    )[0]
+    forces_pos = determine_forces(grid, y[:, :3], alpha_y, beta_y, alpha_z, False, False)[0]
     quat = y[:, 3:] / np.linalg.norm(y[:, 3:], axis=1)[:, None]  # pytransform3d normalises
     steps = np.gradient(grid)
     velocity = np.empty((quat.shape[0], 3))
@@ -182,12 +209,14 @@ def _imitate(grid: np.ndarray, y: np.ndarray, n_weights: int, regularization: fl
     acceleration[-1] = 0.0
     duration = grid[-1] - grid[0]
     to_goal = _rotation_vector(np.broadcast_to(y[-1, 3:], quat.shape), y[:, 3:])
-    forces = duration**2 * acceleration - alpha_y * (beta_y * to_goal - duration * velocity)
+    forces_rot = duration**2 * acceleration - alpha_y * (beta_y * to_goal - duration * velocity)
     x = forcing_term(3, n_weights, grid[-1], grid[0], OVERLAP, alpha_z).design_matrix(grid)
-    weights_rot = (
-        np.linalg.pinv(x.dot(x.T) + regularization * np.eye(x.shape[0])).dot(x).dot(forces).T
-    )
-    return np.concatenate([np.asarray(weights_pos).ravel(), weights_rot.ravel()])
+    # The library's ridge regression, pinv((X Xᵀ + λI)) X F, for all six dimensions at once and
+    # with a linear solve: its SVD of a 50 × 50 matrix costs milliseconds once BLAS threads
+    # compete for a loaded machine's cores.
+    gram = x.dot(x.T) + regularization * np.eye(x.shape[0])
+    weights = np.linalg.solve(gram, x.dot(np.hstack([forces_pos, forces_rot]))).T
+    return weights.ravel()
 
 
 _DMP = "movement_primitives.dmp"
@@ -265,6 +294,9 @@ class PrimitiveRunner:
             else primitive.heading
         )
         self._rot = _rot_z(self.heading_)
+        # The orientation's frame: turned by the heading (task) or not (base, older skills).
+        turn = self.heading_ if primitive.orientation_frame == "task" else 0.0
+        self._to_task, self._from_task = quat_from_yaw(-turn), quat_from_yaw(turn)
         from movement_primitives.dmp import CartesianDMP
 
         self._dmp = CartesianDMP(
@@ -274,14 +306,15 @@ class PrimitiveRunner:
             int_dt=DMP_DT,
         )
         self._dmp.set_weights(primitive.weights)
-        self._y = np.concatenate([np.zeros(3), start.quaternion])
+        self._y = np.concatenate([np.zeros(3), quat_multiply(self._to_task, start.quaternion)])
         self._yd = np.zeros(6)
         self._dmp.configure(start_y=self._y.copy(), goal_y=self._goal_vector(goal))
         self.elapsed = 0.0
 
     def _goal_vector(self, goal: Pose) -> np.ndarray:
         g = self._rot.T @ (goal.position - self.start.position)
-        q = goal.quaternion if np.dot(goal.quaternion, self._y[3:]) >= 0 else -goal.quaternion
+        q = quat_multiply(self._to_task, goal.quaternion)
+        q = q if np.dot(q, self._y[3:]) >= 0 else -q
         return np.concatenate([g, q])
 
     def set_goal(self, goal: Pose) -> None:
@@ -302,7 +335,10 @@ class PrimitiveRunner:
         return self.current()
 
     def current(self) -> Pose:
-        return Pose(self.start.position + self._rot @ self._y[:3], quat_normalize(self._y[3:]))
+        return Pose(
+            self.start.position + self._rot @ self._y[:3],
+            quat_normalize(quat_multiply(self._from_task, self._y[3:])),
+        )
 
 
 def _heading(v: np.ndarray) -> float:

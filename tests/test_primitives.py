@@ -81,3 +81,88 @@ def test_gripper_command_switches_when_the_demonstration_did(demo):
     prim = learn_primitive(demo, 2, *pause, demo.gripper > 0.25)
     assert (prim.gripper_before, prim.gripper_after) == (0.0, 1.0)
     assert 0.2 < prim.switch_fraction < 0.8
+
+
+def _tilted(demo, t0, t1, angle=1.05):
+    """``demo`` with the hand tipped ``angle`` rad (60°) about the base x axis and back over t0..t1."""
+    from dataclasses import replace
+
+    from cobt.geometry import quat_multiply
+
+    tau = np.clip((np.arange(demo.n_samples) - t0) / (t1 - t0), 0.0, 1.0)
+    half = angle * np.sin(np.pi * tau) / 2
+    tip = np.column_stack([np.cos(half), np.sin(half), 0 * half, 0 * half])
+    return replace(demo, ee_quaternions=quat_multiply(tip, demo.ee_quaternions))
+
+
+def test_a_demonstrated_tilt_turns_with_the_direction_of_the_motion(demo):
+    """Orientation runs in the task frame: the same motion laid along a direction turned 90°
+    about the vertical tips the hand about the turned axis (a pour faces the same way relative to
+    where the motion goes), and without the turn it would tip about the demonstrated axis."""
+    from cobt.geometry import quat_from_yaw, quat_multiply
+
+    _, (t0, t1), _ = _segments(demo)
+    tilted = _tilted(demo, t0, t1)
+    prim = learn_primitive(tilted, 3, t0, t1, tilted.gripper > 0.25)
+    assert prim.orientation_frame == "task"
+    a, b = tilted.ee_positions[t0], tilted.ee_positions[t1]
+    start, goal = Pose.of(a, tilted.ee_quaternions[t0]), Pose.of(b, tilted.ee_quaternions[t1])
+    turn = quat_from_yaw(np.pi / 2)
+    rot = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    turned_start = Pose.of(a, quat_multiply(turn, start.quaternion))
+    turned_goal = Pose.of(a + rot @ (b - a), quat_multiply(turn, goal.quaternion))
+    one, two = PrimitiveRunner(prim, start, goal), PrimitiveRunner(prim, turned_start, turned_goal)
+    worst = 0.0
+    for _ in range(int(prim.duration / 0.01)):
+        p, q = one.step(), two.step()
+        expected = quat_multiply(turn, p.quaternion)
+        worst = max(worst, 2 * np.degrees(np.arccos(min(1.0, abs(float(expected @ q.quaternion))))))
+        np.testing.assert_allclose(q.position - a, rot @ (p.position - a), atol=1e-6)
+    assert worst < 1e-3
+    # Mid-way the hand is tipped about the turned axis (base y), not the demonstrated one (x).
+    mid = PrimitiveRunner(prim, turned_start, turned_goal)
+    for _ in range(int(prim.duration / 0.02)):
+        q = mid.step().quaternion
+    tool_z = np.array(
+        [
+            2 * (q[1] * q[3] + q[0] * q[2]),
+            2 * (q[2] * q[3] - q[0] * q[1]),
+            1 - 2 * (q[1] ** 2 + q[2] ** 2),
+        ]
+    )
+    assert abs(tool_z[0]) > 0.5 and abs(tool_z[1]) < 0.2  # tipped towards ±x: about the y axis
+
+
+def test_a_long_action_gets_the_weights_its_duration_needs(demo):
+    from cobt.primitives import N_WEIGHTS, WEIGHT_PERIOD
+
+    _, (t0, t1), _ = _segments(demo)
+    short = learn_primitive(demo, 3, t0, t1, demo.gripper > 0.25)
+    assert short.n_weights == max(N_WEIGHTS, int(np.ceil(short.duration / WEIGHT_PERIOD)))
+    slow = _stretched(demo, 6.0)
+    long = learn_primitive(slow, 3, t0, t1, slow.gripper > 0.25)
+    assert long.n_weights == int(np.ceil(long.duration / WEIGHT_PERIOD)) > N_WEIGHTS
+
+
+def _stretched(demo, factor):
+    from dataclasses import replace
+
+    return replace(demo, t=demo.t * factor)
+
+
+def test_an_unheld_relative_object_that_moves_is_warned_about(demo):
+    from dataclasses import replace
+
+    from cobt.primitives import moved_unheld
+
+    _, (t0, t1), _ = _segments(demo)
+    closed = demo.gripper > 0.25
+    prim = learn_primitive(demo, 3, t0, t1, closed)
+    assert prim.relative_object == "tray"
+    assert moved_unheld(demo, prim, t0, t1, closed) is None
+    tray = demo.object("tray")
+    bumped = tray.positions.copy()
+    bumped[(t0 + t1) // 2 :] += [0.0, 0.03, 0.0]
+    objects = tuple(replace(o, positions=bumped) if o.name == "tray" else o for o in demo.objects)
+    warning = moved_unheld(replace(demo, objects=objects), prim, t0, t1, closed)
+    assert warning is not None and "tray moved 3.0 cm during action 3" in warning

@@ -122,6 +122,36 @@ def test_a_recorded_pour_gives_the_six_action_table_and_tilts_the_cup(skill):
     assert not skill.conflicts
     pour = skill.actions[3]
     assert pour.primitive.relative_object == "bowl"
+    # The tipping hand clears the bowl: nothing knocked it while the cup was poured and set down
+    # (the learner warns when an action's unheld relative object moves).
+    assert not skill.warnings, skill.warnings
+
+
+def test_the_hand_keeps_clear_of_the_bowl_while_it_tips_the_cup():
+    from cobt.geometry import quat_multiply
+    from cobt.sim import recorder as rec
+    from cobt.sim.demonstrators import pouring as demonstrator
+    from cobt.sim.robot import SimRobot
+    from cobt.sim.tasks import sample_placements
+
+    robot = SimRobot("pouring", sample_placements("pouring", np.random.default_rng(3)), seed=3)
+    hand = rec.hand_outline(robot)
+    assert hand.shape[1] == 3 and np.ptp(hand[:, 2]) > 0.1  # the wrist coupling is 13 cm up
+    bowl = robot.object_pose("bowl")
+    at = demonstrator.scene.bowl_centre(bowl) + [0.03, 0.025, 0.0]
+    axis = np.array([1.0, 0.0, 0.0])
+    height = demonstrator._tipping_height(hand, at, np.pi / 2, axis, bowl)
+    positions = np.array([[*at[:2], height]] * 2)
+    upright = quat_multiply([np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], rec.DOWN)
+    tipped = quat_multiply(
+        rec.rotation_from_vector(np.array([axis * demonstrator.POUR_TILT[1]])), upright[None]
+    )[0]
+    clear = demonstrator._hand_over_bowl(hand, positions, np.array([upright, tipped]), bowl)
+    assert clear >= demonstrator.HAND_CLEARANCE - 1e-9
+    lower = positions - [0.0, 0.0, 0.02]
+    assert demonstrator._hand_over_bowl(hand, lower, np.array([upright, tipped]), bowl) < (
+        demonstrator.HAND_CLEARANCE
+    )
 
 
 def test_one_recording_learned_pours_the_balls_into_the_bowl_from_a_new_start(skill):

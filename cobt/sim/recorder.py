@@ -18,6 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import mujoco
 import numpy as np
 
 from ..errors import SimulationError
@@ -249,6 +250,15 @@ class Plan:
             return None
         return sum((m.tilted(t) for m in tilting), np.zeros((len(t), 3)))
 
+    def orientations(self, t: np.ndarray, yaws: np.ndarray | None = None) -> np.ndarray:
+        """Intended tool orientations (len(t), 4) wxyz at times ``t``, without tremor: pointing
+        down, turned to the yaw (``yaws`` from :meth:`at`, when already computed) and tilted."""
+        yaws = self.at(t)[1] if yaws is None else yaws
+        yawed = np.stack([np.cos(yaws / 2), 0 * yaws, 0 * yaws, np.sin(yaws / 2)], axis=1)
+        held = quat_multiply(yawed, DOWN)
+        tilts = self.tilts(t)
+        return held if tilts is None else quat_multiply(rotation_from_vector(tilts), held)
+
     def end_position(self) -> np.ndarray:
         return self.start + sum((m.controls[-1] for m in self.moves), np.zeros(3))
 
@@ -417,6 +427,35 @@ def grasp_in_pause(
         plan.gripper.append((t, 1.0))
         t += 0.45 + mrng.uniform(0.25, 0.5)
     return t
+
+
+def hand_outline(robot: SimRobot, per_circle: int = 16) -> np.ndarray:
+    """(n, 3) m, points on the gripper's surface in the TCP frame: the corners of its boxes and
+    the rims of its cylinders (palm, coupling, finger links and pads). Where a tilted hand
+    reaches is where these points go."""
+    m, d = robot.model, robot.data
+    tcp = robot.model.site("tcp").id
+    origin, frame = d.site_xpos[tcp], d.site_xmat[tcp].reshape(3, 3)
+    bodies = {m.body(b).id for b in ("gripper", "left_finger", "right_finger")}
+    signs = np.array([(i, j, k) for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+    around = np.linspace(0.0, 2 * np.pi, per_circle, endpoint=False)
+    points = []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] not in bodies:
+            continue
+        size = m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            local = signs * size
+        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            rim = np.column_stack([size[0] * np.cos(around), size[0] * np.sin(around)])
+            local = np.vstack(
+                [np.column_stack([rim, np.full(per_circle, h)]) for h in (-size[1], size[1])]
+            )
+        else:
+            continue
+        world = d.geom_xpos[g] + local @ d.geom_xmat[g].reshape(3, 3).T
+        points.append((world - origin) @ frame)
+    return np.vstack(points)
 
 
 def fingers_straddle(start: np.ndarray, reach: Move, over: np.ndarray, top: float) -> bool:
@@ -589,7 +628,7 @@ def _tremor(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     return band(scale_speed=True), band(scale_speed=False)
 
 
-def _rotation_from_vector(r: np.ndarray) -> np.ndarray:
+def rotation_from_vector(r: np.ndarray) -> np.ndarray:
     """wxyz quaternions (n, 4) of rotation vectors (n, 3)."""
     angle = np.linalg.norm(r, axis=1, keepdims=True)
     half = angle / 2
@@ -695,12 +734,7 @@ def record(
     # The hand takes hold of the robot: its tremor fades in over the first 0.3 s.
     fade = np.clip(times / 0.3, 0.0, 1.0)[:, None]
     positions += fade * shake
-    yawed = np.stack([np.cos(yaws / 2), 0 * yaws, 0 * yaws, np.sin(yaws / 2)], axis=1)
-    held = quat_multiply(yawed, DOWN)
-    tilts = plan.tilts(times)
-    if tilts is not None:
-        held = quat_multiply(_rotation_from_vector(tilts), held)
-    commands = quat_multiply(_rotation_from_vector(fade * wobble), held)
+    commands = quat_multiply(rotation_from_vector(fade * wobble), plan.orientations(times, yaws))
     gripper_at = sorted((int(round(t / DT)), g) for t, g in plan.gripper)
 
     names = robot.object_names
@@ -757,7 +791,7 @@ def _tracked(poses: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """What an object tracker reports for true poses (n, 7): small white noise on both parts."""
     out = poses.copy()
     out[:, :3] += rng.normal(0.0, TRACKER_NOISE / np.sqrt(3), (len(out), 3))
-    tilt = _rotation_from_vector(rng.normal(0.0, TRACKER_TILT / np.sqrt(3), (len(out), 3)))
+    tilt = rotation_from_vector(rng.normal(0.0, TRACKER_TILT / np.sqrt(3), (len(out), 3)))
     q = quat_multiply(tilt, out[:, 3:])
     out[:, 3:] = _sign_continuous(q / np.linalg.norm(q, axis=1, keepdims=True))
     return out

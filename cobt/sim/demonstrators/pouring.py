@@ -3,7 +3,7 @@
 The hand reaches the cup from above, its fingers closing across the pouring direction (from the
 cup towards the bowl), rests while the gripper closes, carries the cup over the middle of the bowl
 and rests there: the demonstration's extra ``o=near`` boundary, the cup well on its way but not yet
-where it is finally set down. Then one continuous pour: it tilts the cup 115–125° about the grasp
+where it is finally set down. Then one continuous pour: it tilts the cup 100–105° about the grasp
 axis so that its mouth faces along the pouring direction, holds while the balls fall, tilts it back
 while moving it over the bowl's +x wall, and sets it down on the table beside that wall. It rests
 while the gripper opens and retreats upwards. Everything is varied by the seed.
@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...geometry import Pose, quat_to_matrix
+from ...geometry import Pose, quat_multiply, quat_to_matrix
 from .. import model as mdl
 from .. import recorder as rec
 from ..recorder import DURATION_RANGE, Move, Plan, duration_for, yaw_of
@@ -28,7 +28,7 @@ from ..scenes import pouring as scene
 
 # The demonstration lasts longer than a pick-and-place: the pour adds ~8 s.
 POUR_DURATION_RANGE = (DURATION_RANGE[0] + 6.0, DURATION_RANGE[1] + 4.0)  # s
-POUR_TILT = (np.radians(115.0), np.radians(125.0))  # rad, how far the cup is tipped
+POUR_TILT = (np.radians(100.0), np.radians(105.0))  # rad, how far the cup is tipped
 # rad/s, mean rates of tipping the cup and of tipping it back (the peak is 1.875 times this).
 # Tipping is slow: the tool axis passes near the arm's wrist singularity when it goes horizontal
 # across the arm (pouring along y), where a faster tilt lags by centimetres and flings the balls.
@@ -47,6 +47,14 @@ SET_DOWN_CLEARANCE = (
     0.025  # m the cup's bottom keeps above the wall tops until it is beside the wall
 )
 CLEARANCE = 0.006  # m the carried cup keeps above the bowl's wall tops when over or beside them
+# m the hand itself (palm, wrist coupling, fingers) keeps above the bowl's wall tops wherever it is
+# over them, and above its floor inside it. The cup's mouth is on the hand's side of the grasp, so
+# tipping it swings the wrist forwards and down over the bowl: a hand held only as high as the cup
+# needs knocked the bowl up to 3 cm aside in every seed tried (the pour then ended relative to a
+# bowl that had moved). Tipped 125°, the coupling 13 cm above the TCP comes 11 cm below it over
+# the far wall, and the TCP had to pour from 15 cm above the floor, throwing balls over the walls;
+# tipped at most 105° (POUR_TILT), 6 cm would do and the cup's own clearance decides.
+HAND_CLEARANCE = 0.01
 OUTER_HALF = scene.BOWL_INNER_HALF + scene.BOWL_WALL  # m
 
 
@@ -66,6 +74,47 @@ def _cup_clears_bowl(
     local = (points[low] - scene.bowl_centre(bowl)) @ quat_to_matrix(bowl.quaternion)
     outside = OUTER_HALF + _cup_extent(relative_yaw)
     return bool(np.all(np.abs(local[:, :2]).max(axis=1) >= outside))
+
+
+def _hand_over_bowl(
+    hand: np.ndarray, positions: np.ndarray, quaternions: np.ndarray, bowl: Pose
+) -> float:
+    """m, how far the hand's points (``hand`` (k, 3), TCP frame) at TCP ``positions`` (n, 3) and
+    orientations ``quaternions`` (n, 4) stay clear of the bowl at the least: above its wall tops
+    wherever they are over a wall (HAND_CLEARANCE either side of it included), above its floor
+    wherever they are inside it; +inf when the hand is never over the bowl."""
+    rim = bowl.position[2] + scene.BOWL_WALL_HEIGHT
+    rot = quat_to_matrix(bowl.quaternion)
+    lowest = np.inf
+    for p, q in zip(positions, quaternions, strict=True):
+        world = p + hand @ quat_to_matrix(q).T
+        reach = np.abs(((world - scene.bowl_centre(bowl)) @ rot)[:, :2]).max(axis=1)
+        wall = (reach >= scene.BOWL_INNER_HALF - HAND_CLEARANCE) & (
+            reach <= OUTER_HALF + HAND_CLEARANCE
+        )
+        inside = reach < scene.BOWL_INNER_HALF - HAND_CLEARANCE
+        if wall.any():
+            lowest = min(lowest, float(world[wall, 2].min()) - rim)
+        if inside.any():
+            lowest = min(lowest, float(world[inside, 2].min()) - bowl.position[2])
+    return lowest
+
+
+def _tipping_height(
+    hand: np.ndarray, at: np.ndarray, yaw: float, tilt_axis: np.ndarray, bowl: Pose
+) -> float:
+    """m, the least TCP height at which the hand tipping at ``at`` (x, y used) through the
+    largest POUR_TILT about ``tilt_axis`` (drifting the most towards the +x wall) keeps
+    HAND_CLEARANCE clear of the bowl (:func:`_hand_over_bowl`)."""
+    fractions = np.linspace(0.0, 1.0, 25)
+    bowl_x = quat_to_matrix(bowl.quaternion)[:, 0]
+    positions = np.array([[*at[:2], 0.0]]) + np.outer(fractions, 0.012 * bowl_x)
+    down = quat_multiply(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), rec.DOWN)
+    turns = np.outer(fractions * POUR_TILT[1], tilt_axis)
+    quaternions = quat_multiply(rec.rotation_from_vector(turns), np.broadcast_to(down, (25, 4)))
+    # At TCP height 0 the hand is ``lowest`` above the wall tops: raise it by what is missing.
+    lowest = _hand_over_bowl(hand, positions, quaternions, bowl)
+    return HAND_CLEARANCE - lowest
 
 
 def _path(plan: Plan, move: Move) -> np.ndarray:
@@ -121,6 +170,9 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
         + scene.GRASP_HEIGHT
         + rng.uniform(*NEAR_CLEARANCE)
     )
+    # ... or higher, where the tipping hand would touch the walls.
+    hand = rec.hand_outline(robot)
+    near[2] = max(near[2], _tipping_height(hand, near, yaw, tilt_axis, bowl))
     near -= here
     transport = rec.lift_and_carry(
         plan,
@@ -183,7 +235,12 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
         times = np.linspace(upright.start, set_down.end, 400)
         plan.moves.append(set_down)
         # A wide margin: the learned motion may cut the corner a little where it turns down.
-        clears = _cup_clears_bowl(plan.at(times)[0], bowl, cup_in_bowl, SET_DOWN_CLEARANCE)
+        positions, yaws = plan.at(times)
+        clears = _cup_clears_bowl(
+            positions, bowl, cup_in_bowl, SET_DOWN_CLEARANCE
+        ) and HAND_CLEARANCE <= _hand_over_bowl(
+            hand, positions, plan.orientations(times, yaws), bowl
+        )
         if clears:
             break
         plan.moves.pop()
