@@ -19,13 +19,16 @@ Long because it holds the parsers and printers of every ``cobt serve`` and ``cob
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from ..services import protocol as p
 from ..services.config import LOCAL_ENDPOINT, Network
@@ -84,14 +87,19 @@ def register(sub, add, kb_arg) -> None:
     services = serve.add_subparsers(dest="service", metavar="SERVICE")
     services.required = True
 
-    sp = services.add_parser(
+    def service(name, fn, help_, description, epilog=SERVE_EPILOG):
+        sp = services.add_parser(
+            name, help=help_, description=description, epilog=epilog, formatter_class=fmt
+        )
+        sp.set_defaults(fn=fn)
+        return sp
+
+    sp = service(
         "planner",
-        help="learn, skills, conditions, query, explain, compose",
-        description="The planner: serves the knowledge base on <prefix>/planner/<method>.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
+        _serve_planner,
+        "learn, skills, conditions, query, explain, compose",
+        "The planner: serves the knowledge base on <prefix>/planner/<method>.",
     )
-    sp.set_defaults(fn=_serve_planner)
     kb_arg(sp)
     _prefix_arg(sp)
     sp.add_argument(
@@ -100,16 +108,14 @@ def register(sub, add, kb_arg) -> None:
     add_network_args(sp)
     _access_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "robot",
-        help="a simulated robot executing skills",
-        description="A robot: owns a simulated UR5e in one task's scene and "
+        _serve_robot,
+        "a simulated robot executing skills",
+        "A robot: owns a simulated UR5e in one task's scene and "
         "executes skills fetched from the planner; publishes status and the "
         "live tree on <prefix>/robot/<id>/status and .../tree.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_robot)
     sp.add_argument("--id", required=True, metavar="NAME", help="the robot's id in key expressions")
     sp.add_argument("--task", required=True, metavar="TASK", help="the scene, e.g. pick_place")
     _prefix_arg(sp)
@@ -127,14 +133,13 @@ def register(sub, add, kb_arg) -> None:
     )
     add_network_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "router",
-        help="a zenoh router (for machines without zenohd)",
-        description="A zenoh router that services and callers on other "
-        "machines connect to with --connect.",
-        formatter_class=fmt,
+        _serve_router,
+        "a zenoh router (for machines without zenohd)",
+        "A zenoh router that services and callers on other machines connect to with --connect.",
+        epilog=None,
     )
-    sp.set_defaults(fn=_serve_router)
     sp.add_argument(
         "--listen",
         action="append",
@@ -153,17 +158,15 @@ def register(sub, add, kb_arg) -> None:
     _credentials_arg(sp)
     _access_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "web",
-        help="the live view in the browser: skills, figures, robots, runs",
-        description="The live operator view: joins the services as a caller (like `cobt call`) "
+        _serve_web,
+        "the live view in the browser: skills, figures, robots, runs",
+        "The live operator view: joins the services as a caller (like `cobt call`) "
         "and serves web pages of the skills and composites (tables, explanations, figures, "
         "XML), the robots that are up, and a run page that starts or stops an execution and "
         "shows the tree's node statuses live. Open http://HOST:PORT/ in a browser.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_web)
     sp.add_argument(
         "--http",
         metavar="HOST:PORT",
@@ -179,16 +182,14 @@ def register(sub, add, kb_arg) -> None:
     _prefix_arg(sp)
     add_network_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "credentials",
-        help="create users, roles and passwords for authenticated services",
-        description="Create DIR/access.json (every user's password and roles, for the process "
+        _serve_credentials,
+        "create users, roles and passwords for authenticated services",
+        "Create DIR/access.json (every user's password and roles, for the process "
         "the others connect to) and DIR/<user>.cred (one user's 'user:password', for "
         "--credentials), readable by their owner only, with random passwords.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_credentials)
     sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
     sp.add_argument(
         "--user",
@@ -208,18 +209,16 @@ def register(sub, add, kb_arg) -> None:
         help="the only robot ids user NAME (a robot) may serve and claim; repeatable; default: any",
     )
 
-    sp = services.add_parser(
+    sp = service(
         "tls",
-        help="create a certificate authority and a TLS certificate per process",
-        description="Create DIR/ca.pem and DIR/ca.key (the set-up's certificate authority; the "
+        _serve_tls,
+        "create a certificate authority and a TLS certificate per process",
+        "Create DIR/ca.pem and DIR/ca.key (the set-up's certificate authority; the "
         "key stays in DIR) and, for each process NAME, DIR/NAME/ with cert.pem, key.pem "
         "(readable by its owner only) and ca.pem: give that folder to the process with --tls "
         "DIR/NAME. The certificates are valid for loopback and each --host; with --tls every "
         "link is zenoh's tls/ transport with mutual authentication. Needs the openssl command.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_tls)
     sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
     sp.add_argument(
         "--name",
@@ -470,20 +469,24 @@ def _no_service(args) -> int:  # pragma: no cover - argparse requires a sub-comm
     return EXIT_ERROR
 
 
-def _open(network: Network, role: str):
-    """``(session, stop)``: the service's zenoh session, and an event set by Ctrl-C or SIGTERM.
-    While the session opens (it waits for its router or planner, in zenoh's native code that
-    Python's signal handlers cannot interrupt), the signals keep their default: they end the
-    process."""
+@contextlib.contextmanager
+def _serving(network: Network, role: str) -> Iterator[tuple[Any, threading.Event]]:
+    """``(session, stop)``: the service's zenoh session, closed when the block ends, and an event
+    set by Ctrl-C or SIGTERM. While the session opens (it waits for its router or planner, in
+    zenoh's native code that Python's signal handlers cannot interrupt), the signals keep their
+    default: they end the process."""
     from ..services.config import open_session
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
     session = open_session(network, role, wait=True)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return session, stop
+    try:
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        yield session, stop
+    finally:
+        session.close()
 
 
 def _logging() -> None:
@@ -505,16 +508,13 @@ def _serve_planner(args) -> int:
     p.check_prefix(args.prefix)
     kb = KnowledgeBase(args.kb)
     network = network_from_args(args)
-    session, stop = _open(network, "planner")
-    try:
+    with _serving(network, "planner") as (session, stop):
         print(
             f"planner: prefix {args.prefix}, knowledge base {kb.root} ({len(kb.names())} skills), "
             f"{network.describe('planner')}",
             flush=True,
         )
         planner.run(session, kb, args.prefix, stop, args.workers)
-    finally:
-        session.close()
     return 0
 
 
@@ -527,8 +527,7 @@ def _serve_robot(args) -> int:
     p.check_id("robot id", args.id)
     get_task(args.task)
     network = network_from_args(args)
-    session, stop = _open(network, "robot")
-    try:
+    with _serving(network, "robot") as (session, stop):
         print(
             f"robot {args.id}: task {args.task}, prefix {args.prefix}, planner prefix "
             f"{args.planner_prefix or args.prefix}, speed {args.speed:g}, "
@@ -536,19 +535,14 @@ def _serve_robot(args) -> int:
             flush=True,
         )
         robot.run(session, args.id, args.task, args.prefix, args.planner_prefix, args.speed, stop)
-    finally:
-        session.close()
     return 0
 
 
 def _serve_router(args) -> int:
     network = network_from_args(args, mode="router")
-    session, stop = _open(network, "router")
-    try:
+    with _serving(network, "router") as (_session, stop):
         print(f"router: {network.describe('router')}", flush=True)
         stop.wait()
-    finally:
-        session.close()
     return 0
 
 
@@ -559,16 +553,13 @@ def _serve_web(args) -> int:
     p.check_prefix(args.prefix)
     host, port = server.parse_http(args.http, args.insecure)
     net = network_from_args(args)
-    client = _client(net, args.prefix)
-    try:
+    with _client(net, args.prefix) as client:
         shown = f"[{host}]" if ":" in host else host
         print(
             f"web: http://{shown}:{port}/ (prefix {args.prefix}, {net.describe('caller')})",
             flush=True,
         )
         server.serve(client, host, port)
-    finally:
-        client.close()
     return 0
 
 
@@ -615,11 +606,9 @@ def _calling(fn):
     """Run a ``cobt call`` method with a client, mapping failures to exit codes."""
 
     def run(args) -> int:
-
-        client = None
         try:
-            client = _client(network_from_args(args), args.prefix)
-            return fn(client, args)
+            with _client(network_from_args(args), args.prefix) as client:
+                return fn(client, args)
         except p.ServiceError as exc:
             code = {
                 p.UNREACHABLE: EXIT_UNREACHABLE,
@@ -631,9 +620,6 @@ def _calling(fn):
                 print(json.dumps({"ok": False, "error": exc.as_dict()}))
             print(f"cobt: error [{exc.code}]: {p.printable(exc.message)}", file=sys.stderr)
             return code
-        finally:
-            if client is not None:
-                client.close()
 
     return run
 
