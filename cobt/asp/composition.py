@@ -6,13 +6,14 @@ knowledge-base vocabulary (skill/1, target/2, goal/2, object/2, relative_object/
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 from clorm import ConstantStr, Predicate, field
 
 from .knowledge import KbSkill
-from .solver import NameField, fact_lines, solve, typed
+from .solver import NameField, fact_lines, solve, typed_record
 
 COMPOSITION_PROGRAMS = ("composition.lp",)
 """The program that matches a goal scene to skills, picks references and orders them."""
@@ -163,27 +164,11 @@ class NothingPlaced(Predicate, name="nothing_placed"):
     """nothing_placed: no scene object is the target of a skill."""
 
 
-COMPOSITION_OUTPUT = (
-    Match,
-    Alternative,
-    Reference,
-    Before,
-    Depth,
-    Position,
-    UnknownObject,
-    NoSkill,
-    Collision,
-    Circular,
-    NoReference,
-    MissingObject,
-    NothingPlaced,
-)
-
-
 @dataclass(frozen=True)
 class CompositionAtoms:
     """The typed atoms of one solve of :data:`COMPOSITION_PROGRAMS`, each tuple sorted
-    (``positions`` by position)."""
+    (``positions`` by position; ``nothing_placed`` empty or the one atom); each field's annotation
+    names its predicate (:func:`~cobt.asp.solver.typed_record`)."""
 
     matches: tuple[Match, ...]
     alternatives: tuple[Alternative, ...]
@@ -197,7 +182,7 @@ class CompositionAtoms:
     circular: tuple[Circular, ...]
     no_reference: tuple[NoReference, ...]
     missing_objects: tuple[MissingObject, ...]
-    nothing_placed: bool
+    nothing_placed: tuple[NothingPlaced, ...]
 
 
 COMPOSITION_HEADER = "% cobt composition facts, schema 1"
@@ -216,19 +201,5 @@ def solve_composition(
     """Match, reference, order and conflicts of a goal scene against skills: from typed facts
     (skills in the knowledge-base vocabulary, the scene's SceneObject, SceneRole, SceneDistance
     and CollisionDistance) or from the same facts as ASP text (a composite's stored facts)."""
-    atoms = typed(solve(COMPOSITION_PROGRAMS, facts, texts=texts), COMPOSITION_OUTPUT)
-    return CompositionAtoms(
-        matches=atoms[Match],
-        alternatives=atoms[Alternative],
-        references=atoms[Reference],
-        before=atoms[Before],
-        depths=atoms[Depth],
-        positions=tuple(sorted(atoms[Position], key=lambda p: p.p)),
-        unknown_objects=atoms[UnknownObject],
-        no_skill=atoms[NoSkill],
-        collisions=atoms[Collision],
-        circular=atoms[Circular],
-        no_reference=atoms[NoReference],
-        missing_objects=atoms[MissingObject],
-        nothing_placed=bool(atoms[NothingPlaced]),
-    )
+    atoms = typed_record(CompositionAtoms, solve(COMPOSITION_PROGRAMS, facts, texts=texts))
+    return dataclasses.replace(atoms, positions=tuple(sorted(atoms.positions, key=lambda p: p.p)))

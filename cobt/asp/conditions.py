@@ -18,7 +18,7 @@ from clorm import ConstantStr, Predicate, combine_fields, field, unify
 
 from cobt.grounding import VARIABLES, GroundedState
 
-from .solver import fact_lines, milliseconds, solve, solve_optimal, typed
+from .solver import fact_lines, milliseconds, solve, solve_optimal, typed_record
 
 CONDITION_PROGRAMS = ("conditions.lp", "conflicts.lp", "explanations.lp", "output.lp")
 """The programs that derive conditions, conflicts and reasons, in load order."""
@@ -351,7 +351,8 @@ class RepairAtoms:
 
 @dataclass(frozen=True)
 class ConditionAtoms:
-    """The typed atoms of one solve of :data:`CONDITION_PROGRAMS`, each tuple sorted."""
+    """The typed atoms of one solve of :data:`CONDITION_PROGRAMS`, each tuple sorted (each
+    field's annotation names its predicate: :func:`~cobt.asp.solver.typed_record`)."""
 
     starts: tuple[Start, ...]
     pre: tuple[Pre, ...]
@@ -418,19 +419,7 @@ def facts_text(facts: Iterable[Predicate]) -> str:
 def solve_conditions(facts: Iterable[Predicate] = (), texts: Sequence[str] = ()) -> ConditionAtoms:
     """Derive conditions, conflicts and reasons from :func:`condition_facts` output, or from
     the same facts as ASP text (``texts``: a skill's stored ``facts.lp``)."""
-    atoms = typed(solve(CONDITION_PROGRAMS, facts, texts=texts), CONDITION_OUTPUT)
-    return ConditionAtoms(
-        starts=atoms[Start],
-        pre=atoms[Pre],
-        eff=atoms[Eff],
-        livelock=atoms[Livelock],
-        no_change=atoms[NoChange],
-        goal_not_reached=atoms[GoalNotReached],
-        flip_inside=atoms[FlipInside],
-        reasons=atoms[Reason],
-        entails=atoms[Entails],
-        task_goal=atoms[TaskGoal],
-    )
+    return typed_record(ConditionAtoms, solve(CONDITION_PROGRAMS, facts, texts=texts))
 
 
 def solve_repairs(facts: Iterable[Predicate]) -> tuple[RepairAtoms, ...]:

@@ -7,11 +7,13 @@ this package only declare predicates and read typed atoms back.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import importlib.resources
 import math
 import re
-from collections.abc import Callable, Iterable, Sequence
+import typing
+from collections.abc import Callable, Hashable, Iterable, Sequence
 
 import clingo
 from clingo import ast
@@ -46,12 +48,25 @@ class NameField(BaseField):
     )
 
 
-def typed(symbols: Iterable[clingo.Symbol], kinds: Sequence[type[Predicate]]) -> dict[type, tuple]:
-    """The atoms among ``symbols`` of each of ``kinds``, as typed predicates, each tuple sorted."""
-    by_type: dict[type, list[Predicate]] = {kind: [] for kind in kinds}
-    for fact in unify(kinds, symbols):
-        by_type[type(fact)].append(fact)
-    return {kind: tuple(sorted(facts)) for kind, facts in by_type.items()}
+R = typing.TypeVar("R", bound=Hashable)  # a frozen dataclass of typed atoms
+
+
+@functools.cache
+def record_kinds(record: type) -> dict[str, type[Predicate]]:
+    """The predicate of each field of ``record``, a dataclass whose every field is annotated
+    ``tuple[P, ...]`` with one predicate P (the atoms of P that a solve shows)."""
+    hints = typing.get_type_hints(record)
+    return {f.name: typing.get_args(hints[f.name])[0] for f in dataclasses.fields(record)}
+
+
+def typed_record(record: type[R], symbols: Iterable[clingo.Symbol]) -> R:
+    """``record`` (see :func:`record_kinds`) holding the atoms among ``symbols`` of each field's
+    predicate, as typed predicates, each tuple sorted."""
+    kinds = record_kinds(record)
+    by_kind: dict[type, list[Predicate]] = {kind: [] for kind in kinds.values()}
+    for fact in unify(list(by_kind), symbols):
+        by_kind[type(fact)].append(fact)
+    return record(**{name: tuple(sorted(by_kind[kind])) for name, kind in kinds.items()})
 
 
 def fact_lines(
