@@ -39,6 +39,7 @@ from typing import NoReturn, cast
 
 from cobt import asp
 from cobt.asp import QueryAnswers, QueryError
+from cobt.closing import Closing
 
 __all__ = [
     "QueryLimits",
@@ -324,7 +325,7 @@ class _Worker:
         return self.exitcode
 
 
-class QuerySandbox:
+class QuerySandbox(Closing):
     """Worker processes that answer queries under limits, at most ``workers`` at once.
 
     Thread-safe: each caller takes an idle worker (or forks one, up to ``workers``), so
@@ -365,12 +366,6 @@ class QuerySandbox:
         for worker in idle:
             worker.kill()
         self._forkserver.close()
-
-    def __enter__(self) -> QuerySandbox:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def run(
         self, query: str, texts: Sequence[str], limits: QueryLimits | None = None

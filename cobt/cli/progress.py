@@ -18,6 +18,8 @@ from typing import TextIO
 
 from tqdm import tqdm
 
+from ..closing import Closing
+
 # The bar takes the width the rest of the line leaves (tqdm sizes an unsized {bar}).
 BAR_FORMAT = "{desc} {n_fmt}/{total_fmt} {unit} {bar} {elapsed} elapsed, ETA {remaining}"
 NO_TOTAL_FORMAT = "{desc}, {elapsed} elapsed"  # before the first step says how many there are
@@ -46,7 +48,7 @@ def _sized(stream: TextIO) -> bool:
     return size.columns > 0 and size.lines > 0
 
 
-class Progress:
+class Progress(Closing):
     """A progress line on ``stream`` (default stderr) for ``total`` steps counted in ``unit``;
     silent (nothing written, not even a line feed) unless ``enabled`` — by default, whether
     ``stream`` is a terminal. Use as a context manager; :meth:`say` prints a line of the
@@ -134,9 +136,3 @@ class Progress:
         if self._clock is not None:
             self._clock.join()
         self._bar.close()
-
-    def __enter__(self) -> Progress:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -32,6 +32,7 @@ from typing import Any
 
 import zenoh
 
+from cobt.closing import Closing
 from cobt.knowledge_base import skill_from_record
 
 from . import protocol as p
@@ -203,7 +204,7 @@ def _unanswered(key: str, liveliness: Liveliness | None, alive_key: str | None):
     )
 
 
-class Client:
+class Client(Closing):
     """A session on the zenoh network and one method per RPC of the planner and robot services.
 
     ``connect``/``listen``/``mode``/``config_file``: see :mod:`services.config`; ``credentials``
@@ -235,12 +236,6 @@ class Client:
     def close(self) -> None:
         self.liveliness.close()
         self.session.close()
-
-    def __enter__(self) -> Client:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def _rid(self) -> str:
         return f"{self._tag}-{next(_ids)}"
