@@ -176,23 +176,24 @@ def robot_key(prefix: str, robot: str, method: str = "") -> str:
 
 
 def check_prefix(prefix: str) -> str:
-    if not isinstance(prefix, str) or not PREFIX_RE.fullmatch(prefix):
-        raise RequestError(
-            BAD_REQUEST,
-            f"prefix {prefix!r} is not valid: use 1–4 '/'-separated chunks of letters, digits, "
-            "'_' or '-' (no wildcards)",
-        )
-    return prefix
+    return _checked(
+        "prefix",
+        prefix,
+        PREFIX_RE,
+        "1–4 '/'-separated chunks of letters, digits, '_' or '-' (no wildcards)",
+    )
 
 
 def check_id(kind: str, name: str) -> str:
-    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
-        raise RequestError(
-            BAD_REQUEST,
-            f"{kind} {name!r} is not valid: use 1–64 letters, digits, '_' or '-', starting with a "
-            "letter",
-        )
-    return name
+    return _checked(kind, name, NAME_RE, "1–64 letters, digits, '_' or '-', starting with a letter")
+
+
+def _checked(kind: str, value: str, pattern: re.Pattern[str], rule: str) -> str:
+    """``value`` if it is a string that ``pattern`` matches whole, else the request error that
+    says what it must be (``rule``)."""
+    if not isinstance(value, str) or not pattern.fullmatch(value):
+        raise RequestError(BAD_REQUEST, f"{kind} {value!r} is not valid: use {rule}")
+    return value
 
 
 # --- argument specifications --------------------------------------------------------------------
@@ -332,98 +333,97 @@ class Method:
         return out
 
 
-_NAME = Arg("name", required=True)
-PLANNER_METHODS: dict[str, Method] = {
-    m.name: m
-    for m in (
-        Method("ping", help="liveness and version of the planner"),
-        Method(
-            "learn",
-            {
-                "name": _NAME,
-                "csv": Arg("text", hi=MAX_REQUEST_BYTES, help="the demonstration CSV text"),
-                "arrays": Arg(
-                    "object",
-                    help='{"t": [N], "ee": [N][7], "gripper": [N], "objects": {name: [N][7]}}',
-                ),
-                "source": Arg("text", hi=512, help="where the demonstration came from"),
-                "target": Arg("name"),
-                "goal": Arg("name"),
-                "threshold": Arg("number", lo=0.001, hi=0.5, unit="m"),
-                "store": Arg("bool", default=True),
-                "replace": Arg("bool", default=True),
-            },
-            "learn a skill from one demonstration; the result is `cobt learn --json`'s summary",
-            exclusive=(("csv", "arrays"),),
-        ),
-        Method("skills/list", help="every stored skill, one line each, and the composites"),
-        Method("skills/show", {"name": _NAME}, "a skill's summary, conditions and tree"),
-        Method(
-            "skills/get",
-            {"name": _NAME},
-            "a skill's full record (or a composite's adapted skills), to ship it to a robot",
-        ),
-        Method("skills/delete", {"name": _NAME}, "delete a stored skill or composite"),
-        Method(
-            "skills/figure",
-            {
-                "name": _NAME,
-                "figure": Arg("text", default="tree", hi=16, help="segmentation or tree"),
-                "format": Arg("text", default="svg", hi=8, help="svg or png"),
-            },
-            "a skill's segmentation figure or tree picture (a composite's tree), as a file",
-        ),
-        Method(
-            "conditions",
-            {
-                "states": Arg("list", required=True, hi=MAX_STATES),
-                "times": Arg("list", hi=MAX_STATES),
-            },
-            "pre/effect conditions and conflicts derived from grounded states (logic only)",
-        ),
-        Method(
-            "query",
-            {"query": Arg("text", required=True)},
-            "an ASP query over every skill in the knowledge base",
-        ),
-        Method(
-            "explain",
-            {"name": _NAME, "action": Arg("int", lo=1, hi=10_000), "why_not": Arg("text", hi=256)},
-            "why each condition of a skill is there, or why one is absent",
-        ),
-        Method(
-            "compose",
-            {
-                "scene": Arg("object", required=True, help="a cobt-scene goal scene document"),
-                "name": _NAME,
-                "store": Arg("bool", default=True),
-            },
-            "a composite skill for a goal scene, composed from the stored skills",
-        ),
-    )
-}
+def _by_name(*methods: Method) -> dict[str, Method]:
+    """A service's method table: each of ``methods`` by its name."""
+    return {m.name: m for m in methods}
 
-ROBOT_METHODS: dict[str, Method] = {
-    m.name: m
-    for m in (
-        Method("ping", help="liveness, task and state of the robot"),
-        Method(
-            "execute",
-            {
-                "skill": _NAME,
-                "seed": Arg("int", default=0, lo=0, hi=2**31 - 1),
-                "reverse": Arg("bool", default=False),
-                "placements": Arg("object"),
-                "max_time_s": Arg("number", lo=0.01, hi=3600, unit="s"),
-                "force": Arg("bool", default=False),
-            },
-            "fetch a skill or composite from the planner and execute it; answers when the tree "
-            "finishes",
-        ),
-        Method("stop", help="stop the running execution (its execute call answers 'stopped')"),
-        Method("status", help="the latest status of the robot"),
-    )
-}
+
+_NAME = Arg("name", required=True)
+PLANNER_METHODS = _by_name(
+    Method("ping", help="liveness and version of the planner"),
+    Method(
+        "learn",
+        {
+            "name": _NAME,
+            "csv": Arg("text", hi=MAX_REQUEST_BYTES, help="the demonstration CSV text"),
+            "arrays": Arg(
+                "object",
+                help='{"t": [N], "ee": [N][7], "gripper": [N], "objects": {name: [N][7]}}',
+            ),
+            "source": Arg("text", hi=512, help="where the demonstration came from"),
+            "target": Arg("name"),
+            "goal": Arg("name"),
+            "threshold": Arg("number", lo=0.001, hi=0.5, unit="m"),
+            "store": Arg("bool", default=True),
+            "replace": Arg("bool", default=True),
+        },
+        "learn a skill from one demonstration; the result is `cobt learn --json`'s summary",
+        exclusive=(("csv", "arrays"),),
+    ),
+    Method("skills/list", help="every stored skill, one line each, and the composites"),
+    Method("skills/show", {"name": _NAME}, "a skill's summary, conditions and tree"),
+    Method(
+        "skills/get",
+        {"name": _NAME},
+        "a skill's full record (or a composite's adapted skills), to ship it to a robot",
+    ),
+    Method("skills/delete", {"name": _NAME}, "delete a stored skill or composite"),
+    Method(
+        "skills/figure",
+        {
+            "name": _NAME,
+            "figure": Arg("text", default="tree", hi=16, help="segmentation or tree"),
+            "format": Arg("text", default="svg", hi=8, help="svg or png"),
+        },
+        "a skill's segmentation figure or tree picture (a composite's tree), as a file",
+    ),
+    Method(
+        "conditions",
+        {
+            "states": Arg("list", required=True, hi=MAX_STATES),
+            "times": Arg("list", hi=MAX_STATES),
+        },
+        "pre/effect conditions and conflicts derived from grounded states (logic only)",
+    ),
+    Method(
+        "query",
+        {"query": Arg("text", required=True)},
+        "an ASP query over every skill in the knowledge base",
+    ),
+    Method(
+        "explain",
+        {"name": _NAME, "action": Arg("int", lo=1, hi=10_000), "why_not": Arg("text", hi=256)},
+        "why each condition of a skill is there, or why one is absent",
+    ),
+    Method(
+        "compose",
+        {
+            "scene": Arg("object", required=True, help="a cobt-scene goal scene document"),
+            "name": _NAME,
+            "store": Arg("bool", default=True),
+        },
+        "a composite skill for a goal scene, composed from the stored skills",
+    ),
+)
+
+ROBOT_METHODS = _by_name(
+    Method("ping", help="liveness, task and state of the robot"),
+    Method(
+        "execute",
+        {
+            "skill": _NAME,
+            "seed": Arg("int", default=0, lo=0, hi=2**31 - 1),
+            "reverse": Arg("bool", default=False),
+            "placements": Arg("object"),
+            "max_time_s": Arg("number", lo=0.01, hi=3600, unit="s"),
+            "force": Arg("bool", default=False),
+        },
+        "fetch a skill or composite from the planner and execute it; answers when the tree "
+        "finishes",
+    ),
+    Method("stop", help="stop the running execution (its execute call answers 'stopped')"),
+    Method("status", help="the latest status of the robot"),
+)
 
 
 # --- requests -----------------------------------------------------------------------------------
