@@ -5,10 +5,10 @@ noise, late, now and then not at all (a dropped frame repeats the last report), 
 axis convention its rigid bodies were defined with. The objects themselves are not the ones of
 the demonstration: heavier or lighter, more or less slippery. :class:`TrackedRobot` puts the
 tracker between the tree and a :class:`~cobt.sim.robot.SimRobot`; :func:`vary_objects` changes
-the objects' masses and friction, :func:`object_sizes` the size of the objects the robot carries
-(``SimRobot(sizes=...)`` builds them so), and :attr:`CellModel.start_area` widens where trials
-put the objects. The success checks keep judging the true simulated state, measuring a scaled
-object by its actual size.
+the objects' masses and friction (:func:`observed_robot` does both for a trial),
+:func:`object_sizes` the size of the objects the robot carries (``SimRobot(sizes=...)`` builds
+them so), and :attr:`CellModel.start_area` widens where trials put the objects. The success
+checks keep judging the true simulated state, measuring a scaled object by its actual size.
 
 Levels (``LEVELS``), each value the standard deviation of a normal draw or the half-width of a
 uniform one:
@@ -256,3 +256,19 @@ class TrackedRobot:
         axis = axis / (np.linalg.norm(axis) or 1.0)
         turn = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
         return Pose(p, quat_normalize(quat_multiply(turn, q)))
+
+
+def observed_robot(
+    robot: SimRobot,
+    model: CellModel,
+    seed: int,
+    frames: Mapping[str, np.ndarray] | None = None,
+) -> SimRobot | TrackedRobot:
+    """What the tree of trial ``seed`` observes: ``robot`` itself at level ``none`` with no
+    frame turned; else a :class:`TrackedRobot` of it, its objects' masses and friction varied
+    first (both on :func:`cell_rng`)."""
+    if model == LEVELS["none"] and not frames:
+        return robot
+    rng = cell_rng(seed)
+    vary_objects(robot, model, rng)
+    return TrackedRobot(robot, model, rng, frames)

@@ -24,16 +24,7 @@ from ..primitives import DMP_DT
 from ..skill import Skill
 from . import model as mdl
 from . import tasks
-from .cell import (
-    LEVELS,
-    CellModel,
-    TrackedRobot,
-    cell_model,
-    cell_rng,
-    object_sizes,
-    size_rng,
-    vary_objects,
-)
+from .cell import CellModel, cell_model, object_sizes, observed_robot, size_rng
 from .reactive import ReactiveHarness
 from .robot import SimRobot
 
@@ -276,11 +267,7 @@ def run_trial(
             f"no start of task {task!r} at seed {seed} without objects overlapping in "
             f"{START_ATTEMPTS} attempts (last: {start_overlap(robot)})"
         )
-    observed: SimRobot | TrackedRobot = robot
-    if model != LEVELS["none"] or frames:
-        rng_cell = cell_rng(seed)
-        vary_objects(robot, model, rng_cell)
-        observed = TrackedRobot(robot, model, rng_cell, frames)
+    observed = observed_robot(robot, model, seed, frames)
     recorder = None
     if render is not None:
         from .render import TrialRecorder  # sets MUJOCO_GL before mujoco renders: only when asked
