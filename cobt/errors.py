@@ -65,3 +65,8 @@ class BtcppError(CobtError):
 
 class TreeImportError(CobtError):
     """An edited behaviour-tree XML is refused: names the file, the line and the reason."""
+
+
+class SignatureError(CobtError):
+    """What a robot fetched is not verifiably the planner's: unsigned, signed by another key,
+    changed after signing, or signed for another skill or request. Names which."""

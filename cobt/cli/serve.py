@@ -6,6 +6,7 @@
     cobt serve web [--http 127.0.0.1:8080] [--connect E]     # the live view in the browser
     cobt serve credentials auth                              # users, roles, passwords (0600)
     cobt serve tls tls --host 10.0.0.2                       # a CA and a certificate per process
+    cobt serve keys keys                                     # the planner's signing key pair
     cobt call ping [--count 1000]
     cobt call learn demo.csv --name cube_to_tray
     cobt call execute cube_to_tray --robot r1 --watch
@@ -54,7 +55,16 @@ CA gets no session):
   cobt serve router --listen tls/0.0.0.0:7447 --tls tls/router --access auth/access.json
   cobt serve robot --id r1 --task pick_place --connect tls/10.0.0.2:7447 --tls tls/robot --credentials auth/robot.cred
 With --tls every endpoint is tls/HOST:PORT.
-COBT_CREDENTIALS, COBT_ACCESS and COBT_TLS name the files when the options are not given."""
+
+signed skills (a robot given the planner's public key executes only what the planner signed):
+  cobt serve keys keys                 # keys/signing.key (0600, the planner's) + keys/planner.pub
+  cobt serve planner --kb kb --signing-key keys/signing.key
+  cobt serve robot --id r1 --task pick_place --planner-key keys/planner.pub
+`cobt serve tls` writes them too: tls/planner/signing.key and planner.pub in every folder, which
+--tls picks up. A robot given the planner's key refuses (error unverified) an unsigned, forged or
+replayed skill; without one it executes whatever answers <prefix>/planner/skills/get.
+COBT_CREDENTIALS, COBT_ACCESS, COBT_TLS, COBT_SIGNING_KEY and COBT_PLANNER_KEY name the files when
+the options are not given."""
 
 CALL_EPILOG = """examples:
   cobt call ping --count 1000
@@ -97,6 +107,13 @@ def register(sub, add, kb_arg) -> None:
     sp.add_argument(
         "--workers", type=positive_int, default=4, help="requests served at once (default 4)"
     )
+    sp.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=os.environ.get("COBT_SIGNING_KEY"),
+        help="sign every skill served to robots with this key (signing.key from `cobt serve "
+        "keys`; default: $COBT_SIGNING_KEY, else signing.key of the --tls folder if there)",
+    )
     add_network_args(sp)
     _access_args(sp)
 
@@ -124,6 +141,14 @@ def register(sub, add, kb_arg) -> None:
         type=_speed,
         default=1.0,
         help="simulated seconds per wall second: 1 real time (default), 0 as fast as possible",
+    )
+    sp.add_argument(
+        "--planner-key",
+        metavar="FILE",
+        default=os.environ.get("COBT_PLANNER_KEY"),
+        help="the planner's public key (planner.pub): execute only skills it signed (default: "
+        "$COBT_PLANNER_KEY, else planner.pub of the --tls folder if there; without one, "
+        "skills are not verified)",
     )
     add_network_args(sp)
 
@@ -237,6 +262,20 @@ def register(sub, add, kb_arg) -> None:
         help="a host name or IP address the listening processes are reached at (the router's, "
         "across machines); repeatable; loopback is always included",
     )
+
+    sp = services.add_parser(
+        "keys",
+        help="create the planner's signing key and its public key for the robots",
+        description="Create DIR/signing.key (the planner's Ed25519 signing key, readable by its "
+        "owner only: --signing-key) and DIR/planner.pub (its public key, for every robot: "
+        "--planner-key). The planner then signs every skill it serves and a robot given the "
+        "public key executes only what verifies. `cobt serve tls` writes the same pair into its "
+        "folders.",
+        epilog=SERVE_EPILOG,
+        formatter_class=fmt,
+    )
+    sp.set_defaults(fn=_serve_keys)
+    sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
 
     call = add(
         "call",
@@ -497,29 +536,41 @@ def _logging() -> None:
 # --- serve --------------------------------------------------------------------------------------
 
 
+def _key_file(given: str | None, tls: str | None, name: str) -> str | None:
+    """The key file given, else file ``name`` of the --tls folder when it is there."""
+    if given:
+        return given
+    if tls and (Path(tls) / name).is_file():
+        return str(Path(tls) / name)
+    return None
+
+
 def _serve_planner(args) -> int:
     from ..knowledge_base import KnowledgeBase
-    from ..services import planner
+    from ..services import planner, signing
 
     _logging()
     p.check_prefix(args.prefix)
     kb = KnowledgeBase(args.kb)
     network = network_from_args(args)
+    key_file = _key_file(args.signing_key, args.tls, signing.SIGNING_KEY_FILE)
+    key = signing.read_signing_key(key_file) if key_file else None
     session, stop = _open(network, "planner")
     try:
+        signs = f"signing skills with {key.fingerprint} ({key_file})" if key else "skills unsigned"
         print(
             f"planner: prefix {args.prefix}, knowledge base {kb.root} ({len(kb.names())} skills), "
-            f"{network.describe('planner')}",
+            f"{signs}, {network.describe('planner')}",
             flush=True,
         )
-        planner.run(session, kb, args.prefix, stop, args.workers)
+        planner.run(session, kb, args.prefix, stop, args.workers, key)
     finally:
         session.close()
     return 0
 
 
 def _serve_robot(args) -> int:
-    from ..services import robot
+    from ..services import robot, signing
     from ..sim.tasks import get_task
 
     _logging()
@@ -527,15 +578,31 @@ def _serve_robot(args) -> int:
     p.check_id("robot id", args.id)
     get_task(args.task)
     network = network_from_args(args)
+    key_file = _key_file(args.planner_key, args.tls, signing.PUBLIC_KEY_FILE)
+    key = signing.read_planner_key(key_file) if key_file else None
     session, stop = _open(network, "robot")
     try:
+        verifies = (
+            f"executing only skills signed by {key.fingerprint} ({key_file})"
+            if key
+            else "skills NOT verified (no --planner-key)"
+        )
         print(
             f"robot {args.id}: task {args.task}, prefix {args.prefix}, planner prefix "
-            f"{args.planner_prefix or args.prefix}, speed {args.speed:g}, "
+            f"{args.planner_prefix or args.prefix}, speed {args.speed:g}, {verifies}, "
             f"{network.describe('robot')}",
             flush=True,
         )
-        robot.run(session, args.id, args.task, args.prefix, args.planner_prefix, args.speed, stop)
+        robot.run(
+            session,
+            args.id,
+            args.task,
+            args.prefix,
+            args.planner_prefix,
+            args.speed,
+            stop,
+            key,
+        )
     finally:
         session.close()
     return 0
@@ -588,12 +655,25 @@ def _client(net, prefix: str):
 
 
 def _serve_tls(args) -> int:
+    from ..services.signing import PUBLIC_KEY_FILE, SIGNING_KEY_FILE
     from ..services.tls import DEFAULT_NAMES, write_tls
 
     written = write_tls(args.directory, tuple(args.name or DEFAULT_NAMES), tuple(args.host or ()))
     print(f"wrote {written[0]} and {written[0].with_suffix('.key')} (the CA: keep ca.key here)")
     for folder in written[1:]:
-        print(f"wrote {folder}/ (cert.pem, key.pem, ca.pem: --tls {folder})")
+        files = ["cert.pem", "key.pem", "ca.pem"]
+        files += [k for k in (SIGNING_KEY_FILE, PUBLIC_KEY_FILE) if (folder / k).exists()]
+        print(f"wrote {folder}/ ({', '.join(files)}: --tls {folder})")
+    return 0
+
+
+def _serve_keys(args) -> int:
+    from ..services.signing import read_signing_key, write_keys
+
+    key, public = write_keys(args.directory)
+    fp = read_signing_key(key).fingerprint
+    print(f"wrote {key} (the planner's signing key {fp}, owner only: --signing-key {key})")
+    print(f"wrote {public} (its public key, for every robot: --planner-key {public})")
     return 0
 
 
@@ -811,6 +891,10 @@ def _call_robots(client, args) -> int:
 
 
 def _status_line(m: dict) -> str:
+    if m.get("state") == "refused" and isinstance(m.get("error"), dict):
+        e = m["error"]
+        why = p.printable(f"[{e.get('code')}] {e.get('message')}")
+        return f"[{m.get('robot')}] refused: {why}"
     if m.get("state") != "running":
         return f"[{m.get('robot')}] {m.get('state')}"
     g = {k: v if v is not None else "_" for k, v in m.get("grounded", {}).items()}

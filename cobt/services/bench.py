@@ -56,13 +56,14 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
-AUTH_ENV = ("COBT_CREDENTIALS", "COBT_ACCESS", "COBT_TLS")
+AUTH_ENV = ("COBT_CREDENTIALS", "COBT_ACCESS", "COBT_TLS", "COBT_SIGNING_KEY", "COBT_PLANNER_KEY")
 
 
 class ServiceProcess:
     """A ``cobt serve ...`` process whose output goes to ``log``. Only its ``argv`` says which
     credentials and access rules it uses: $COBT_CREDENTIALS and $COBT_ACCESS of the caller's
-    shell are not passed on (a credentialed process cannot join an open planner), nor is $COBT_TLS."""
+    shell are not passed on (a credentialed process cannot join an open planner), nor are
+    $COBT_TLS and the signing keys' $COBT_SIGNING_KEY and $COBT_PLANNER_KEY."""
 
     def __init__(self, name: str, argv: Sequence[str], log_dir: Path):
         self.name = name

@@ -4,7 +4,8 @@ served as zenoh queries on ``<prefix>/planner/<method>`` (``cobt serve planner``
 Requests are answered by a small pool of worker threads, so a slow learn never delays a ping; a
 query runs in a worker process under limits (:mod:`cobt.sandbox`), so none can freeze the service. The
 knowledge base is guarded by a readers–writer lock: a skill being replaced or deleted is never read
-half-way by a concurrent request of this process.
+half-way by a concurrent request of this process. With a signing key (:mod:`services.signing`)
+every ``skills/get`` answer — what a robot executes — is signed.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from cobt.skill import skill_summary
 from cobt.tree import build_tree, render_text
 
 from . import protocol as p
+from . import signing
 
 WORKERS = 4
 _FIGURE_LOCK = threading.Lock()
@@ -175,7 +177,8 @@ def _figure(planner: Planner, args: dict) -> dict:
 
 
 class Planner:
-    """Serves the planner RPCs of ``kb`` on ``session`` under ``prefix``."""
+    """Serves the planner RPCs of ``kb`` on ``session`` under ``prefix``; ``signing_key`` signs
+    every ``skills/get`` answer."""
 
     def __init__(
         self,
@@ -184,8 +187,10 @@ class Planner:
         prefix: str = "cobt",
         workers: int = WORKERS,
         query_limits: QueryLimits | None = None,
+        signing_key: signing.SigningKey | None = None,
     ):
         self.session = session
+        self.signing_key = signing_key
         self.kb = kb
         self.prefix = p.check_prefix(prefix)
         self.base = p.planner_key(prefix)
@@ -253,6 +258,7 @@ class Planner:
             "protocol": p.VERSION,
             "cobt": cobt_version,
             "uptime_s": round(time.time() - self.started, 3),
+            "signing_key": self.signing_key.fingerprint if self.signing_key else None,
         }
 
     def _learn(self, args: dict) -> dict:
@@ -336,10 +342,19 @@ class Planner:
         with self.kb_lock.read():
             if name not in self.kb and self.kb.has_composite(name):
                 composite = composition.load_composite(self.kb, name)
-                components = [_encoded(s) for s in composite.skills]
-                return {"skill": name, "kind": p.COMPOSITE, "components": components}
-            skill = self.kb.load(name)
-        return {"skill": skill.name, "kind": p.SKILL, **_encoded(skill)}
+                skills = list(composite.skills)
+                answer = {
+                    "skill": name,
+                    "kind": p.COMPOSITE,
+                    "components": [_encoded(s) for s in skills],
+                }
+            else:
+                skills = [self.kb.load(name)]
+                answer = {"skill": name, "kind": p.SKILL, **_encoded(skills[0])}
+            versions = [{"skill": s.name, "version": self.kb.version(s.name)} for s in skills]
+        if self.signing_key is None:
+            return answer
+        return signing.sign(answer, self.signing_key, self.prefix, versions, args.get("nonce"))
 
     def _delete(self, args: dict) -> dict:
         name = args["name"]
@@ -367,8 +382,10 @@ def run(
     prefix: str,
     stop: threading.Event,
     workers: int = WORKERS,
+    signing_key: signing.SigningKey | None = None,
 ) -> None:
-    """Serve until ``stop`` is set; refuses to start when a planner already serves ``prefix``."""
+    """Serve until ``stop`` is set; refuses to start when a planner already serves ``prefix``.
+    ``signing_key``: sign every ``skills/get`` answer."""
     token = p.planner_key(prefix, p.ALIVE)
     if any(r.ok is not None for r in session.liveliness().get(token, timeout=0.5)):
         raise p.RequestError(
@@ -376,7 +393,7 @@ def run(
             f"a planner already serves prefix {prefix!r} "
             f"(liveliness token {token}); use another --prefix",
         )
-    planner = Planner(session, kb, prefix, workers)
+    planner = Planner(session, kb, prefix, workers, signing_key=signing_key)
     planner.start()
     try:
         stop.wait()

@@ -72,6 +72,7 @@ COMPOSITION_FAILED = "composition_failed"
 BUSY = "busy"
 NOT_AVAILABLE = "not_available"
 PLANNER_UNREACHABLE = "planner_unreachable"
+UNVERIFIED = "unverified"
 EXECUTION_FAILED = "execution_failed"
 FAILED = "failed"
 INTERNAL = "internal"
@@ -99,6 +100,7 @@ ERROR_CODES = (
     BUSY,
     NOT_AVAILABLE,
     PLANNER_UNREACHABLE,
+    UNVERIFIED,
     EXECUTION_FAILED,
     FAILED,
     INTERNAL,
@@ -360,8 +362,14 @@ PLANNER_METHODS: dict[str, Method] = {
         Method("skills/show", {"name": _NAME}, "a skill's summary, conditions and tree"),
         Method(
             "skills/get",
-            {"name": _NAME},
-            "a skill's full record (or a composite's adapted skills), to ship it to a robot",
+            {
+                "name": _NAME,
+                "nonce": Arg(
+                    "text", hi=MAX_ID, help="a robot's fresh nonce, echoed in the signature"
+                ),
+            },
+            "a skill's full record (or a composite's adapted skills), to ship it to a robot; "
+            "signed when the planner has a signing key",
         ),
         Method("skills/delete", {"name": _NAME}, "delete a stored skill or composite"),
         Method(
@@ -715,6 +723,7 @@ _CODES = (  # most specific first
     (errors.LogicError, BAD_REQUEST),
     (errors.SimulationError, EXECUTION_FAILED),
     (errors.ExecutionError, EXECUTION_FAILED),
+    (errors.SignatureError, UNVERIFIED),
 )
 
 

@@ -8,6 +8,16 @@ stopped, with the outcome judged from the physics by the task's success check. A
 judged piece by piece (:func:`cobt.sim.trial.composite_success`). While it runs the
 robot publishes its status and the live tree on ``<prefix>/robot/<id>/status`` and ``…/tree``
 about 10 times a second. One execution at a time; ``stop`` ends it between two ticks.
+
+Given the planner's public key (:mod:`services.signing`) the robot executes only what verifies:
+each ``skills/get`` carries a fresh nonce, and an answer that is unsigned, signed by another key,
+changed, or signed for another skill or request is refused (error ``unverified``, naming which)
+before anything is built. An execute refused before its tree starts leaves the status
+``refused`` with the error. Without a key the robot executes whatever answers ``skills/get`` on
+its planner prefix.
+
+Long because one run is read top to bottom here — fetch and verify, scene, ticks, the status and
+tree streams, the outcome — beside the claim that keeps one process per robot id.
 """
 
 from __future__ import annotations
@@ -21,7 +31,7 @@ import py_trees
 import zenoh
 from py_trees.common import Status
 
-from cobt.errors import ExecutionError, SimulationError
+from cobt.errors import CobtError, ExecutionError, SimulationError
 from cobt.executor import RobotWorld, execute
 from cobt.knowledge_base import skill_from_record
 from cobt.primitives import DMP_DT
@@ -30,6 +40,7 @@ from cobt.sim.tasks import get_task, sample_placements, success
 from cobt.sim.trial import SETTLE_S, composite_success
 
 from . import protocol as p
+from . import signing
 from .client import call
 
 STATUS_PERIOD_S = 0.1
@@ -50,6 +61,8 @@ class _Run:
         self.number = number
         self.skill = skill
         self.stop = threading.Event()
+        self.started = False
+        """Whether its "starting" status went out: until then nothing has ticked."""
 
 
 def tree_nodes(root: py_trees.behaviour.Behaviour) -> list[dict[str, Any]]:
@@ -80,7 +93,8 @@ class RobotService:
     """Serves the robot RPCs of robot ``robot_id`` (task ``task``) on ``session``.
 
     ``speed``: simulated seconds per wall second (1 = real time, like the real arm; 0 = as fast as
-    the simulation goes). ``planner_prefix``: where to fetch skills.
+    the simulation goes). ``planner_prefix``: where to fetch skills. ``planner_key``: the planner's
+    public key; when given, only verified skills are executed.
     """
 
     def __init__(
@@ -91,8 +105,10 @@ class RobotService:
         prefix: str = "cobt",
         planner_prefix: str | None = None,
         speed: float = 1.0,
+        planner_key: signing.PlannerKey | None = None,
     ):
         self.session = session
+        self.planner_key = planner_key
         self.id = p.check_id("robot id", robot_id)
         self.spec = get_task(task)
         self.task = task
@@ -162,6 +178,7 @@ class RobotService:
             "task": self.task,
             "protocol": p.VERSION,
             "busy": run is not None,
+            "planner_key": self.planner_key.fingerprint if self.planner_key else None,
             **self._run_fields(run),
         }
 
@@ -196,15 +213,34 @@ class RobotService:
             run = self._run = _Run(self._runs, args["skill"])
         try:
             return self._execute_run(run, args)
+        except CobtError as exc:
+            if not run.started:
+                self._refused(run, exc)
+            raise
         finally:
             with self._lock:
                 self._run = None
 
-    def _fetch(self, name: str) -> tuple[str, list]:
-        """``(kind, skills)``: one skill, or a composite's goal-adapted component skills."""
+    def _refused(self, run: _Run, exc: CobtError) -> None:
+        """Publish that ``run`` was refused before anything ran, with the error it answers."""
+        code = p.error_code(exc)
+        message = self._message("refused", run, run.skill)
+        message["error"] = {"code": code, "message": str(exc)}
+        with self._lock:
+            self._last_status = message
+        if self._status_pub is not None:
+            self._put(self._status_pub, message)
+
+    def _fetch(self, name: str) -> tuple[str, list, signing.Verified | None]:
+        """``(kind, skills, verified)``: one skill, or a composite's goal-adapted component
+        skills; ``verified`` (None without a planner key) what the planner's signature vouches
+        for."""
         key = p.planner_key(self.planner_prefix, "skills/get")
+        request = {"name": name}
+        if self.planner_key is not None:
+            request["nonce"] = signing.new_nonce()
         try:
-            record = call(self.session, key, {"name": name}, FETCH_TIMEOUT_S)
+            record = call(self.session, key, request, FETCH_TIMEOUT_S)
         except p.RemoteError:
             raise  # the planner's own answer (not_found, ...) goes back as it is
         except p.ServiceError as exc:
@@ -212,17 +248,23 @@ class RobotService:
                 p.PLANNER_UNREACHABLE,
                 f"cannot fetch skill {name!r} from the planner ({key}): {exc.message}",
             ) from None
+        verified = None
+        if self.planner_key is not None:  # before anything of the answer is read
+            verified = signing.verify(
+                record, self.planner_key, self.planner_prefix, name, request["nonce"], key
+            )
         if isinstance(record, dict) and record.get("kind") == p.COMPOSITE:
             components = record.get("components")
             if not isinstance(components, list) or not components:
                 raise p.ServiceError(p.BAD_REPLY, f"composite {name!r}: no component skills")
-            return p.COMPOSITE, [p.decode_skill(c, skill_from_record) for c in components]
-        return p.SKILL, [p.decode_skill(record, skill_from_record)]
+            skills = [p.decode_skill(c, skill_from_record) for c in components]
+            return p.COMPOSITE, skills, verified
+        return p.SKILL, [p.decode_skill(record, skill_from_record)], verified
 
     def _execute_run(self, run: _Run, args: dict) -> dict:
         placements = p.check_placements(args["placements"]) if "placements" in args else None
         name = args["skill"]
-        kind, skills = self._fetch(name)
+        kind, skills, verified = self._fetch(name)
         for skill in skills:
             if skill.conflicted and not args["force"]:
                 kinds = ", ".join(sorted({c.kind for c in skill.conflicts}))
@@ -310,6 +352,7 @@ class RobotService:
                 last[0] = now
                 publish(ticks, root, "running")
 
+        run.started = True
         publish(0, None, "starting", {"placements": {k: list(v) for k, v in placements.items()}})
         stopped = False
         try:
@@ -359,6 +402,7 @@ class RobotService:
             "wall_time_s": round(time.perf_counter() - wall0, 3),
             "seed": args["seed"],
             "placements": {k: list(v) for k, v in placements.items()},
+            "verified": verified.as_dict() if verified is not None else None,
         }
         publish(ticks, tree[0] if tree else None, "finished", {"outcome": result})
         return result
@@ -489,9 +533,11 @@ def run(
     planner_prefix: str | None,
     speed: float,
     stop: threading.Event,
+    planner_key: signing.PlannerKey | None = None,
 ) -> None:
     """Serve until ``stop`` is set; refuses to start, or stops, when another process serves
-    robot ``robot_id`` on ``prefix`` (the one started first keeps the id)."""
+    robot ``robot_id`` on ``prefix`` (the one started first keeps the id). ``planner_key``:
+    execute only skills the planner signed."""
     base = p.robot_key(p.check_prefix(prefix), p.check_id("robot id", robot_id))
     lost = threading.Event()
 
@@ -504,7 +550,9 @@ def run(
     try:
         _settle(session, lost, CLAIM_QUIET_S, CLAIM_TIMEOUT_S)
         if not lost.is_set():
-            service = RobotService(session, robot_id, task, prefix, planner_prefix, speed)
+            service = RobotService(
+                session, robot_id, task, prefix, planner_prefix, speed, planner_key
+            )
             service.start()
             stop.wait()
     finally:

@@ -7,7 +7,11 @@
 - ``DIR/<name>/`` for each process (planner, router, robot, operator, …): ``ca.pem`` (a copy),
   ``cert.pem`` (its certificate, signed by the CA, valid for the ``--host`` names and addresses
   and for loopback) and ``key.pem`` (its private key, owner only). That folder is all a process
-  needs: ``--tls DIR/<name>``.
+  needs: ``--tls DIR/<name>``;
+- when a ``planner`` is among the names, the planner's signing key pair
+  (:mod:`services.signing`): ``DIR/planner/signing.key`` (owner only), with which the planner
+  signs every skill it serves, and ``planner.pub`` in every folder, with which a robot started
+  with ``--tls DIR/<name>`` verifies what it executes.
 
 With ``--tls`` a process speaks zenoh's ``tls/`` transport with **mutual** authentication
 (``enable_mtls``): the side that listens and the side that connects each present a certificate
@@ -30,6 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import signing
 from .access import AccessError
 
 DEFAULT_NAMES = ("router", "planner", "robot", "operator", "reader")
@@ -118,7 +123,9 @@ def write_tls(
 ) -> list[Path]:
     """Create the CA and a certificate folder per process name in ``directory`` (see the module
     docstring); each certificate is valid for ``hosts`` (names or addresses the processes are
-    reached at) and loopback. Refuses to overwrite. Returns the CA certificate and the folders."""
+    reached at) and loopback. With a ``planner`` among the names, the planner's signing key and
+    a copy of its public key in each folder. Refuses to overwrite. Returns the CA certificate
+    and the folders."""
     root = Path(directory)
     for name in names:
         if not NAME_RE.fullmatch(name):
@@ -168,6 +175,14 @@ def write_tls(
                     "-extfile", str(extensions), "-out", str(folder / "cert.pem"),
                 )  # fmt: skip
                 shutil.copyfile(ca, folder / "ca.pem")
+        if "planner" in names:
+            signing.write_keys(root / "planner")
+            for name in names:
+                if name != "planner":
+                    shutil.copyfile(
+                        root / "planner" / signing.PUBLIC_KEY_FILE,
+                        root / name / signing.PUBLIC_KEY_FILE,
+                    )
     except OSError as exc:
         raise TlsError(f"cannot write the TLS files into {root}: {exc}") from None
     return [ca, *(root / n for n in names)]
