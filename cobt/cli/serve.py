@@ -6,6 +6,7 @@
     cobt serve web [--http 127.0.0.1:8080] [--connect E]     # the live view in the browser
     cobt serve credentials auth                              # users, roles, passwords (0600)
     cobt serve tls tls --host 10.0.0.2                       # a CA and a certificate per process
+    cobt serve keys keys                                     # the planner's signing key pair
     cobt call ping [--count 1000]
     cobt call learn demo.csv --name cube_to_tray
     cobt call execute cube_to_tray --robot r1 --watch
@@ -19,13 +20,16 @@ Long because it holds the parsers and printers of every ``cobt serve`` and ``cob
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 from ..services import protocol as p
 from ..services.config import LOCAL_ENDPOINT, Network
@@ -54,7 +58,16 @@ CA gets no session):
   cobt serve router --listen tls/0.0.0.0:7447 --tls tls/router --access auth/access.json
   cobt serve robot --id r1 --task pick_place --connect tls/10.0.0.2:7447 --tls tls/robot --credentials auth/robot.cred
 With --tls every endpoint is tls/HOST:PORT.
-COBT_CREDENTIALS, COBT_ACCESS and COBT_TLS name the files when the options are not given."""
+
+signed skills (a robot given the planner's public key executes only what the planner signed):
+  cobt serve keys keys                 # keys/signing.key (0600, the planner's) + keys/planner.pub
+  cobt serve planner --kb kb --signing-key keys/signing.key
+  cobt serve robot --id r1 --task pick_place --planner-key keys/planner.pub
+`cobt serve tls` writes them too: tls/planner/signing.key and planner.pub in every folder, which
+--tls picks up. A robot given the planner's key refuses (error unverified) an unsigned, forged or
+replayed skill; without one it executes whatever answers <prefix>/planner/skills/get.
+COBT_CREDENTIALS, COBT_ACCESS, COBT_TLS, COBT_SIGNING_KEY and COBT_PLANNER_KEY name the files when
+the options are not given."""
 
 CALL_EPILOG = """examples:
   cobt call ping --count 1000
@@ -84,32 +97,42 @@ def register(sub, add, kb_arg) -> None:
     services = serve.add_subparsers(dest="service", metavar="SERVICE")
     services.required = True
 
-    sp = services.add_parser(
+    def service(name, fn, help_, description, epilog=SERVE_EPILOG):
+        sp = services.add_parser(
+            name, help=help_, description=description, epilog=epilog, formatter_class=fmt
+        )
+        sp.set_defaults(fn=fn)
+        return sp
+
+    sp = service(
         "planner",
-        help="learn, skills, conditions, query, explain, compose",
-        description="The planner: serves the knowledge base on <prefix>/planner/<method>.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
+        _serve_planner,
+        "learn, skills, conditions, query, explain, compose",
+        "The planner: serves the knowledge base on <prefix>/planner/<method>.",
     )
-    sp.set_defaults(fn=_serve_planner)
     kb_arg(sp)
     _prefix_arg(sp)
     sp.add_argument(
         "--workers", type=positive_int, default=4, help="requests served at once (default 4)"
     )
+    sp.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=os.environ.get("COBT_SIGNING_KEY"),
+        help="sign every skill served to robots with this key (signing.key from `cobt serve "
+        "keys`; default: $COBT_SIGNING_KEY, else signing.key of the --tls folder if there)",
+    )
     add_network_args(sp)
     _access_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "robot",
-        help="a simulated robot executing skills",
-        description="A robot: owns a simulated UR5e in one task's scene and "
+        _serve_robot,
+        "a simulated robot executing skills",
+        "A robot: owns a simulated UR5e in one task's scene and "
         "executes skills fetched from the planner; publishes status and the "
         "live tree on <prefix>/robot/<id>/status and .../tree.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_robot)
     sp.add_argument("--id", required=True, metavar="NAME", help="the robot's id in key expressions")
     sp.add_argument("--task", required=True, metavar="TASK", help="the scene, e.g. pick_place")
     _prefix_arg(sp)
@@ -125,16 +148,23 @@ def register(sub, add, kb_arg) -> None:
         default=1.0,
         help="simulated seconds per wall second: 1 real time (default), 0 as fast as possible",
     )
+    sp.add_argument(
+        "--planner-key",
+        metavar="FILE",
+        default=os.environ.get("COBT_PLANNER_KEY"),
+        help="the planner's public key (planner.pub): execute only skills it signed (default: "
+        "$COBT_PLANNER_KEY, else planner.pub of the --tls folder if there; without one, "
+        "skills are not verified)",
+    )
     add_network_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "router",
-        help="a zenoh router (for machines without zenohd)",
-        description="A zenoh router that services and callers on other "
-        "machines connect to with --connect.",
-        formatter_class=fmt,
+        _serve_router,
+        "a zenoh router (for machines without zenohd)",
+        "A zenoh router that services and callers on other machines connect to with --connect.",
+        epilog=None,
     )
-    sp.set_defaults(fn=_serve_router)
     sp.add_argument(
         "--listen",
         action="append",
@@ -153,17 +183,15 @@ def register(sub, add, kb_arg) -> None:
     _credentials_arg(sp)
     _access_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "web",
-        help="the live view in the browser: skills, figures, robots, runs",
-        description="The live operator view: joins the services as a caller (like `cobt call`) "
+        _serve_web,
+        "the live view in the browser: skills, figures, robots, runs",
+        "The live operator view: joins the services as a caller (like `cobt call`) "
         "and serves web pages of the skills and composites (tables, explanations, figures, "
         "XML), the robots that are up, and a run page that starts or stops an execution and "
         "shows the tree's node statuses live. Open http://HOST:PORT/ in a browser.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_web)
     sp.add_argument(
         "--http",
         metavar="HOST:PORT",
@@ -179,16 +207,14 @@ def register(sub, add, kb_arg) -> None:
     _prefix_arg(sp)
     add_network_args(sp)
 
-    sp = services.add_parser(
+    sp = service(
         "credentials",
-        help="create users, roles and passwords for authenticated services",
-        description="Create DIR/access.json (every user's password and roles, for the process "
+        _serve_credentials,
+        "create users, roles and passwords for authenticated services",
+        "Create DIR/access.json (every user's password and roles, for the process "
         "the others connect to) and DIR/<user>.cred (one user's 'user:password', for "
         "--credentials), readable by their owner only, with random passwords.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_credentials)
     sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
     sp.add_argument(
         "--user",
@@ -208,18 +234,16 @@ def register(sub, add, kb_arg) -> None:
         help="the only robot ids user NAME (a robot) may serve and claim; repeatable; default: any",
     )
 
-    sp = services.add_parser(
+    sp = service(
         "tls",
-        help="create a certificate authority and a TLS certificate per process",
-        description="Create DIR/ca.pem and DIR/ca.key (the set-up's certificate authority; the "
+        _serve_tls,
+        "create a certificate authority and a TLS certificate per process",
+        "Create DIR/ca.pem and DIR/ca.key (the set-up's certificate authority; the "
         "key stays in DIR) and, for each process NAME, DIR/NAME/ with cert.pem, key.pem "
         "(readable by its owner only) and ca.pem: give that folder to the process with --tls "
         "DIR/NAME. The certificates are valid for loopback and each --host; with --tls every "
         "link is zenoh's tls/ transport with mutual authentication. Needs the openssl command.",
-        epilog=SERVE_EPILOG,
-        formatter_class=fmt,
     )
-    sp.set_defaults(fn=_serve_tls)
     sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
     sp.add_argument(
         "--name",
@@ -237,6 +261,20 @@ def register(sub, add, kb_arg) -> None:
         help="a host name or IP address the listening processes are reached at (the router's, "
         "across machines); repeatable; loopback is always included",
     )
+
+    sp = services.add_parser(
+        "keys",
+        help="create the planner's signing key and its public key for the robots",
+        description="Create DIR/signing.key (the planner's Ed25519 signing key, readable by its "
+        "owner only: --signing-key) and DIR/planner.pub (its public key, for every robot: "
+        "--planner-key). The planner then signs every skill it serves and a robot given the "
+        "public key executes only what verifies. `cobt serve tls` writes the same pair into its "
+        "folders.",
+        epilog=SERVE_EPILOG,
+        formatter_class=fmt,
+    )
+    sp.set_defaults(fn=_serve_keys)
+    sp.add_argument("directory", metavar="DIR", help="where to write the files (created)")
 
     call = add(
         "call",
@@ -470,20 +508,24 @@ def _no_service(args) -> int:  # pragma: no cover - argparse requires a sub-comm
     return EXIT_ERROR
 
 
-def _open(network: Network, role: str):
-    """``(session, stop)``: the service's zenoh session, and an event set by Ctrl-C or SIGTERM.
-    While the session opens (it waits for its router or planner, in zenoh's native code that
-    Python's signal handlers cannot interrupt), the signals keep their default: they end the
-    process."""
+@contextlib.contextmanager
+def _serving(network: Network, role: str) -> Iterator[tuple[Any, threading.Event]]:
+    """``(session, stop)``: the service's zenoh session, closed when the block ends, and an event
+    set by Ctrl-C or SIGTERM. While the session opens (it waits for its router or planner, in
+    zenoh's native code that Python's signal handlers cannot interrupt), the signals keep their
+    default: they end the process."""
     from ..services.config import open_session
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
     session = open_session(network, role, wait=True)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return session, stop
+    try:
+        stop = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: stop.set())
+        yield session, stop
+    finally:
+        session.close()
 
 
 def _logging() -> None:
@@ -497,29 +539,38 @@ def _logging() -> None:
 # --- serve --------------------------------------------------------------------------------------
 
 
+def _key_file(given: str | None, tls: str | None, name: str) -> str | None:
+    """The key file given, else file ``name`` of the --tls folder when it is there."""
+    if given:
+        return given
+    if tls and (Path(tls) / name).is_file():
+        return str(Path(tls) / name)
+    return None
+
+
 def _serve_planner(args) -> int:
     from ..knowledge_base import KnowledgeBase
-    from ..services import planner
+    from ..services import planner, signing
 
     _logging()
     p.check_prefix(args.prefix)
     kb = KnowledgeBase(args.kb)
     network = network_from_args(args)
-    session, stop = _open(network, "planner")
-    try:
+    key_file = _key_file(args.signing_key, args.tls, signing.SIGNING_KEY_FILE)
+    key = signing.read_signing_key(key_file) if key_file else None
+    with _serving(network, "planner") as (session, stop):
+        signs = f"signing skills with {key.fingerprint} ({key_file})" if key else "skills unsigned"
         print(
             f"planner: prefix {args.prefix}, knowledge base {kb.root} ({len(kb.names())} skills), "
-            f"{network.describe('planner')}",
+            f"{signs}, {network.describe('planner')}",
             flush=True,
         )
-        planner.run(session, kb, args.prefix, stop, args.workers)
-    finally:
-        session.close()
+        planner.run(session, kb, args.prefix, stop, args.workers, key)
     return 0
 
 
 def _serve_robot(args) -> int:
-    from ..services import robot
+    from ..services import robot, signing
     from ..sim.tasks import get_task
 
     _logging()
@@ -527,28 +578,31 @@ def _serve_robot(args) -> int:
     p.check_id("robot id", args.id)
     get_task(args.task)
     network = network_from_args(args)
-    session, stop = _open(network, "robot")
-    try:
+    key_file = _key_file(args.planner_key, args.tls, signing.PUBLIC_KEY_FILE)
+    key = signing.read_planner_key(key_file) if key_file else None
+    with _serving(network, "robot") as (session, stop):
+        verifies = (
+            f"executing only skills signed by {key.fingerprint} ({key_file})"
+            if key
+            else "skills NOT verified (no --planner-key)"
+        )
         print(
             f"robot {args.id}: task {args.task}, prefix {args.prefix}, planner prefix "
-            f"{args.planner_prefix or args.prefix}, speed {args.speed:g}, "
+            f"{args.planner_prefix or args.prefix}, speed {args.speed:g}, {verifies}, "
             f"{network.describe('robot')}",
             flush=True,
         )
-        robot.run(session, args.id, args.task, args.prefix, args.planner_prefix, args.speed, stop)
-    finally:
-        session.close()
+        robot.run(
+            session, args.id, args.task, args.prefix, args.planner_prefix, args.speed, stop, key
+        )
     return 0
 
 
 def _serve_router(args) -> int:
     network = network_from_args(args, mode="router")
-    session, stop = _open(network, "router")
-    try:
+    with _serving(network, "router") as (_session, stop):
         print(f"router: {network.describe('router')}", flush=True)
         stop.wait()
-    finally:
-        session.close()
     return 0
 
 
@@ -559,16 +613,13 @@ def _serve_web(args) -> int:
     p.check_prefix(args.prefix)
     host, port = server.parse_http(args.http, args.insecure)
     net = network_from_args(args)
-    client = _client(net, args.prefix)
-    try:
+    with _client(net, args.prefix) as client:
         shown = f"[{host}]" if ":" in host else host
         print(
             f"web: http://{shown}:{port}/ (prefix {args.prefix}, {net.describe('caller')})",
             flush=True,
         )
         server.serve(client, host, port)
-    finally:
-        client.close()
     return 0
 
 
@@ -588,12 +639,25 @@ def _client(net, prefix: str):
 
 
 def _serve_tls(args) -> int:
+    from ..services.signing import PUBLIC_KEY_FILE, SIGNING_KEY_FILE
     from ..services.tls import DEFAULT_NAMES, write_tls
 
     written = write_tls(args.directory, tuple(args.name or DEFAULT_NAMES), tuple(args.host or ()))
     print(f"wrote {written[0]} and {written[0].with_suffix('.key')} (the CA: keep ca.key here)")
     for folder in written[1:]:
-        print(f"wrote {folder}/ (cert.pem, key.pem, ca.pem: --tls {folder})")
+        files = ["cert.pem", "key.pem", "ca.pem"]
+        files += [k for k in (SIGNING_KEY_FILE, PUBLIC_KEY_FILE) if (folder / k).exists()]
+        print(f"wrote {folder}/ ({', '.join(files)}: --tls {folder})")
+    return 0
+
+
+def _serve_keys(args) -> int:
+    from ..services.signing import read_signing_key, write_keys
+
+    key, public = write_keys(args.directory)
+    fp = read_signing_key(key).fingerprint
+    print(f"wrote {key} (the planner's signing key {fp}, owner only: --signing-key {key})")
+    print(f"wrote {public} (its public key, for every robot: --planner-key {public})")
     return 0
 
 
@@ -615,11 +679,9 @@ def _calling(fn):
     """Run a ``cobt call`` method with a client, mapping failures to exit codes."""
 
     def run(args) -> int:
-
-        client = None
         try:
-            client = _client(network_from_args(args), args.prefix)
-            return fn(client, args)
+            with _client(network_from_args(args), args.prefix) as client:
+                return fn(client, args)
         except p.ServiceError as exc:
             code = {
                 p.UNREACHABLE: EXIT_UNREACHABLE,
@@ -631,9 +693,6 @@ def _calling(fn):
                 print(json.dumps({"ok": False, "error": exc.as_dict()}))
             print(f"cobt: error [{exc.code}]: {p.printable(exc.message)}", file=sys.stderr)
             return code
-        finally:
-            if client is not None:
-                client.close()
 
     return run
 
@@ -811,6 +870,10 @@ def _call_robots(client, args) -> int:
 
 
 def _status_line(m: dict) -> str:
+    if m.get("state") == "refused" and isinstance(m.get("error"), dict):
+        e = m["error"]
+        why = p.printable(f"[{e.get('code')}] {e.get('message')}")
+        return f"[{m.get('robot')}] refused: {why}"
     if m.get("state") != "running":
         return f"[{m.get('robot')}] {m.get('state')}"
     g = {k: v if v is not None else "_" for k, v in m.get("grounded", {}).items()}
