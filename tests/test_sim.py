@@ -235,3 +235,33 @@ def test_sampling_is_deterministic_for_a_seed():
     a = sample_placements("pick_place", np.random.default_rng(7))
     b = sample_placements("pick_place", np.random.default_rng(7))
     assert a == b
+
+
+def test_the_ik_builds_minks_qp_bit_for_bit():
+    """_FastQP is mink.build_ik of the IK's task and limits, the same floats exactly: at random
+    joint configurations (some against their limits) and random targets, and at two horizons."""
+    import mink
+
+    from cobt.sim.robot import IK_DAMPING, _DifferentialIK, home_configuration
+
+    ik = _DifferentialIK(home_configuration())
+    assert ik._fast is not None  # mink's native Lie operations are installed
+    rng = np.random.default_rng(3)
+    lower, upper = ik.limits[0].lower, ik.limits[0].upper
+    for i in range(40):
+        q = rng.uniform(lower - 0.1, upper + 0.1) if i % 4 == 0 else rng.uniform(lower, upper)
+        ik.q[:] = q
+        position = rng.uniform([0.2, -0.4, 0.9], [0.7, 0.4, 1.3])
+        quaternion = rng.normal(size=4)
+        quaternion /= np.linalg.norm(quaternion)
+        ik.set_target(position, quaternion)
+        ik.task.set_target(mink.SE3(np.concatenate([quaternion, position])))
+        ik.configuration.update()
+        horizon = (0.002, 0.05)[i % 2]
+        expected = mink.build_ik(
+            ik.configuration, [ik.task], horizon, damping=IK_DAMPING, limits=ik.limits
+        )
+        p, c, g, h = ik._fast.problem(horizon)
+        for got, want in ((p, expected.P), (c, expected.q), (g, expected.G), (h, expected.h)):
+            assert got.shape == want.shape
+            assert got.tobytes() == want.tobytes()

@@ -175,6 +175,96 @@ class _Reference:
         return Pose(self.position, self.quaternion)
 
 
+IK_DAMPING = 1e-6  # mink's Levenberg-Marquardt damping of the IK's QP
+
+
+class _FastQP:
+    """mink's QP of :class:`_DifferentialIK` (``mink.build_ik`` of its one frame task and its
+    configuration and velocity limits), by the same floating-point operations, bit for bit, with
+    what does not change from step to step computed once: the frame's id, the task's cost
+    weights, the constraint matrix G (the limits' projection rows, stacked) and the velocity
+    limit's rows of h. Every 2 ms mink re-stacked those, resolved names and made SE3 objects
+    around its native Lie operations. Pinned to mink's own build_ik by tests/test_sim.py."""
+
+    def __init__(self, ik: _DifferentialIK, native):
+        task, (position_limit, velocity_limit) = ik.task, ik.limits
+        model, data = ik.model, ik.configuration.data
+        self.native, self.model, self.data = native, model, data
+        self.site = model.site(task.frame_name).id
+        self.jac = np.empty((6, model.nv))
+        self.target = task.transform_target_to_world.wxyz_xyz.copy()
+        self.cost, self.gain, self.lm_damping = task.cost, task.gain, task.lm_damping
+        self.cost_column = task.cost[:, None]
+        self.nv = model.nv
+        # ConfigurationLimit.compute_qp_inequalities, then VelocityLimit's, as _compute_qp_inequalities stacks them
+        self.position_limit = position_limit
+        projection = position_limit.projection_matrix
+        velocity_projection = velocity_limit.projection_matrix
+        self.G = np.vstack(
+            [
+                np.vstack([projection, -projection]),
+                np.vstack([velocity_projection, -velocity_projection]),
+            ]
+        )
+        self.velocity_limit = velocity_limit.limit
+        self.delta_max = np.empty(model.nv)
+        self.delta_min = np.empty(model.nv)
+        self._horizon: float | None = None
+        self._h_velocity = np.empty(0)
+
+    @staticmethod
+    def of(ik: _DifferentialIK) -> _FastQP | None:
+        """The fast QP of ``ik``, or None where its shape is not the one this reproduces."""
+        from mink.tasks import frame_task
+
+        native = frame_task._native
+        position_limit, velocity_limit = ik.limits
+        if (
+            native is None
+            or ik.model.neq > 0
+            or ik.task.frame_type != "site"
+            or position_limit.projection_matrix is None
+            or len(position_limit._ball_qposadr) > 0
+            or velocity_limit.projection_matrix is None
+        ):
+            return None
+        return _FastQP(ik, native)
+
+    def problem(self, horizon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(P, q, G, h) of mink's QP at the configuration's current (updated) state."""
+        native, data, site = self.native, self.data, self.site
+        xmat, xpos = data.site_xmat[site], data.site_xpos[site]
+        # FrameTask._error_and_jacobian
+        frame = native.xmat_xpos_to_wxyz_xyz(xmat, xpos)
+        jac = self.jac
+        mujoco.mj_jacSite(self.model, data, jac[:3], jac[3:], site)
+        jac = native.se3_rotation_adjoint_from_xmat(xmat) @ jac
+        target = self.target
+        error = native.se3_rminus(target, frame)
+        jacobian = -native.se3_jlog(native.se3_inverse_multiply(target, frame)) @ jac
+        # Task._weighted_residual
+        weighted_error = self.cost * (-self.gain * error)
+        weighted_jacobian = self.cost_column * jacobian
+        mu = self.lm_damping * float(weighted_error @ weighted_error)
+        # _compute_qp_objective with one task (np.vstack of one array: a copy of it)
+        H = weighted_jacobian.T @ weighted_jacobian
+        c = -(weighted_error @ weighted_jacobian)
+        H.flat[:: self.nv + 1] += IK_DAMPING + (0.0 + mu)
+        # ConfigurationLimit.compute_qp_inequalities (every joint limited, no ball joints)
+        limit, q = self.position_limit, data.qpos
+        mujoco.mj_differentiatePos(self.model, self.delta_max, 1.0, q, limit.upper)
+        mujoco.mj_differentiatePos(self.model, self.delta_min, 1.0, limit.lower, q)
+        p_min = limit.gain * self.delta_min[limit.indices]
+        p_max = limit.gain * self.delta_max[limit.indices]
+        if horizon != self._horizon:
+            self._horizon = horizon
+            self._h_velocity = np.hstack(
+                [horizon * self.velocity_limit, horizon * self.velocity_limit]
+            )
+        h = np.concatenate([p_max, p_min, self._h_velocity])
+        return H, c, self.G, h
+
+
 class _DifferentialIK:
     """mink IK on the arm-only kinematic model; owns the integrated joint position target."""
 
@@ -189,6 +279,7 @@ class _DifferentialIK:
             ),
         ]
         self.task.set_target_from_configuration(self.configuration)
+        self._fast = _FastQP.of(self)
 
     @property
     def q(self) -> np.ndarray:
@@ -196,6 +287,11 @@ class _DifferentialIK:
 
     def set_target(self, position: np.ndarray, quaternion: np.ndarray) -> None:
         """Target TCP pose in the world frame: position (3,) m, unit quaternion (4,) wxyz."""
+        if self._fast is not None:
+            # what mink.SE3(wxyz_xyz) and FrameTask.set_target keep: the array, copied
+            self._fast.target[:4] = quaternion
+            self._fast.target[4:] = position
+            return
         self.task.set_target(mink.SE3(np.concatenate([quaternion, position])))
 
     def velocity(self, horizon: float) -> np.ndarray:
@@ -205,17 +301,21 @@ class _DifferentialIK:
         returns, bit for bit: mink's QP, handed to DAQP as qpsolvers' DAQP interface hands it.
         Called directly, because around the QP itself those layers (a joint-limit check that only
         logs at debug level, the problem and solution objects) took as long as the solve, every
-        2 ms."""
+        2 ms; and the QP is built by :class:`_FastQP` (mink's arithmetic, without its per-call
+        stacking of the constant rows) when mink's native Lie operations are there."""
         self.configuration.update()
-        problem = mink.build_ik(
-            self.configuration, [self.task], horizon, damping=1e-6, limits=self.limits
-        )
-        g, h = problem.G, problem.h
-        if g is None or h is None:  # no limit active
-            g, h = np.zeros((0, problem.q.size)), np.zeros(0)
+        if self._fast is not None:
+            p, c, g, h = self._fast.problem(horizon)
+        else:
+            problem = mink.build_ik(
+                self.configuration, [self.task], horizon, damping=IK_DAMPING, limits=self.limits
+            )
+            p, c, g, h = problem.P, problem.q, problem.G, problem.h
+            if g is None or h is None:  # no limit active
+                g, h = np.zeros((0, c.size)), np.zeros(0)
         x, _, exitflag, _ = daqp.solve(
-            problem.P,
-            problem.q,
+            p,
+            c,
             g,
             h,
             np.full(h.size, -1e30),  # no lower bounds: G x <= h only
