@@ -12,7 +12,6 @@ physics-fault watch.
 
 from __future__ import annotations
 
-import ctypes
 import math
 from collections.abc import Callable, Mapping
 
@@ -209,8 +208,9 @@ class _FastQP:
         self.velocity_limit = velocity_limit.limit
         self.delta_max = np.empty(model.nv)
         self.delta_min = np.empty(model.nv)
+        self.h = np.empty(self.G.shape[0])
+        self.lower_bounds = np.full(self.h.size, -1e30)  # no lower bounds: G x <= h only
         self._horizon: float | None = None
-        self._h_velocity = np.empty(0)
 
     @staticmethod
     def of(ik: _DifferentialIK) -> _FastQP | None:
@@ -225,6 +225,7 @@ class _FastQP:
             or ik.task.frame_type != "site"
             or position_limit.projection_matrix is None
             or len(position_limit._ball_qposadr) > 0
+            or not np.array_equal(position_limit.indices, np.arange(ik.model.nv))
             or velocity_limit.projection_matrix is None
         ):
             return None
@@ -249,19 +250,18 @@ class _FastQP:
         # _compute_qp_objective with one task (np.vstack of one array: a copy of it)
         H = weighted_jacobian.T @ weighted_jacobian
         c = -(weighted_error @ weighted_jacobian)
-        H.flat[:: self.nv + 1] += IK_DAMPING + (0.0 + mu)
-        # ConfigurationLimit.compute_qp_inequalities (every joint limited, no ball joints)
-        limit, q = self.position_limit, data.qpos
+        H.ravel()[:: self.nv + 1] += IK_DAMPING + (0.0 + mu)  # H.flat[::nv + 1], a view
+        # ConfigurationLimit.compute_qp_inequalities (every joint limited in order, no ball
+        # joints: its indices pick all of Δq), then VelocityLimit's rows, computed once
+        limit, q, h = self.position_limit, data.qpos, self.h
         mujoco.mj_differentiatePos(self.model, self.delta_max, 1.0, q, limit.upper)
         mujoco.mj_differentiatePos(self.model, self.delta_min, 1.0, limit.lower, q)
-        p_min = limit.gain * self.delta_min[limit.indices]
-        p_max = limit.gain * self.delta_max[limit.indices]
+        nv = self.nv
+        np.multiply(limit.gain, self.delta_max, out=h[:nv])
+        np.multiply(limit.gain, self.delta_min, out=h[nv : 2 * nv])
         if horizon != self._horizon:
             self._horizon = horizon
-            self._h_velocity = np.hstack(
-                [horizon * self.velocity_limit, horizon * self.velocity_limit]
-            )
-        h = np.concatenate([p_max, p_min, self._h_velocity])
+            h[2 * nv :] = np.hstack([horizon * self.velocity_limit, horizon * self.velocity_limit])
         return H, c, self.G, h
 
 
@@ -306,6 +306,7 @@ class _DifferentialIK:
         self.configuration.update()
         if self._fast is not None:
             p, c, g, h = self._fast.problem(horizon)
+            lower = self._fast.lower_bounds
         else:
             problem = mink.build_ik(
                 self.configuration, [self.task], horizon, damping=IK_DAMPING, limits=self.limits
@@ -313,14 +314,10 @@ class _DifferentialIK:
             p, c, g, h = problem.P, problem.q, problem.G, problem.h
             if g is None or h is None:  # no limit active
                 g, h = np.zeros((0, c.size)), np.zeros(0)
-        x, _, exitflag, _ = daqp.solve(
-            p,
-            c,
-            g,
-            h,
-            np.full(h.size, -1e30),  # no lower bounds: G x <= h only
-            np.zeros(h.size, dtype=ctypes.c_int),  # all inequalities; DAQP writes into it
-        )
+            lower = np.full(h.size, -1e30)  # no lower bounds: G x <= h only
+        # all inequalities (np.intc is ctypes.c_int, without its dtype conversion); DAQP writes
+        # into it, and reads the other arrays only
+        x, _, exitflag, _ = daqp.solve(p, c, g, h, lower, np.zeros(h.size, dtype=np.intc))
         if exitflag <= 0:
             raise SimulationError(
                 f"the IK has no solution within the joint limits at q = {np.round(self.q, 3)} rad"
