@@ -192,7 +192,9 @@ class Parallel(py_trees.composites.Parallel):
     """py_trees' Parallel, ticked by :meth:`tick_once` without generators."""
 
     def tick_once(self) -> None:
-        self.validate_policy_configuration()
+        policy = self.policy
+        if isinstance(policy, ParallelPolicy.SuccessOnSelected):  # the only one it validates
+            self.validate_policy_configuration()
         children = self.children
         if self.status != _RUNNING:
             for child in children:
@@ -212,7 +214,6 @@ class Parallel(py_trees.composites.Parallel):
         new_status = _RUNNING
         self.current_child = children[-1]
         failed = next((c for c in children if c.status == _FAILURE), None)
-        policy = self.policy
         if failed is not None:
             self.current_child = failed
             new_status = _FAILURE

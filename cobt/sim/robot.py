@@ -401,6 +401,7 @@ class SimRobot:
                 raise SimulationError(f"task {task!r} tracks body {name!r}, which its scene lacks")
 
         m = self.model
+        self._body_ids = {name: m.body(name).id for name in self.object_names}
         self._arm_qpos = np.array([m.jnt_qposadr[m.joint(j).id] for j in mdl.JOINT_NAMES])
         self._arm_dof = np.array([m.jnt_dofadr[m.joint(j).id] for j in mdl.JOINT_NAMES])
         self._arm_act = np.array([m.actuator(j).id for j in mdl.JOINT_NAMES])
@@ -471,9 +472,10 @@ class SimRobot:
 
     def _in_base(self, position: np.ndarray, quaternion: np.ndarray) -> Pose:
         """A world-frame pose expressed in the base frame."""
-        return _pose(
-            _rotate(self._base_inverse, position - self._base_position),
-            _qmul(self._base_inverse, quaternion),
+        # _pose of two new arrays, which need no copy
+        q = _qmul(self._base_inverse, quaternion)
+        return Pose(
+            _rotate(self._base_inverse, position - self._base_position), q if q[0] >= 0 else -q
         )
 
     def ee_pose(self) -> Pose:
@@ -494,12 +496,13 @@ class SimRobot:
         return min(max(travel / mdl.FINGER_TRAVEL, 0.0), 1.0)
 
     def _body(self, name: str) -> int:
-        if name not in self.object_names:
+        body = self._body_ids.get(name)
+        if body is None:
             raise SimulationError(
                 f"unknown object {name!r}; objects of task {self.task.name!r}: "
                 f"{', '.join(self.object_names)}"
             )
-        return self.model.body(name).id
+        return body
 
     def object_pose(self, name: str) -> Pose:
         """Pose of an object's frame in the base frame (cube: its centre; tray: its floor centre)."""
@@ -566,7 +569,7 @@ class SimRobot:
             mujoco.mj_step(self.model, self.data)
             for observe in self.observers.values():
                 observe()
-        if not np.all(np.isfinite(self.data.qpos)):
+        if not np.isfinite(self.data.qpos).all():
             raise SimulationError(f"physics diverged at t = {self.time:.3f} s")
 
     def _apply_controls(self) -> None:
@@ -580,7 +583,8 @@ class SimRobot:
         )
         goal = self._gripper_command * mdl.FINGER_TRAVEL
         step = mdl.FINGER_SPEED * self.dt
-        self._finger_target += float(np.clip(goal - self._finger_target, -step, step))
+        # np.clip of one float: min(max(.)) (the same float, NaN included), without numpy's call
+        self._finger_target += min(max(goal - self._finger_target, -step), step)
         ctrl[self._finger_act] = self._finger_target
 
     # --- harness -----------------------------------------------------------------------------
