@@ -71,13 +71,14 @@ class RobotWorld:
             g, ee = gr.gripper_value(self.gripper()), self.ee_pose().position
             target = self.object_pose(s.target).position
             goal = gr.goal_position(self.object_pose(s.goal))
-            st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
-            if not (st.g == "close" and st.e == "near"):
+            # e as ground_at decides it (it does not depend on the start distance), so that the
+            # state is grounded once
+            if not (g == "close" and length(ee - target) <= gr.threshold):
                 # On a live robot, design §4's "start" is where the target was last picked up:
                 # while it is not held its start distance follows it, so a target that someone
                 # moves (or that is put down) nearer its goal is not "near" it.
                 self._start_distance[skill] = length(target - goal)
-                st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
+            st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
             self._states[skill] = st
         return st
 
