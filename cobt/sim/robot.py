@@ -186,7 +186,8 @@ class _FastQP:
     around its native Lie operations. Pinned to mink's own build_ik by tests/test_sim.py."""
 
     def __init__(self, ik: _DifferentialIK, native):
-        task, (position_limit, velocity_limit) = ik.task, ik.limits
+        task, position_limit, velocity_limit = ik.task, ik.position_limit, ik.velocity_limit
+        assert task.transform_target_to_world is not None  # set by _DifferentialIK
         model, data = ik.model, ik.configuration.data
         self.native, self.model, self.data = native, model, data
         self.site = model.site(task.frame_name).id
@@ -195,10 +196,11 @@ class _FastQP:
         self.cost, self.gain, self.lm_damping = task.cost, task.gain, task.lm_damping
         self.cost_column = task.cost[:, None]
         self.nv = model.nv
-        # ConfigurationLimit.compute_qp_inequalities, then VelocityLimit's, as _compute_qp_inequalities stacks them
+        # ConfigurationLimit's rows, then VelocityLimit's, as mink stacks them
         self.position_limit = position_limit
         projection = position_limit.projection_matrix
         velocity_projection = velocity_limit.projection_matrix
+        assert projection is not None and velocity_projection is not None  # checked by of()
         self.G = np.vstack(
             [
                 np.vstack([projection, -projection]),
@@ -218,7 +220,7 @@ class _FastQP:
         from mink.tasks import frame_task
 
         native = frame_task._native
-        position_limit, velocity_limit = ik.limits
+        position_limit, velocity_limit = ik.position_limit, ik.velocity_limit
         if (
             native is None
             or ik.model.neq > 0
@@ -272,12 +274,11 @@ class _DifferentialIK:
         self.model = mujoco.MjModel.from_xml_string(mdl.arm_xml())
         self.configuration = mink.Configuration(self.model, q0)
         self.task = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=0.5)
-        self.limits = [
-            mink.ConfigurationLimit(self.model),
-            mink.VelocityLimit(
-                self.model, {j: IK_SPEED_MARGIN * mdl.JOINT_SPEED_LIMIT for j in mdl.JOINT_NAMES}
-            ),
-        ]
+        self.position_limit = mink.ConfigurationLimit(self.model)
+        self.velocity_limit = mink.VelocityLimit(
+            self.model, {j: IK_SPEED_MARGIN * mdl.JOINT_SPEED_LIMIT for j in mdl.JOINT_NAMES}
+        )
+        self.limits: list[mink.Limit] = [self.position_limit, self.velocity_limit]
         self.task.set_target_from_configuration(self.configuration)
         self._fast = _FastQP.of(self)
 
@@ -308,13 +309,7 @@ class _DifferentialIK:
             p, c, g, h = self._fast.problem(horizon)
             lower = self._fast.lower_bounds
         else:
-            problem = mink.build_ik(
-                self.configuration, [self.task], horizon, damping=IK_DAMPING, limits=self.limits
-            )
-            p, c, g, h = problem.P, problem.q, problem.G, problem.h
-            if g is None or h is None:  # no limit active
-                g, h = np.zeros((0, c.size)), np.zeros(0)
-            lower = np.full(h.size, -1e30)  # no lower bounds: G x <= h only
+            p, c, g, h, lower = self._mink_problem(horizon)
         # all inequalities (np.intc is ctypes.c_int, without its dtype conversion); DAQP writes
         # into it, and reads the other arrays only
         x, _, exitflag, _ = daqp.solve(p, c, g, h, lower, np.zeros(h.size, dtype=np.intc))
@@ -323,6 +318,16 @@ class _DifferentialIK:
                 f"the IK has no solution within the joint limits at q = {np.round(self.q, 3)} rad"
             )
         return x / horizon
+
+    def _mink_problem(self, horizon: float) -> tuple[np.ndarray, ...]:
+        """(P, q, G, h, lower bounds) of ``mink.build_ik``, the QP :class:`_FastQP` builds."""
+        problem = mink.build_ik(
+            self.configuration, [self.task], horizon, damping=IK_DAMPING, limits=self.limits
+        )
+        g, h = problem.G, problem.h
+        if g is None or h is None:  # no limit active
+            g, h = np.zeros((0, problem.q.size)), np.zeros(0)
+        return problem.P, problem.q, g, h, np.full(h.size, -1e30)  # no lower bounds: G x <= h
 
     def integrate(self, v: np.ndarray, dt: float) -> None:
         self.q[:] += v * dt
