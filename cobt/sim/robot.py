@@ -12,7 +12,6 @@ physics-fault watch.
 
 from __future__ import annotations
 
-import ctypes
 import math
 from collections.abc import Callable, Mapping
 
@@ -175,6 +174,99 @@ class _Reference:
         return Pose(self.position, self.quaternion)
 
 
+IK_DAMPING = 1e-6  # mink's Levenberg-Marquardt damping of the IK's QP
+
+
+class _FastQP:
+    """mink's QP of :class:`_DifferentialIK` (``mink.build_ik`` of its one frame task and its
+    configuration and velocity limits), by the same floating-point operations, bit for bit, with
+    what does not change from step to step computed once: the frame's id, the task's cost
+    weights, the constraint matrix G (the limits' projection rows, stacked) and the velocity
+    limit's rows of h. Every 2 ms mink re-stacked those, resolved names and made SE3 objects
+    around its native Lie operations. Pinned to mink's own build_ik by tests/test_sim.py."""
+
+    def __init__(self, ik: _DifferentialIK, native):
+        task, position_limit, velocity_limit = ik.task, ik.position_limit, ik.velocity_limit
+        assert task.transform_target_to_world is not None  # set by _DifferentialIK
+        model, data = ik.model, ik.configuration.data
+        self.native, self.model, self.data = native, model, data
+        self.site = model.site(task.frame_name).id
+        self.jac = np.empty((6, model.nv))
+        self.target = task.transform_target_to_world.wxyz_xyz.copy()
+        self.cost, self.gain, self.lm_damping = task.cost, task.gain, task.lm_damping
+        self.cost_column = task.cost[:, None]
+        self.nv = model.nv
+        # ConfigurationLimit's rows, then VelocityLimit's, as mink stacks them
+        self.position_limit = position_limit
+        projection = position_limit.projection_matrix
+        velocity_projection = velocity_limit.projection_matrix
+        assert projection is not None and velocity_projection is not None  # checked by of()
+        self.G = np.vstack(
+            [
+                np.vstack([projection, -projection]),
+                np.vstack([velocity_projection, -velocity_projection]),
+            ]
+        )
+        self.velocity_limit = velocity_limit.limit
+        self.delta_max = np.empty(model.nv)
+        self.delta_min = np.empty(model.nv)
+        self.h = np.empty(self.G.shape[0])
+        self.lower_bounds = np.full(self.h.size, -1e30)  # no lower bounds: G x <= h only
+        self._horizon: float | None = None
+
+    @staticmethod
+    def of(ik: _DifferentialIK) -> _FastQP | None:
+        """The fast QP of ``ik``, or None where its shape is not the one this reproduces."""
+        from mink.tasks import frame_task
+
+        native = frame_task._native
+        position_limit, velocity_limit = ik.position_limit, ik.velocity_limit
+        if (
+            native is None
+            or ik.model.neq > 0
+            or ik.task.frame_type != "site"
+            or position_limit.projection_matrix is None
+            or len(position_limit._ball_qposadr) > 0
+            or not np.array_equal(position_limit.indices, np.arange(ik.model.nv))
+            or velocity_limit.projection_matrix is None
+        ):
+            return None
+        return _FastQP(ik, native)
+
+    def problem(self, horizon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(P, q, G, h) of mink's QP at the configuration's current (updated) state."""
+        native, data, site = self.native, self.data, self.site
+        xmat, xpos = data.site_xmat[site], data.site_xpos[site]
+        # FrameTask._error_and_jacobian
+        frame = native.xmat_xpos_to_wxyz_xyz(xmat, xpos)
+        jac = self.jac
+        mujoco.mj_jacSite(self.model, data, jac[:3], jac[3:], site)
+        jac = native.se3_rotation_adjoint_from_xmat(xmat) @ jac
+        target = self.target
+        error = native.se3_rminus(target, frame)
+        jacobian = -native.se3_jlog(native.se3_inverse_multiply(target, frame)) @ jac
+        # Task._weighted_residual
+        weighted_error = self.cost * (-self.gain * error)
+        weighted_jacobian = self.cost_column * jacobian
+        mu = self.lm_damping * float(weighted_error @ weighted_error)
+        # _compute_qp_objective with one task (np.vstack of one array: a copy of it)
+        H = weighted_jacobian.T @ weighted_jacobian
+        c = -(weighted_error @ weighted_jacobian)
+        H.ravel()[:: self.nv + 1] += IK_DAMPING + (0.0 + mu)  # H.flat[::nv + 1], a view
+        # ConfigurationLimit.compute_qp_inequalities (every joint limited in order, no ball
+        # joints: its indices pick all of Δq), then VelocityLimit's rows, computed once
+        limit, q, h = self.position_limit, data.qpos, self.h
+        mujoco.mj_differentiatePos(self.model, self.delta_max, 1.0, q, limit.upper)
+        mujoco.mj_differentiatePos(self.model, self.delta_min, 1.0, limit.lower, q)
+        nv = self.nv
+        np.multiply(limit.gain, self.delta_max, out=h[:nv])
+        np.multiply(limit.gain, self.delta_min, out=h[nv : 2 * nv])
+        if horizon != self._horizon:
+            self._horizon = horizon
+            h[2 * nv :] = np.hstack([horizon * self.velocity_limit, horizon * self.velocity_limit])
+        return H, c, self.G, h
+
+
 class _DifferentialIK:
     """mink IK on the arm-only kinematic model; owns the integrated joint position target."""
 
@@ -182,13 +274,13 @@ class _DifferentialIK:
         self.model = mujoco.MjModel.from_xml_string(mdl.arm_xml())
         self.configuration = mink.Configuration(self.model, q0)
         self.task = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=0.5)
-        self.limits = [
-            mink.ConfigurationLimit(self.model),
-            mink.VelocityLimit(
-                self.model, {j: IK_SPEED_MARGIN * mdl.JOINT_SPEED_LIMIT for j in mdl.JOINT_NAMES}
-            ),
-        ]
+        self.position_limit = mink.ConfigurationLimit(self.model)
+        self.velocity_limit = mink.VelocityLimit(
+            self.model, {j: IK_SPEED_MARGIN * mdl.JOINT_SPEED_LIMIT for j in mdl.JOINT_NAMES}
+        )
+        self.limits: list[mink.Limit] = [self.position_limit, self.velocity_limit]
         self.task.set_target_from_configuration(self.configuration)
+        self._fast = _FastQP.of(self)
 
     @property
     def q(self) -> np.ndarray:
@@ -196,6 +288,11 @@ class _DifferentialIK:
 
     def set_target(self, position: np.ndarray, quaternion: np.ndarray) -> None:
         """Target TCP pose in the world frame: position (3,) m, unit quaternion (4,) wxyz."""
+        if self._fast is not None:
+            # what mink.SE3(wxyz_xyz) and FrameTask.set_target keep: the array, copied
+            self._fast.target[:4] = quaternion
+            self._fast.target[4:] = position
+            return
         self.task.set_target(mink.SE3(np.concatenate([quaternion, position])))
 
     def velocity(self, horizon: float) -> np.ndarray:
@@ -205,27 +302,32 @@ class _DifferentialIK:
         returns, bit for bit: mink's QP, handed to DAQP as qpsolvers' DAQP interface hands it.
         Called directly, because around the QP itself those layers (a joint-limit check that only
         logs at debug level, the problem and solution objects) took as long as the solve, every
-        2 ms."""
+        2 ms; and the QP is built by :class:`_FastQP` (mink's arithmetic, without its per-call
+        stacking of the constant rows) when mink's native Lie operations are there."""
         self.configuration.update()
-        problem = mink.build_ik(
-            self.configuration, [self.task], horizon, damping=1e-6, limits=self.limits
-        )
-        g, h = problem.G, problem.h
-        if g is None or h is None:  # no limit active
-            g, h = np.zeros((0, problem.q.size)), np.zeros(0)
-        x, _, exitflag, _ = daqp.solve(
-            problem.P,
-            problem.q,
-            g,
-            h,
-            np.full(h.size, -1e30),  # no lower bounds: G x <= h only
-            np.zeros(h.size, dtype=ctypes.c_int),  # all inequalities; DAQP writes into it
-        )
+        if self._fast is not None:
+            p, c, g, h = self._fast.problem(horizon)
+            lower = self._fast.lower_bounds
+        else:
+            p, c, g, h, lower = self._mink_problem(horizon)
+        # all inequalities (np.intc is ctypes.c_int, without its dtype conversion); DAQP writes
+        # into it, and reads the other arrays only
+        x, _, exitflag, _ = daqp.solve(p, c, g, h, lower, np.zeros(h.size, dtype=np.intc))
         if exitflag <= 0:
             raise SimulationError(
                 f"the IK has no solution within the joint limits at q = {np.round(self.q, 3)} rad"
             )
         return x / horizon
+
+    def _mink_problem(self, horizon: float) -> tuple[np.ndarray, ...]:
+        """(P, q, G, h, lower bounds) of ``mink.build_ik``, the QP :class:`_FastQP` builds."""
+        problem = mink.build_ik(
+            self.configuration, [self.task], horizon, damping=IK_DAMPING, limits=self.limits
+        )
+        g, h = problem.G, problem.h
+        if g is None or h is None:  # no limit active
+            g, h = np.zeros((0, problem.q.size)), np.zeros(0)
+        return problem.P, problem.q, g, h, np.full(h.size, -1e30)  # no lower bounds: G x <= h
 
     def integrate(self, v: np.ndarray, dt: float) -> None:
         self.q[:] += v * dt
@@ -304,6 +406,7 @@ class SimRobot:
                 raise SimulationError(f"task {task!r} tracks body {name!r}, which its scene lacks")
 
         m = self.model
+        self._body_ids = {name: m.body(name).id for name in self.object_names}
         self._arm_qpos = np.array([m.jnt_qposadr[m.joint(j).id] for j in mdl.JOINT_NAMES])
         self._arm_dof = np.array([m.jnt_dofadr[m.joint(j).id] for j in mdl.JOINT_NAMES])
         self._arm_act = np.array([m.actuator(j).id for j in mdl.JOINT_NAMES])
@@ -374,9 +477,10 @@ class SimRobot:
 
     def _in_base(self, position: np.ndarray, quaternion: np.ndarray) -> Pose:
         """A world-frame pose expressed in the base frame."""
-        return _pose(
-            _rotate(self._base_inverse, position - self._base_position),
-            _qmul(self._base_inverse, quaternion),
+        # _pose of two new arrays, which need no copy
+        q = _qmul(self._base_inverse, quaternion)
+        return Pose(
+            _rotate(self._base_inverse, position - self._base_position), q if q[0] >= 0 else -q
         )
 
     def ee_pose(self) -> Pose:
@@ -397,12 +501,13 @@ class SimRobot:
         return min(max(travel / mdl.FINGER_TRAVEL, 0.0), 1.0)
 
     def _body(self, name: str) -> int:
-        if name not in self.object_names:
+        body = self._body_ids.get(name)
+        if body is None:
             raise SimulationError(
                 f"unknown object {name!r}; objects of task {self.task.name!r}: "
                 f"{', '.join(self.object_names)}"
             )
-        return self.model.body(name).id
+        return body
 
     def object_pose(self, name: str) -> Pose:
         """Pose of an object's frame in the base frame (cube: its centre; tray: its floor centre)."""
@@ -469,7 +574,7 @@ class SimRobot:
             mujoco.mj_step(self.model, self.data)
             for observe in self.observers.values():
                 observe()
-        if not np.all(np.isfinite(self.data.qpos)):
+        if not np.isfinite(self.data.qpos).all():
             raise SimulationError(f"physics diverged at t = {self.time:.3f} s")
 
     def _apply_controls(self) -> None:
@@ -483,7 +588,8 @@ class SimRobot:
         )
         goal = self._gripper_command * mdl.FINGER_TRAVEL
         step = mdl.FINGER_SPEED * self.dt
-        self._finger_target += float(np.clip(goal - self._finger_target, -step, step))
+        # np.clip of one float: min(max(.)) (the same float, NaN included), without numpy's call
+        self._finger_target += min(max(goal - self._finger_target, -step), step)
         ctrl[self._finger_act] = self._finger_target
 
     # --- harness -----------------------------------------------------------------------------
