@@ -43,6 +43,8 @@ NEAR_CLEARANCE = (0.008, 0.012)  # m
 NEAR_BACK = (0.02, 0.03)  # m
 NEAR_OUT = (0.028, 0.036)  # m
 SET_DOWN_GAP = (0.008, 0.012)  # m between the set-down cup and the bowl's outer wall
+EXIT_REACH = 0.05  # m ahead of the cup, along the pour direction, where its balls leave it
+NEAR_SPAN_X = 0.01  # m towards the +x wall from the bowl's centre the rest keeps at the least
 SET_DOWN_CLEARANCE = (
     0.025  # m the cup's bottom keeps above the wall tops until it is beside the wall
 )
@@ -163,6 +165,12 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
         + rng.uniform(*NEAR_OUT) * bowl_x
         + [*rng.normal(0, 0.003, 2), 0]
     )
+    # The balls leave the tipped cup about EXIT_REACH ahead of it along the pour direction, still
+    # moving that way: where that direction leans towards the +x wall (the grasp is square to the
+    # cup's faces, up to 45° off the direction of the bowl), the cup pours that much further from
+    # it, or the balls fly over it. At most down to NEAR_SPAN_X from the centre: the rest must stay near the set-down spot.
+    lean = max(0.0, float(pour_direction @ bowl_x))
+    near -= min(EXIT_REACH * lean, max(0.0, float((near - centre) @ bowl_x) - NEAR_SPAN_X)) * bowl_x
     near[2] = (
         mdl.TABLE_TOP_Z
         + scene.BOWL_BASE_THICKNESS
