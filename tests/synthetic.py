@@ -158,3 +158,14 @@ def slow_down_speed(
     inside = (t > 2.0) & (t < 4.0)
     low = t[inside][speed[inside] <= 1.01 * slow]
     return speed, (float(low[0]), float(low[-1]))
+
+
+# A goal scene of the pick-and-place objects (format "cobt-scene"): the cube on the tray.
+GOAL_SCENE = {
+    "format": "cobt-scene",
+    "version": 1,
+    "objects": {
+        "cube": {"position": [0.5, 0.1, 0.02], "quaternion": [1, 0, 0, 0]},
+        "tray": {"position": [0.5, 0.1, 0.005], "quaternion": [1, 0, 0, 0]},
+    },
+}

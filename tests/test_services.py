@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from synthetic import GOAL_SCENE as SCENE
 from synthetic import pick_place
 
 from cobt import demonstration, pipeline
@@ -187,16 +188,6 @@ def test_explain_and_query_answer_from_the_logic(net, stored):
     q = net.client.query("eff(S,A,g,close)")
     rows = [r for t in q["answers"] for r in t["rows"]]
     assert ["cube_to_tray", 2] in rows
-
-
-SCENE = {
-    "format": "cobt-scene",
-    "version": 1,
-    "objects": {
-        "cube": {"position": [0.5, 0.1, 0.02], "quaternion": [1, 0, 0, 0]},
-        "tray": {"position": [0.5, 0.1, 0.005], "quaternion": [1, 0, 0, 0]},
-    },
-}
 
 
 def test_compose_answers_the_composite_and_its_explanation_without_storing_it(net, stored):

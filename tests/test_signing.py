@@ -25,6 +25,7 @@ from collections import Counter
 
 import pytest
 import zenoh
+from synthetic import GOAL_SCENE as SCENE
 from synthetic import pick_place
 
 from cobt import pipeline
@@ -39,14 +40,6 @@ from cobt.services.bench import free_endpoint
 from cobt.services.client import Client
 from cobt.services.config import Network, open_session
 
-SCENE = {
-    "format": "cobt-scene",
-    "version": 1,
-    "objects": {
-        "cube": {"position": [0.5, 0.1, 0.02], "quaternion": [1, 0, 0, 0]},
-        "tray": {"position": [0.5, 0.1, 0.005], "quaternion": [1, 0, 0, 0]},
-    },
-}
 GET = p.planner_key("cobt", "skills/get")
 
 
