@@ -12,8 +12,7 @@ frame. (Skills stored before this was so keep their base-frame orientation:
 
 An action gets one forcing-term weight per dimension for every WEIGHT_PERIOD of its duration and at
 least N_WEIGHTS: the 12 of a short reach reproduce it within a few millimetres, and a 12 s pour,
-set-down included, needs about four times as many (43 mm off its demonstrated path with 12, 12 mm
-with 48).
+set-down included, gets 50 (43 mm off its demonstrated path with 12, 12 mm with 50).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ...geometry import Pose, quat_multiply, quat_to_matrix
+from ...geometry import Pose, quat_from_yaw, quat_multiply, quat_to_matrix
 from .. import model as mdl
 from .. import recorder as rec
 from ..recorder import DURATION_RANGE, Move, Plan, duration_for, yaw_of
@@ -43,6 +43,7 @@ NEAR_CLEARANCE = (0.008, 0.012)  # m
 NEAR_BACK = (0.02, 0.03)  # m
 NEAR_OUT = (0.028, 0.036)  # m
 SET_DOWN_GAP = (0.008, 0.012)  # m between the set-down cup and the bowl's outer wall
+DRIFT = (0.003, 0.012)  # m the hand drifts towards the +x wall while it tips the cup
 EXIT_REACH = 0.05  # m ahead of the cup, along the pour direction, where its balls leave it
 NEAR_SPAN_X = 0.01  # m towards the +x wall from the bowl's centre the rest keeps at the least
 SET_DOWN_CLEARANCE = (
@@ -110,11 +111,11 @@ def _tipping_height(
     HAND_CLEARANCE clear of the bowl (:func:`_hand_over_bowl`)."""
     fractions = np.linspace(0.0, 1.0, 25)
     bowl_x = quat_to_matrix(bowl.quaternion)[:, 0]
-    positions = np.array([[*at[:2], 0.0]]) + np.outer(fractions, 0.012 * bowl_x)
-    down = quat_multiply(np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), rec.DOWN)
+    positions = np.array([[*at[:2], 0.0]]) + np.outer(fractions, DRIFT[1] * bowl_x)
+    down = quat_multiply(quat_from_yaw(yaw), rec.DOWN)
     turns = np.outer(fractions * POUR_TILT[1], tilt_axis)
     quaternions = quat_multiply(rec.rotation_from_vector(turns), np.broadcast_to(down, (25, 4)))
-    # At TCP height 0 the hand is ``lowest`` above the wall tops: raise it by what is missing.
+    # With the TCP at height 0 the hand clears the bowl by ``lowest``: raise it by what is missing.
     lowest = _hand_over_bowl(hand, positions, quaternions, bowl)
     return HAND_CLEARANCE - lowest
 
@@ -168,7 +169,9 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
     # The balls leave the tipped cup about EXIT_REACH ahead of it along the pour direction, still
     # moving that way: where that direction leans towards the +x wall (the grasp is square to the
     # cup's faces, up to 45° off the direction of the bowl), the cup pours that much further from
-    # it, or the balls fly over it. At most down to NEAR_SPAN_X from the centre: the rest must stay near the set-down spot.
+    # it, or the balls fly over it; at most down to NEAR_SPAN_X from the centre. The shift moves
+    # the rest away from the set-down spot, so a trial that starts the cup close to that spot may
+    # never see o=near hold (README, "Pouring, before and after").
     lean = max(0.0, float(pour_direction @ bowl_x))
     near -= min(EXIT_REACH * lean, max(0.0, float((near - centre) @ bowl_x) - NEAR_SPAN_X)) * bowl_x
     near[2] = (
@@ -201,7 +204,7 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
     # Pour: tip the cup (drifting a little towards the +x wall, where it is going), hold while the
     # balls fall...
     tilt = rng.uniform(*POUR_TILT)
-    drift = rng.uniform(0.003, 0.012) * bowl_x
+    drift = rng.uniform(*DRIFT) * bowl_x
     tip_time = rng.uniform(1.0, 1.2) * tilt / TIP_RATE
     tip = Move(
         t, tip_time, [np.zeros(3), drift / 3, 2 * drift / 3, drift], tilt=tilt, tilt_axis=tilt_axis
