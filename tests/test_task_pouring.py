@@ -127,6 +127,41 @@ def test_a_recorded_pour_gives_the_six_action_table_and_tilts_the_cup(skill):
     assert not skill.warnings, skill.warnings
 
 
+def test_the_pour_faces_across_the_bowl_and_away_from_the_wall_it_is_set_down_beside():
+    from cobt.geometry import quat_from_yaw
+    from cobt.sim.demonstrators.pouring import pouring_direction
+
+    rng = np.random.default_rng(7)
+    for cup_yaw, bowl_yaw in rng.uniform(-np.pi, np.pi, (200, 2)):
+        bowl_x = quat_to_matrix(quat_from_yaw(bowl_yaw))[:, 0]
+        bowl_y = np.array([-bowl_x[1], bowl_x[0], 0.0])
+        pour = pouring_direction(cup_yaw, bowl_x)
+        # normal to one of the cup's faces ...
+        turn = np.arctan2(pour[1], pour[0]) - cup_yaw
+        assert abs(np.sin(2 * turn)) < 1e-9
+        # ... within 45° of the bowl's y axis, and not towards its +x wall
+        assert abs(pour @ bowl_y) >= np.cos(np.pi / 4) - 1e-9
+        assert pour @ bowl_x <= 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 74891, 56776])
+def test_the_rest_before_the_pour_is_close_enough_to_the_set_down_spot_for_o_near(seed):
+    # o=near holds once the cup is 5 cm closer to where it is set down than it started; trials
+    # start it as close as 15 cm to that spot, so the transport must end within 10.5 cm of it.
+    # (Seed 74891's pour leaned towards the +x wall and rested 12.5 cm from it.)
+    from cobt.sim import recorder as rec
+    from cobt.sim.demonstrators.pouring import pouring_plan
+
+    rng = np.random.default_rng(seed)
+    robot = SimRobot("pouring", rec._demo_layout("pouring", rng), seed=seed)
+    plan = pouring_plan(robot, rng)
+    tip = next(m for m in plan.moves if m.tilt > 0)
+    release = next(t for t, value in plan.gripper if value == 0.0 and t > tip.start)
+    (rest, set_down), _ = plan.at(np.array([tip.start, release]))
+    gap = float(np.linalg.norm(rest - set_down))
+    assert gap <= 0.105, f"the rest lies {gap * 100:.1f} cm from the set-down spot"
+
+
 def test_the_hand_keeps_clear_of_the_bowl_while_it_tips_the_cup():
     from cobt.geometry import quat_multiply
     from cobt.sim import recorder as rec

@@ -1,18 +1,21 @@
 """The scripted demonstration of pouring (``cobt record pouring``).
 
-The hand reaches the cup from above, its fingers closing across the pouring direction (from the
-cup towards the bowl), rests while the gripper closes, carries the cup over the middle of the bowl
-and rests there: the demonstration's extra ``o=near`` boundary, the cup well on its way but not yet
-where it is finally set down. Then one continuous pour: it tilts the cup 100–105° about the grasp
-axis so that its mouth faces along the pouring direction, holds while the balls fall, tilts it back
-while moving it over the bowl's +x wall, and sets it down on the table beside that wall. It rests
-while the gripper opens and retreats upwards. Everything is varied by the seed.
+The hand reaches the cup from above, its fingers closing square to two of its faces, rests while
+the gripper closes, carries the cup over the bowl and rests there, near its +x wall: the
+demonstration's extra ``o=near`` boundary, the cup well on its way but not yet where it is finally
+set down. Then one continuous pour: it tilts the cup 100–105° about the grasp axis so that its
+mouth faces along the pouring direction, holds while the balls fall, tilts it back while moving it
+over the bowl's +x wall, and sets it down on the table beside that wall. It rests while the
+gripper opens and retreats upwards. Everything is varied by the seed.
 
 The cup is set down on the bowl's +x side (away from the robot) rather than on the side it came
 from: the tree's ``o=near`` must hold after the transport from any trial's start, so the set-down
-spot has to lie away from where trials place the cup (at least 10 cm beside the bowl in y). The
-pouring direction stays along y, across the reach of the arm: tipping towards ±x swings the wrist
-14 cm in or out, beyond the arm's reach at the workspace's near or far edge.
+spot has to lie away from where trials place the cup, and the rest before the pour as close to it
+as the pour allows. The pouring direction is the one of the four the square grasp allows (normal
+to the cup's faces) that is within 45° of the bowl's y axis and leans away from the +x wall
+(:func:`pouring_direction`): across the reach of the arm (tipping towards ±x swings the wrist 14 cm
+in or out, beyond the arm's reach at the workspace's near or far edge), and never throwing the
+balls towards the wall the rest is close to.
 """
 
 from __future__ import annotations
@@ -35,17 +38,16 @@ POUR_TILT = (np.radians(100.0), np.radians(105.0))  # rad, how far the cup is ti
 TIP_RATE = 0.5
 BACK_RATE = 0.6
 # Where the hand rests before pouring: the held cup's bottom NEAR_CLEARANCE above the bowl's wall
-# tops, the TCP NEAR_BACK from the bowl centre against the pour direction (the balls land about
-# that far ahead of it) and NEAR_OUT towards the +x wall. The rest is as close as that to where the
-# cup is set down: the tree's ``o=near`` holds only once the cup is 5 cm closer to its set-down
-# spot than it started, and trials may start the cup just 16 cm from there.
+# tops, the TCP NEAR_BACK from the bowl centre against the pour direction (the balls land 2–3 cm
+# further on, ahead of it, still well inside the bowl) and NEAR_OUT towards the +x wall. The rest is
+# as close as that to where the cup is set down: the tree's ``o=near`` holds only once the cup is
+# 5 cm closer to its set-down spot than it started, and trials may start the cup just 15 cm from
+# there (the rest lies 9–11 cm from it).
 NEAR_CLEARANCE = (0.008, 0.012)  # m
 NEAR_BACK = (0.02, 0.03)  # m
 NEAR_OUT = (0.028, 0.036)  # m
 SET_DOWN_GAP = (0.008, 0.012)  # m between the set-down cup and the bowl's outer wall
 DRIFT = (0.003, 0.012)  # m the hand drifts towards the +x wall while it tips the cup
-EXIT_REACH = 0.05  # m ahead of the cup, along the pour direction, where its balls leave it
-NEAR_SPAN_X = 0.01  # m towards the +x wall from the bowl's centre the rest keeps at the least
 SET_DOWN_CLEARANCE = (
     0.025  # m the cup's bottom keeps above the wall tops until it is beside the wall
 )
@@ -120,6 +122,18 @@ def _tipping_height(
     return HAND_CLEARANCE - lowest
 
 
+def pouring_direction(cup_yaw: float, bowl_x: np.ndarray) -> np.ndarray:
+    """(3,) the horizontal unit vector the mouth of a cup at yaw ``cup_yaw`` (rad) faces when it
+    is tipped, for a bowl whose x axis is ``bowl_x`` (3,): of the four the square grasp allows
+    (normal to the cup's faces), the two nearest the bowl's y axis, and of those the one leaning
+    away from the +x wall (either when both lie along y)."""
+    faces = cup_yaw + np.arange(4) * np.pi / 2
+    normals = np.stack([np.cos(faces), np.sin(faces), np.zeros(4)], axis=1)
+    bowl_y = np.cross([0.0, 0.0, 1.0], bowl_x)
+    across = np.argsort(-np.abs(normals @ bowl_y), kind="stable")[:2]
+    return normals[min(across, key=lambda k: float(normals[k] @ bowl_x))]
+
+
 def _path(plan: Plan, move: Move) -> np.ndarray:
     t = np.linspace(move.start, move.end, 300)
     return plan.end_position() + move.displacement(t)
@@ -129,14 +143,14 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
     """The expert's script (there is no novice pouring)."""
     plan = rec.start_plan(robot)
     cup, bowl = robot.object_pose("cup"), robot.object_pose("bowl")
-    towards = bowl.position[:2] - cup.position[:2]
-    towards /= np.linalg.norm(towards)
+    bowl_x = quat_to_matrix(bowl.quaternion)[:, 0]
+    pour = pouring_direction(yaw_of(cup.quaternion), bowl_x)
 
     t = rng.uniform(0.8, 1.8)  # idle before the first motion (stretched at the end)
 
     # Reach: over the cup and down, the fingers turning square to two of its faces and across the
-    # pouring direction (fingers close along the TCP y axis, (sin ψ, −cos ψ, 0) at yaw ψ).
-    across = np.array([-towards[1], towards[0]])  # ẑ × towards: the tilt axis
+    # pouring direction (fingers close along the TCP y axis, (sin ψ, −cos ψ, 0) at yaw ψ; tipped
+    # about it, the mouth faces (−cos ψ, −sin ψ, 0)).
     reach, _ = rec.reach_square(
         plan,
         t,
@@ -144,7 +158,7 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
         cup,
         cup.position[2] + scene.CUP_HEIGHT - scene.GRASP_HEIGHT,
         (0.0, 0.003),
-        facing=float(np.arctan2(across[0], -across[1])),
+        facing=float(np.arctan2(-pour[1], -pour[0])),
         turn_sd=0.03,
     )
     t = reach.end
@@ -155,10 +169,9 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
     # Grasp: rest, close, rest while the fingers settle on the cup.
     t = rec.grasp_in_pause(plan, t, rng)
 
-    # Transport: lift, carry above the middle of the bowl and lower a little, in one motion.
+    # Transport: lift, carry above the bowl near its +x wall and lower a little, in one motion.
     here = plan.end_position()
     cup_in_bowl = yaw_of(cup.quaternion) - yaw_of(bowl.quaternion)  # the cup's yaw, bowl frame
-    bowl_x = quat_to_matrix(bowl.quaternion)[:, 0]
     centre = scene.bowl_centre(bowl)
     near = (
         centre
@@ -166,14 +179,6 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
         + rng.uniform(*NEAR_OUT) * bowl_x
         + [*rng.normal(0, 0.003, 2), 0]
     )
-    # The balls leave the tipped cup about EXIT_REACH ahead of it along the pour direction, still
-    # moving that way: where that direction leans towards the +x wall (the grasp is square to the
-    # cup's faces, up to 45° off the direction of the bowl), the cup pours that much further from
-    # it, or the balls fly over it; at most down to NEAR_SPAN_X from the centre. The shift moves
-    # the rest away from the set-down spot, so a trial that starts the cup close to that spot may
-    # never see o=near hold (README, "Pouring, before and after").
-    lean = max(0.0, float(pour_direction @ bowl_x))
-    near -= min(EXIT_REACH * lean, max(0.0, float((near - centre) @ bowl_x) - NEAR_SPAN_X)) * bowl_x
     near[2] = (
         mdl.TABLE_TOP_Z
         + scene.BOWL_BASE_THICKNESS
