@@ -270,7 +270,7 @@ def run_trial(
     observed = observed_robot(robot, model, seed, frames)
     recorder = None
     if render is not None:
-        from .render import TrialRecorder  # sets MUJOCO_GL before mujoco renders: only when asked
+        from .render import TrialRecorder  # only when asked
 
         recorder = TrialRecorder(robot, render)
     wall = time.perf_counter()
