@@ -299,7 +299,7 @@ class Grounding:
     """What grounding found in a segmented demonstration (design §3–§4), everything later stages
     need, computed once.
 
-    ``roles`` target and goal; ``grounder`` the thresholds and goal offset; ``events`` the
+    ``grounder`` the roles (target and goal), thresholds and goal offset; ``events`` the
     gripper's events; ``boundaries`` (K+1,) the kept sample indices, ``times`` their seconds
     from the demonstration's start, ``states`` the grounded state at each; ``inside`` the states
     grounded every STATE_STRIDE_S inside each of the K segments (flip detection);
@@ -307,7 +307,6 @@ class Grounding:
     each sample.
     """
 
-    roles: Roles
     grounder: Grounder
     events: GripperEvents
     boundaries: tuple[int, ...]
@@ -365,7 +364,6 @@ def ground(
     )
     times = tuple(float(demo.t[b] - demo.t[0]) for b in boundaries)
     return Grounding(
-        roles,
         grounder,
         events,
         boundaries,

@@ -1073,8 +1073,6 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
     )
     return Skill(
         name=meta["skill"],
-        target=meta["target"],
-        goal=meta["goal"],
         source=meta["source"],
         n_samples=int(meta["n_samples"]),
         boundaries=tuple(int(b) for b in meta["boundaries"]),

@@ -106,8 +106,6 @@ def learn(
             )
     skill = Skill(
         name=name,
-        target=grounded.roles.target,
-        goal=grounded.roles.goal,
         source=demo.source,
         n_samples=demo.n_samples,
         boundaries=grounded.boundaries,

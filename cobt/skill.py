@@ -146,7 +146,8 @@ class TreeSpec:
 class Skill:
     """A skill learned from one demonstration (the paper's memory entry, keyed by target object).
 
-    ``boundaries`` sample indices of the demonstration, ``times`` their seconds, ``states`` the
+    ``target`` and ``goal`` are the roles of its ``grounder`` (the objects it carries and places
+    on). ``boundaries`` sample indices of the demonstration, ``times`` their seconds, ``states`` the
     grounded state at each boundary; ``facts`` the ASP facts the conditions were derived from;
     ``measurements`` the distances behind the states (None for skills stored without them);
     ``repairs`` the repairs applied at learn time (empty: none); ``entails`` and ``task_goal``
@@ -159,8 +160,6 @@ class Skill:
     """
 
     name: str
-    target: str
-    goal: str
     source: str
     n_samples: int
     boundaries: tuple[int, ...]
@@ -181,6 +180,14 @@ class Skill:
     tree: TreeSpec | None = None
     warnings: tuple[str, ...] = ()
     trace: SegmentationTrace | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def target(self) -> str:
+        return self.grounder.roles.target
+
+    @property
+    def goal(self) -> str:
+        return self.grounder.roles.goal
 
     @property
     def conflicted(self) -> bool:

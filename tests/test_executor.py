@@ -32,9 +32,11 @@ def test_tree_reachieves_what_moving_the_objects_undid(skill):
 def test_a_skill_whose_objects_are_missing_is_refused(skill):
     import dataclasses
 
+    from cobt.grounding import Roles
     from cobt.sim.robot import SimRobot
 
-    other = dataclasses.replace(skill, target="mug")
+    mug = dataclasses.replace(skill.grounder, roles=Roles("mug", skill.goal))
+    other = dataclasses.replace(skill, grounder=mug)
     with pytest.raises(ExecutionError, match="needs object.*mug.*scene has cube, tray"):
         SimWorld(SimRobot("pick_place"), [other])
 

@@ -77,7 +77,7 @@ def adapted_skill(
     grounder = dataclasses.replace(
         skill.grounder, roles=Roles(skill.target, reference), goal_offset=goal_offset
     )
-    return dataclasses.replace(skill, goal=reference, grounder=grounder, actions=new_actions)
+    return dataclasses.replace(skill, grounder=grounder, actions=new_actions)
 
 
 # --- the composite skill ----------------------------------------------------------------------
@@ -162,8 +162,6 @@ def renamed(skill: Skill, name: str, names: Mapping[str, str]) -> Skill:
     return dataclasses.replace(
         skill,
         name=name,
-        target=n(skill.target),
-        goal=n(skill.goal),
         objects=tuple(n(o) for o in skill.objects),
         grounder=grounder,
         actions=actions,
