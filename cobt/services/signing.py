@@ -34,12 +34,14 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 import hashlib
 import json
 import os
 import secrets
 import stat
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,23 +75,9 @@ def fingerprint(public: Ed25519PublicKey) -> str:
 
 
 @dataclass(frozen=True)
-class SigningKey:
-    """The planner's private key (``signing.key``)."""
-
-    private: Ed25519PrivateKey
-    path: str = ""
-
-    @property
-    def fingerprint(self) -> str:
-        return fingerprint(self.private.public_key())
-
-    def __repr__(self) -> str:  # never the key itself
-        return f"SigningKey({self.fingerprint}, {self.path!r})"
-
-
-@dataclass(frozen=True)
 class PlannerKey:
-    """The planner's public key (``planner.pub``), what a robot verifies with."""
+    """The planner's public key (``planner.pub``), what a robot verifies with; ``path`` the file
+    it was read from."""
 
     public: Ed25519PublicKey
     path: str = ""
@@ -97,6 +85,17 @@ class PlannerKey:
     @property
     def fingerprint(self) -> str:
         return fingerprint(self.public)
+
+
+@dataclass(frozen=True)
+class SigningKey(PlannerKey):
+    """The planner's private key (``signing.key``) with its public half, whose fingerprint it
+    signs under."""
+
+    private: Ed25519PrivateKey = dataclasses.field(kw_only=True)
+
+    def __repr__(self) -> str:  # never the key itself
+        return f"SigningKey({self.fingerprint}, {self.path!r})"
 
 
 @dataclass(frozen=True)
@@ -154,37 +153,43 @@ def _read(path: str | Path, what: str, option: str) -> bytes:
         ) from None
 
 
+def _pem(data: bytes, load: Callable[[bytes], object], where: str, form: str) -> object:
+    """The key that ``load`` reads from the PEM ``data`` of ``where`` (the option and the file);
+    data it cannot read is a SigningKeyError saying it is not ``form``."""
+    try:
+        return load(data)
+    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
+        raise SigningKeyError(f"{where}: not {form} ({str(exc)[:120]})") from None
+
+
 def read_signing_key(path: str | Path) -> SigningKey:
     """The planner's signing key; refused when others may read the file."""
     data = _read(path, "signing key", "--signing-key")
+    where = f"--signing-key {path}"
     mode = stat.S_IMODE(os.stat(path).st_mode)
     if mode & 0o077:
         raise SigningKeyError(
-            f"--signing-key {path}: readable by others (mode {mode:04o}); whoever reads it can "
-            f"sign skills as the planner: chmod 600 {path}"
+            f"{where}: readable by others (mode {mode:04o}); whoever reads it can sign skills "
+            f"as the planner: chmod 600 {path}"
         )
-    try:
-        private = serialization.load_pem_private_key(data, password=None)
-    except (ValueError, TypeError, UnsupportedAlgorithm) as exc:
-        raise SigningKeyError(
-            f"--signing-key {path}: not an unencrypted PEM private key ({str(exc)[:120]})"
-        ) from None
+    private = _pem(
+        data,
+        lambda pem: serialization.load_pem_private_key(pem, password=None),
+        where,
+        "an unencrypted PEM private key",
+    )
     if not isinstance(private, Ed25519PrivateKey):
-        raise SigningKeyError(f"--signing-key {path}: not an Ed25519 key")
-    return SigningKey(private, str(path))
+        raise SigningKeyError(f"{where}: not an Ed25519 key")
+    return SigningKey(private.public_key(), str(path), private=private)
 
 
 def read_planner_key(path: str | Path) -> PlannerKey:
     """The planner's public key, as ``cobt serve keys`` or ``cobt serve tls`` wrote it."""
     data = _read(path, "planner's public key", "--planner-key")
-    try:
-        public = serialization.load_pem_public_key(data)
-    except (ValueError, UnsupportedAlgorithm) as exc:
-        raise SigningKeyError(
-            f"--planner-key {path}: not a PEM public key ({str(exc)[:120]})"
-        ) from None
+    where = f"--planner-key {path}"
+    public = _pem(data, serialization.load_pem_public_key, where, "a PEM public key")
     if not isinstance(public, Ed25519PublicKey):
-        raise SigningKeyError(f"--planner-key {path}: not an Ed25519 public key")
+        raise SigningKeyError(f"{where}: not an Ed25519 public key")
     return PlannerKey(public, str(path))
 
 
