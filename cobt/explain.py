@@ -336,50 +336,53 @@ class _Words:
     # Whys of why_not.lp -------------------------------------------------------------------
 
     def why_not(self, w: asp.WhyNot) -> str:
-        a, v, x, why = w.a, w.v, w.x, w.why
-        if isinstance(why, asp.WhyNotNoAction):
-            return f"action {a} does not exist: the skill has actions 1–{why.n}"
-        if isinstance(why, asp.WhyNotEntailedBy):
-            role = "precondition" if w.role == "pre" else "effect"
-            return (
-                f"action {a} has the {role} {v}={why.y} instead, which entails {v}={x} "
-                f"(a condition {v}={x} holds while {v}={why.y})"
-            )
-        if isinstance(why, asp.WhyNotStartsOther):
-            return _joined(
-                f"{v} is {why.y}, not {x}, when action {a} starts ({self.at(why.k)})",
-                self.state(why.k, v),
-            )
-        if isinstance(why, asp.WhyNotEndsOther):
-            return _joined(
-                f"{v} is {why.y}, not {x}, when action {a} ends ({self.at(why.k)}), so action "
-                f"{a} neither achieves {v}={x}, nor hands it on, nor is it the task goal",
-                self.state(why.k, v),
-            )
-        if isinstance(why, asp.WhyNotDropped):
-            repaired = "; ".join(r.text for r in self.skill.repairs) or "a repair"
-            return f"a repair stopped checking action {a}'s effect on {v} ({repaired})"
-        if isinstance(why, asp.WhyNotUnchanged):
-            return (
-                f"{v} does not change during action {a}: it is already {x} when action {a} "
-                f"starts ({self.at(why.k)})"
-            )
-        if isinstance(why, asp.WhyNotLast):
-            return f"action {a} is the last action, so no next action needs {v}={x}"
-        if isinstance(why, asp.WhyNotNextChanges):
-            b = why.b
-            return (
-                f"action {b} changes {v} (to {why.y}), so {v}={x} is not needed by action {b}: "
-                f"kept as action {a}'s effect, action {b} would break it while action {a}'s tree "
-                "checks it"
-            )
-        if isinstance(why, asp.WhyNotNotLast):
-            return (
-                f"{v} is the task goal's variable, but action {a} is not the last action "
-                f"(action {why.b} follows)"
-            )
-        if isinstance(why, asp.WhyNotGoalOn):
-            return f"the task goal is on {why.w} ({self.subject(why.w)}), not on {v}"
+        a, v, x = w.a, w.v, w.x
+        match w.why:
+            case asp.WhyNotNoAction(n=n):
+                return f"action {a} does not exist: the skill has actions 1–{n}"
+            case asp.WhyNotEntailedBy(y=y):
+                role = "precondition" if w.role == "pre" else "effect"
+                return (
+                    f"action {a} has the {role} {v}={y} instead, which entails {v}={x} "
+                    f"(a condition {v}={x} holds while {v}={y})"
+                )
+            case asp.WhyNotStartsOther(k=k, y=y):
+                return _joined(
+                    f"{v} is {y}, not {x}, when action {a} starts ({self.at(k)})",
+                    self.state(k, v),
+                )
+            case asp.WhyNotEndsOther(k=k, y=y):
+                return _joined(
+                    f"{v} is {y}, not {x}, when action {a} ends ({self.at(k)}), so action "
+                    f"{a} neither achieves {v}={x}, nor hands it on, nor is it the task goal",
+                    self.state(k, v),
+                )
+            case asp.WhyNotDropped():
+                repaired = "; ".join(r.text for r in self.skill.repairs) or "a repair"
+                return f"a repair stopped checking action {a}'s effect on {v} ({repaired})"
+            case asp.WhyNotUnchanged(k=k):
+                return (
+                    f"{v} does not change during action {a}: it is already {x} when action {a} "
+                    f"starts ({self.at(k)})"
+                )
+            case asp.WhyNotLast():
+                return f"action {a} is the last action, so no next action needs {v}={x}"
+            case asp.WhyNotNextChanges(b=b, y=y):
+                return (
+                    f"action {b} changes {v} (to {y}), so {v}={x} is not needed by action {b}: "
+                    f"kept as action {a}'s effect, action {b} would break it while action {a}'s "
+                    "tree checks it"
+                )
+            case asp.WhyNotNotLast(b=b):
+                return (
+                    f"{v} is the task goal's variable, but action {a} is not the last action "
+                    f"(action {b} follows)"
+                )
+            case asp.WhyNotGoalOn(w=goal_variable):
+                return (
+                    f"the task goal is on {goal_variable} ({self.subject(goal_variable)}), "
+                    f"not on {v}"
+                )
         raise ExplanationError(f"why_not.lp gave a reason this CoBT cannot word: {w.raw}")
 
 
