@@ -25,6 +25,7 @@ import stat
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -38,6 +39,34 @@ MIN_DURATION_S = 1.0
 QUATERNION_TOLERANCE = 0.01  # |‖q‖ − 1| beyond this is not rounding
 MIN_OBJECT_TRAVEL_M = 0.01
 MAX_CSV_BYTES = 4_000_000_000
+
+
+class _Named(Protocol):
+    @property
+    def name(self) -> str: ...
+
+
+_O = TypeVar("_O", bound=_Named)
+
+
+class NamedObjects(Generic[_O]):
+    """What a demonstration and a goal scene share: ``objects`` that each have a name, the names
+    in order and the object of a name; :meth:`no_object` words the error for a name not there."""
+
+    objects: tuple[_O, ...]
+
+    @property
+    def object_names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.objects)
+
+    def object(self, name: str) -> _O:
+        for o in self.objects:
+            if o.name == name:
+                return o
+        raise self.no_object(name)
+
+    def no_object(self, name: str) -> Exception:
+        raise NotImplementedError
 
 
 @dataclass(frozen=True)
@@ -55,7 +84,7 @@ class ObjectTrack:
 
 
 @dataclass(frozen=True)
-class Demonstration:
+class Demonstration(NamedObjects[ObjectTrack]):
     """A validated demonstration of N samples.
 
     ``t`` (N,) seconds, non-decreasing; ``ee_positions`` (N, 3) metres and ``ee_quaternions`` (N, 4)
@@ -81,15 +110,8 @@ class Demonstration:
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
 
-    @property
-    def object_names(self) -> tuple[str, ...]:
-        return tuple(o.name for o in self.objects)
-
-    def object(self, name: str) -> ObjectTrack:
-        for o in self.objects:
-            if o.name == name:
-                return o
-        raise DemonstrationError(
+    def no_object(self, name: str) -> DemonstrationError:
+        return DemonstrationError(
             f"{self.source or 'demonstration'}: no object named {name!r}; "
             f"the objects are {', '.join(self.object_names)}"
         )

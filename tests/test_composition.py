@@ -42,10 +42,10 @@ def _doc(**objects) -> dict:
 
 def test_a_valid_goal_scene_round_trips_through_its_json_document():
     scene = scene_from_dict(_doc(), "s.json")
-    assert scene.names == ("cube", "tray")
+    assert scene.object_names == ("cube", "tray")
     again = scene_from_dict(json.loads(json.dumps(comp.scene_to_dict(scene))))
     assert np.allclose(again.pose("cube").position, [0.4, 0.1, 0.03])
-    assert again.names == scene.names
+    assert again.object_names == scene.object_names
 
 
 @pytest.mark.parametrize(

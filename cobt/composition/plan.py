@@ -92,7 +92,7 @@ def composition_facts(
         facts += [asp.KbRelativeObject(s=s.name, a=a, o=o) for a, o in s.relative_objects]
     positions = np.array([o.pose.position for o in scene.objects])
     gaps = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-    names = scene.names
+    names = scene.object_names
     for i, o in enumerate(scene.objects):
         facts.append(asp.SceneObject(o=o.name, i=i + 1))
         if o.role is not None:
@@ -313,16 +313,16 @@ def _conflicts(
                 (m.o,),
                 (m.s,),
                 f"action {m.a} of skill {m.s!r} moves relative to {m.o!r}, which the goal scene lacks; "
-                f"the scene has {', '.join(scene.names)}",
+                f"the scene has {', '.join(scene.object_names)}",
             )
         )
     if atoms.nothing_placed:
         out.append(
             CompositionConflict(
                 "nothing_placed",
-                scene.names,
+                scene.object_names,
                 (),
-                f"the goal scene places nothing: none of its objects ({', '.join(scene.names)}) is "
+                f"the goal scene places nothing: none of its objects ({', '.join(scene.object_names)}) is "
                 "the target of a skill in the knowledge base"
                 + (f" (the skills carry: {', '.join(carried[:12])})" if carried else ""),
             )

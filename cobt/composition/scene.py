@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..demonstration import QUATERNION_TOLERANCE
+from ..demonstration import QUATERNION_TOLERANCE, NamedObjects
 from ..errors import CobtError
 from ..geometry import Pose
 from ..records import read_json
@@ -44,22 +44,15 @@ class SceneObject:
 
 
 @dataclass(frozen=True)
-class GoalScene:
+class GoalScene(NamedObjects[SceneObject]):
     """Object names and poses the composite is to reach, in the order the scene lists them."""
 
     objects: tuple[SceneObject, ...]
     source: str = ""
 
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(o.name for o in self.objects)
-
-    def object(self, name: str) -> SceneObject:
-        for o in self.objects:
-            if o.name == name:
-                return o
-        raise SceneError(
-            f"{self.source}: no object {name!r}; the scene has {', '.join(self.names)}"
+    def no_object(self, name: str) -> SceneError:
+        return SceneError(
+            f"{self.source}: no object {name!r}; the scene has {', '.join(self.object_names)}"
         )
 
     def pose(self, name: str) -> Pose:
