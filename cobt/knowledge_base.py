@@ -59,6 +59,7 @@ from .geometry import Pose
 from .grounding import GroundedState, Grounder, Roles
 from .primitives import Primitive
 from .query import DERIVED_FILE, derived_facts
+from .records import from_json_dict
 from .segmentation import SegmentationTrace
 from .skill import AppliedRepair, LearnedAction, Measurements, Skill, TreeSpec
 
@@ -1053,18 +1054,7 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
             # Skills stored before the orientation turned with the task frame ran it in the base.
             orientation_frame=_orientation_frame(p.get("orientation_frame", "base")),
         )
-        actions.append(
-            LearnedAction(
-                int(a["index"]),
-                int(a["start"]),
-                int(a["end"]),
-                float(a["t_start"]),
-                float(a["t_end"]),
-                dict(a["pre"]),
-                dict(a["eff"]),
-                prim,
-            )
-        )
+        actions.append(from_json_dict(LearnedAction, a, primitive=prim))
     conflicts = tuple(
         Conflict(
             c["kind"], tuple(c["actions"]), tuple(c["variables"]), tuple(c["times"]), c["message"]

@@ -1,14 +1,19 @@
 """JSON at the edges: the JSON-ready dicts of the frozen dataclasses the stages return (``as_dict``
 of conflicts and explanations, one conversion instead of one hand-written dict per class,
-inherited from :class:`JsonRecord`), and the JSON input files read at the boundary."""
+inherited from :class:`JsonRecord`), the dataclasses read back from stored records field by field
+(:func:`from_json_dict`), and the JSON input files read at the boundary."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Collection
+import types
+import typing
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+_R = TypeVar("_R")
 
 
 def as_json_dict(record: Any, skip: Collection[str] = ()) -> dict[str, Any]:
@@ -20,6 +25,35 @@ def as_json_dict(record: Any, skip: Collection[str] = ()) -> dict[str, Any]:
             value = getattr(record, f.name)
             out[f.name] = [_item(v) for v in value] if isinstance(value, tuple) else value
     return out
+
+
+def from_json_dict(cls: type[_R], record: Mapping[str, Any], **given: Any) -> _R:
+    """The dataclass ``cls`` of a stored JSON ``record``: each field but those ``given`` read from
+    the key of its name and converted by its annotation (``int``, ``float``, ``str``, ``dict``,
+    or one of those or None). Raises KeyError for a missing key, TypeError or ValueError for a
+    value that does not convert."""
+    values = {
+        name: _converted(kind, record[name])
+        for name, kind in _field_types(cls).items()
+        if name not in given
+    }
+    return cls(**values, **given)
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def _converted(kind: Any, value: Any) -> Any:
+    if isinstance(kind, types.UnionType):  # X | None
+        if value is None:
+            return None
+        kind = next(k for k in typing.get_args(kind) if k is not type(None))
+    convert = typing.get_origin(kind) or kind
+    if convert not in (int, float, str, dict):
+        raise TypeError(f"a {kind} is not read from JSON by its annotation: give it")
+    return convert(value)
 
 
 def read_json(

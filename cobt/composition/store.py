@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from ..errors import KnowledgeBaseError
 from ..geometry import Pose
+from ..records import from_json_dict
 
 if TYPE_CHECKING:
     from ..knowledge_base import KnowledgeBase
@@ -70,17 +71,10 @@ def composite_from_record(record: Mapping[str, Any], facts: str) -> Composite:
     scene = scene_from_dict(record["scene"], str(record.get("scene_source", "")) or "stored scene")
     components = []
     for k in record["components"]:
-        step = Step(
-            int(k["position"]),
-            str(k["skill"]),
-            str(k["target"]),
-            str(k["memorised_goal"]),
-            str(k["reference"]),
-            str(k["reference_why"]),
-            None if k["reference_distance_m"] is None else float(k["reference_distance_m"]),
-            int(k["depth"]),
-            tuple(Dependency(str(d["skill"]), str(d["why"]), str(d["object"])) for d in k["after"]),
+        after = tuple(
+            Dependency(str(d["skill"]), str(d["why"]), str(d["object"])) for d in k["after"]
         )
+        step = from_json_dict(Step, k, after=after)
         actions = tuple(
             AdaptedAction(
                 int(a["index"]), str(a["relative_object"]), Pose.from_array(a["goal_offset"])
