@@ -145,10 +145,12 @@ def test_the_pour_faces_across_the_bowl_and_away_from_the_wall_it_is_set_down_be
 
 
 @pytest.mark.parametrize("seed", [0, 74891, 56776])
-def test_the_rest_before_the_pour_is_close_enough_to_the_set_down_spot_for_o_near(seed):
-    # o=near holds once the cup is 5 cm closer to where it is set down than it started; trials
-    # start it as close as 15 cm to that spot, so the transport must end within 10.5 cm of it.
-    # (Seed 74891's pour leaned towards the +x wall and rested 12.5 cm from it.)
+def test_the_pour_stays_close_enough_to_the_set_down_spot_for_o_near(seed):
+    # o=near holds once the cup is 5 cm closer to where it is set down than it started, and it
+    # must go on holding all through the pour; trials start the cup as close as 15 cm to that
+    # spot, so from the rest above the bowl to the set-down the cup keeps within 10.5 cm of it.
+    # (Seed 74891's pour leaned towards the +x wall and rested 12.1 cm from the spot; and every
+    # seed lifted the cup 30 cm over that wall, up to 15.7 cm from it.)
     from cobt.sim import recorder as rec
     from cobt.sim.demonstrators.pouring import pouring_plan
 
@@ -157,9 +159,9 @@ def test_the_rest_before_the_pour_is_close_enough_to_the_set_down_spot_for_o_nea
     plan = pouring_plan(robot, rng)
     tip = next(m for m in plan.moves if m.tilt > 0)
     release = next(t for t, value in plan.gripper if value == 0.0 and t > tip.start)
-    (rest, set_down), _ = plan.at(np.array([tip.start, release]))
-    gap = float(np.linalg.norm(rest - set_down))
-    assert gap <= 0.105, f"the rest lies {gap * 100:.1f} cm from the set-down spot"
+    positions, _ = plan.at(np.linspace(tip.start, release, 400))
+    gap = float(np.linalg.norm(positions - positions[-1], axis=1).max())
+    assert gap <= 0.105, f"the cup goes {gap * 100:.1f} cm from the set-down spot"
 
 
 def test_the_hand_keeps_clear_of_the_bowl_while_it_tips_the_cup():

@@ -70,15 +70,24 @@ def _cup_extent(relative_yaw: float) -> float:
 
 
 def _cup_clears_bowl(
-    points: np.ndarray, bowl: Pose, relative_yaw: float, margin: float = CLEARANCE
+    points: np.ndarray,
+    bowl: Pose,
+    relative_yaw: float,
+    margin: float = CLEARANCE,
+    inside: bool = False,
 ) -> bool:
     """True when a cup held at TCP ``points`` (n, 3), turned ``relative_yaw`` rad from the bowl,
-    comes below the bowl's wall tops (plus ``margin``) only with its footprint outside the bowl."""
+    comes below the bowl's wall tops (plus ``margin``) only with its footprint outside the bowl
+    (or, with ``inside``, wholly over its inner floor as well: the cup leaving the bowl from
+    where it poured)."""
     rim = bowl.position[2] + scene.BOWL_WALL_HEIGHT + margin
     low = points[:, 2] - scene.GRASP_HEIGHT < rim
     local = (points[low] - scene.bowl_centre(bowl)) @ quat_to_matrix(bowl.quaternion)
-    outside = OUTER_HALF + _cup_extent(relative_yaw)
-    return bool(np.all(np.abs(local[:, :2]).max(axis=1) >= outside))
+    reach, extent = np.abs(local[:, :2]).max(axis=1), _cup_extent(relative_yaw)
+    clear = reach >= OUTER_HALF + extent
+    if inside:
+        clear |= reach <= scene.BOWL_INNER_HALF - extent
+    return bool(np.all(clear))
 
 
 def _hand_over_bowl(
@@ -109,14 +118,18 @@ def _tipping_height(
     hand: np.ndarray, at: np.ndarray, yaw: float, tilt_axis: np.ndarray, bowl: Pose
 ) -> float:
     """m, the least TCP height at which the hand tipping at ``at`` (x, y used) through the
-    largest POUR_TILT about ``tilt_axis`` (drifting the most towards the +x wall) keeps
-    HAND_CLEARANCE clear of the bowl (:func:`_hand_over_bowl`)."""
+    largest POUR_TILT about ``tilt_axis``, drifting the most towards the +x wall on the way, and
+    tipping back from there, keeps HAND_CLEARANCE clear of the bowl (:func:`_hand_over_bowl`)."""
     fractions = np.linspace(0.0, 1.0, 25)
     bowl_x = quat_to_matrix(bowl.quaternion)[:, 0]
-    positions = np.array([[*at[:2], 0.0]]) + np.outer(fractions, DRIFT[1] * bowl_x)
+    # tipping: the drift grows with the tilt; tipping back: the whole drift, the tilt shrinking
+    drifts = np.concatenate([fractions, np.ones_like(fractions)])
+    positions = np.array([[*at[:2], 0.0]]) + np.outer(drifts, DRIFT[1] * bowl_x)
     down = quat_multiply(quat_from_yaw(yaw), rec.DOWN)
-    turns = np.outer(fractions * POUR_TILT[1], tilt_axis)
-    quaternions = quat_multiply(rec.rotation_from_vector(turns), np.broadcast_to(down, (25, 4)))
+    turns = np.outer(np.tile(fractions, 2) * POUR_TILT[1], tilt_axis)
+    quaternions = quat_multiply(
+        rec.rotation_from_vector(turns), np.broadcast_to(down, (len(turns), 4))
+    )
     # With the TCP at height 0 the hand clears the bowl by ``lowest``: raise it by what is missing.
     lowest = _hand_over_bowl(hand, positions, quaternions, bowl)
     return HAND_CLEARANCE - lowest
@@ -250,17 +263,24 @@ def pouring_plan(robot: SimRobot, rng: np.random.Generator) -> Plan:
         )
         times = np.linspace(upright.start, set_down.end, 400)
         plan.moves.append(set_down)
-        # A wide margin: the learned motion may cut the corner a little where it turns down.
+        # The cup rises out of the bowl from where it poured, partly over the +x wall already,
+        # and comes down beside it with a wider margin: the learned motion may cut the corner a
+        # little where it turns down. The hand keeps HAND_CLEARANCE from the bowl, or as much
+        # as it has where the cup stands beside the wall at the end (a finger then hangs over the
+        # wall's top, about 5 mm above it: no lower path than the one that ends there).
         positions, yaws = plan.at(times)
-        clears = _cup_clears_bowl(
-            positions, bowl, cup_in_bowl, SET_DOWN_CLEARANCE
-        ) and HAND_CLEARANCE <= _hand_over_bowl(
-            hand, positions, plan.orientations(times, yaws), bowl
+        orientations = plan.orientations(times, yaws)
+        top = int(np.argmax(positions[:, 2]))
+        at_end = _hand_over_bowl(hand, positions[-1:], orientations[-1:], bowl)
+        clears = (
+            _cup_clears_bowl(positions[:top], bowl, cup_in_bowl, inside=True)
+            and _cup_clears_bowl(positions[top:], bowl, cup_in_bowl, SET_DOWN_CLEARANCE)
+            and min(HAND_CLEARANCE, at_end) <= _hand_over_bowl(hand, positions, orientations, bowl)
         )
         if clears:
             break
         plan.moves.pop()
-    else:
+    else:  # nothing lower clears the bowl: the highest tried
         plan.moves.append(set_down)
     t = set_down.end
 
