@@ -278,7 +278,18 @@ def bench(
 
     stage("RPC round trips")
     rpc = rpc_noop(pings, out=out)
-    figures.update({k: rpc[k] for k in ("rpc_noop_ms", "bare_zenoh_ms", "rpc_ratio")})
+    figures.update(
+        {
+            k: rpc[k]
+            for k in (
+                "rpc_noop_ms",
+                "bare_zenoh_ms",
+                "rpc_ratio",
+                "bare_zenoh_unconsolidated_ms",
+                "rpc_ratio_unconsolidated",
+            )
+        }
+    )
     figures["rpc"] = rpc
     if with_eval:
         stage("cobt eval --tasks all")

@@ -43,7 +43,7 @@ from cobt.demonstration import from_arrays, parse_csv
 from cobt.sim.recorder import record, write_csv
 
 from . import protocol as p
-from .client import Client
+from .client import CONSOLIDATION, Client
 
 READY_S = 60.0
 """A service process imports numpy, clingo and MuJoCo: seconds on a loaded 2-core machine."""
@@ -565,17 +565,24 @@ def rpc_noop(pings: int = 1000, out: Callable[[str], None] = lambda line: None) 
                     if time.monotonic() > deadline:
                         raise RuntimeError(f"the bare queryable at {bare_ep} never answered")
                 c.ping()
-                rpc, raw = [], []
+                rpc, raw, first = [], [], []
                 for _ in range(pings):
                     t0 = time.perf_counter()
                     c.ping()
                     t1 = time.perf_counter()
                     replies = list(c.session.get(BARE_KEY, payload=b"{}", express=True))
                     t2 = time.perf_counter()
+                    # the same get as the RPC's: unconsolidated, done at the first reply
+                    for _reply in c.session.get(
+                        BARE_KEY, payload=b"{}", express=True, consolidation=CONSOLIDATION
+                    ):
+                        break
+                    t3 = time.perf_counter()
                     if len(replies) != 1:
                         raise RuntimeError(f"the bare queryable gave {len(replies)} replies")
                     rpc.append(1e3 * (t1 - t0))
                     raw.append(1e3 * (t2 - t1))
+                    first.append(1e3 * (t3 - t2))
         finally:
             for proc in procs:
                 proc.kill()
@@ -590,11 +597,17 @@ def rpc_noop(pings: int = 1000, out: Callable[[str], None] = lambda line: None) 
         "bare_zenoh_p99_ms": round(float(np.percentile(raw, 99)), 4),
     }
     figures["rpc_ratio"] = round(figures["rpc_noop_ms"] / figures["bare_zenoh_ms"], 3)
+    figures["bare_zenoh_unconsolidated_ms"] = round(statistics.median(first), 4)
+    figures["rpc_ratio_unconsolidated"] = round(
+        figures["rpc_noop_ms"] / figures["bare_zenoh_unconsolidated_ms"], 3
+    )
     out(
         f"no-op RPC (planner ping, {pings} calls, peer mode on 127.0.0.1, multicast scouting off): "
         f"median {figures['rpc_noop_ms']:.3f} ms, p99 {figures['rpc_noop_p99_ms']:.3f} ms; bare "
         f"zenoh get on a bare queryable, interleaved: median {figures['bare_zenoh_ms']:.3f} ms, "
-        f"p99 {figures['bare_zenoh_p99_ms']:.3f} ms; ratio {figures['rpc_ratio']:.2f}×"
+        f"p99 {figures['bare_zenoh_p99_ms']:.3f} ms; ratio {figures['rpc_ratio']:.2f}×; the bare "
+        f"get as the RPC makes it (unconsolidated, done at the first reply): median "
+        f"{figures['bare_zenoh_unconsolidated_ms']:.3f} ms, ratio {figures['rpc_ratio_unconsolidated']:.2f}×"
     )
     return figures
 

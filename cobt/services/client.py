@@ -55,6 +55,11 @@ GONE_GRACE_S = 1.0
 """How long a call whose query ended without a reply waits for the service's token to vanish
 (then it is ``Gone``, else ``NotAuthorized``)."""
 
+CONSOLIDATION = zenoh.ConsolidationMode.NONE
+"""The consolidation of every call's get. One service answers a key, with one reply: there is
+nothing to consolidate, and zenoh's default (the latest reply per key) holds the reply back until
+the service has finished the query (of a bare get's 0.5 ms on the 2-core machine, 0.05–0.1 ms)."""
+
 _DONE = object()
 _GONE = object()
 _ids = itertools.count(1)
@@ -91,6 +96,8 @@ class Liveliness:
             return set(self._alive)
 
     def wait(self, key: str, timeout: float) -> bool:
+        if key in self._alive:  # the common case, without the lock: a set is read atomically
+            return True
         with self._cond:
             return self._cond.wait_for(lambda: key in self._alive, timeout)
 
@@ -140,7 +147,12 @@ def call(
                 key,
             )
     payload = p.encode_request(args, rid)
-    get = {"payload": payload, "timeout": timeout, "encoding": zenoh.Encoding.APPLICATION_JSON}
+    get = {
+        "payload": payload,
+        "timeout": timeout,
+        "encoding": zenoh.Encoding.APPLICATION_JSON,
+        "consolidation": CONSOLIDATION,
+    }
     if timeout <= SHORT_CALL_S or liveliness is None or alive_key is None:  # not watched
         # Wait on zenoh's own channel, the fastest round trip. The query ends by itself: answered,
         # timed out, or cut when the service's transport closes (its process died, or its link

@@ -194,6 +194,7 @@ class Planner:
         self.kb = kb
         self.prefix = p.check_prefix(prefix)
         self.base = p.planner_key(prefix)
+        self._ping_key, self._query_key = f"{self.base}/ping", f"{self.base}/query"
         self.kb_lock = _ReadWriteLock()
         self.started = time.time()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="planner")
@@ -236,11 +237,11 @@ class Planner:
 
     def _on_query(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
-        if key == f"{self.base}/ping":  # no-op: answered at once, not queued behind learns
-            p.answer(query, self.base, p.PLANNER_METHODS, self._serve)
+        if key == self._ping_key:  # no-op: answered at once, not queued behind learns
+            p.answer(query, self.base, p.PLANNER_METHODS, self._serve, key)
         else:
-            pool = self._query_pool if key == f"{self.base}/query" else self._pool
-            pool.submit(p.answer, query, self.base, p.PLANNER_METHODS, self._serve)
+            pool = self._query_pool if key == self._query_key else self._pool
+            pool.submit(p.answer, query, self.base, p.PLANNER_METHODS, self._serve, key)
 
     def _serve(self, request: p.Request) -> Any:
         return self._handlers[request.method](request.args)

@@ -309,8 +309,8 @@ class Method:
     def check_args(self, args: Any) -> dict[str, Any]:
         if not isinstance(args, dict):
             raise _bad("args", "an object", args)
-        unknown = sorted(set(args) - set(self.args))
-        if unknown:
+        if not args.keys() <= self.args.keys():
+            unknown = sorted(set(args) - set(self.args))
             valid = ", ".join(self.args) or "none"
             raise RequestError(
                 BAD_REQUEST,
@@ -483,8 +483,8 @@ def parse_request(method: str, payload: bytes | None, methods: Mapping[str, Meth
         envelope = decode_json(payload)
     if not isinstance(envelope, dict):
         raise _bad("request", 'an object {"version": 1, "args": {...}}', envelope)
-    unknown = sorted(set(envelope) - {"version", "id", "args"})
-    if unknown:
+    if not envelope.keys() <= _ENVELOPE_KEYS:  # the keys are sorted for a bad request only
+        unknown = sorted(set(envelope) - _ENVELOPE_KEYS)
         raise RequestError(
             BAD_REQUEST, f"request: unknown key {unknown[0][:64]!r} (valid: version, id, args)"
         )
@@ -503,27 +503,44 @@ def parse_request(method: str, payload: bytes | None, methods: Mapping[str, Meth
     return Request(method, args, rid)
 
 
+_ENVELOPE_KEYS = frozenset(("version", "id", "args"))
+
+
 def encode_request(args: Mapping[str, Any] | None = None, rid: str | None = None) -> bytes:
     body: dict[str, Any] = {"version": VERSION, "args": dict(args or {})}
     if rid is not None:
         body["id"] = rid
-    return _ENCODER.encode(body).encode()
+    return _encode(body)
 
 
 def encode_result(method: str, result: Any, rid: str | None) -> bytes:
-    body = {"version": VERSION, "id": rid, "method": method, "ok": True, "result": result}
-    return _ENCODER.encode(body).encode()
+    return _encode({"version": VERSION, "id": rid, "method": method, "ok": True, "result": result})
 
 
 def encode_error(method: str, error: ServiceError, rid: str | None) -> bytes:
     body = {"version": VERSION, "id": rid, "method": method, "ok": False, "error": error.as_dict()}
-    return _ERROR_ENCODER.encode(body).encode()
+    return _encode_error(body)
 
 
-# One encoder and decoder each, made once: json.dumps and json.loads with any option build a new
-# one per call, a fifth of a no-op RPC's time in the service.
-_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
-_ERROR_ENCODER = json.JSONEncoder(separators=(",", ":"))
+def _compact_encoder(allow_nan: bool) -> Callable[[Any], bytes]:
+    """Compact JSON as UTF-8 bytes, the C encoder made once. ``json.dumps`` and
+    ``JSONEncoder.encode`` make a new one on every call (a fifth of a no-op RPC's time in the
+    service), each with a fresh table of the containers being encoded, which catches a cycle;
+    this one keeps no such table (a failed call would leave it dirty): what the services encode
+    is built afresh from JSON values, and a cycle would end in RecursionError, the same internal
+    error reply."""
+    make = getattr(json.encoder, "c_make_encoder", None)
+    if make is None:  # a Python without the _json accelerator
+        encoder = json.JSONEncoder(allow_nan=allow_nan, separators=(",", ":"))
+        return lambda value: encoder.encode(value).encode()
+    default = json.JSONEncoder().default  # TypeError for what JSON cannot hold
+    ascii_string = json.encoder.encode_basestring_ascii
+    encode = make(None, default, ascii_string, None, ":", ",", False, False, allow_nan)
+    return lambda value: "".join(encode(value, 0)).encode()
+
+
+_encode = _compact_encoder(allow_nan=False)
+_encode_error = _compact_encoder(allow_nan=True)
 
 
 def decode_reply(data: bytes, method: str, is_error: bool) -> Any:
@@ -744,13 +761,22 @@ def _json_encoding():
 
 
 def answer(
-    query, base: str, methods: Mapping[str, Method], serve: Callable[[Request], Any]
+    query,
+    base: str,
+    methods: Mapping[str, Method],
+    serve: Callable[[Request], Any],
+    key: str | None = None,
 ) -> None:
     """Answer one zenoh ``query`` on ``<base>/<method>``: validate it, ``serve`` it, reply with
-    the result or an error reply. Never raises; always finalises the query."""
-    method, rid, key = "", None, base
+    the result or an error reply. Never raises; always finalises the query. ``key``: the query's
+    key expression as text, when the caller has it already.
+
+    Lean on purpose: a no-op RPC is this function and a zenoh round trip, and its Python runs
+    with cold caches (in the service, between requests, several times what it costs in a loop)."""
+    method, rid = "", None
     try:
-        key = str(query.key_expr)
+        key_expr = query.key_expr
+        key = str(key_expr) if key is None else key
         method = key[len(base) + 1 :] if key.startswith(base + "/") else ""
         if method not in methods:
             shown = method if len(method) <= 80 else method[:80] + "…"
@@ -759,7 +785,8 @@ def answer(
                 f"{base} has no method {shown!r} (query on {key[:160]!r}); methods: "
                 + ", ".join(methods),
             )
-        params = [k for k, _ in query.parameters if not k.startswith("_")]
+        parameters = query.parameters
+        params = [k for k, _ in parameters if not k.startswith("_")] if parameters else ()
         if params:
             raise RequestError(
                 BAD_REQUEST,
@@ -776,7 +803,8 @@ def answer(
         )
         rid = request.id
         result = serve(request)
-        query.reply(key, encode_result(method, result, rid), encoding=_json_encoding())
+        # the query's own key expression: a string would be parsed and checked again
+        query.reply(key_expr, encode_result(method, result, rid), encoding=_json_encoding())
     except CobtError as exc:
         code = error_code(exc)
         if code == INTERNAL:

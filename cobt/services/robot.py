@@ -154,17 +154,18 @@ class RobotService:
         self._entities = []
 
     def _on_query(self, query: zenoh.Query) -> None:
-        if str(query.key_expr) == f"{self.base}/execute":
+        key = str(query.key_expr)
+        if key == f"{self.base}/execute":
             # The answer comes when the tree finishes: serve it on its own thread so that stop,
             # status and ping stay answerable meanwhile.
             threading.Thread(
                 target=p.answer,
-                args=(query, self.base, p.ROBOT_METHODS, self._serve),
+                args=(query, self.base, p.ROBOT_METHODS, self._serve, key),
                 name=f"execute-{self.id}",
                 daemon=True,
             ).start()
         else:
-            p.answer(query, self.base, p.ROBOT_METHODS, self._serve)
+            p.answer(query, self.base, p.ROBOT_METHODS, self._serve, key)
 
     def _serve(self, request: p.Request) -> Any:
         return self._handlers[request.method](request.args)
