@@ -540,7 +540,9 @@ def rpc_noop(pings: int = 1000, out: Callable[[str], None] = lambda line: None) 
     """The planner's no-op RPC (``ping`` through :class:`Client`) and a bare ``session.get`` on a
     bare queryable (:data:`_BARE_QUERYABLE`), both services separate processes of the same
     session kind on 127.0.0.1, called from one client session, interleaved call by call so that
-    both see the same load. Returns median and p99 of each (ms) and their ratio."""
+    both see the same load: each ping followed by a bare get, in turn zenoh's default one (done
+    when the query is finished) and one made as the RPC makes it (unconsolidated, done at the
+    first reply). Returns median and p99 of each (ms) and the ratios."""
     procs: list[ServiceProcess] = []
     bare: subprocess.Popen | None = None
     with tempfile.TemporaryDirectory() as tmp_dir:
@@ -566,23 +568,22 @@ def rpc_noop(pings: int = 1000, out: Callable[[str], None] = lambda line: None) 
                         raise RuntimeError(f"the bare queryable at {bare_ep} never answered")
                 c.ping()
                 rpc, raw, first = [], [], []
-                for _ in range(pings):
+                for i in range(pings):
                     t0 = time.perf_counter()
                     c.ping()
                     t1 = time.perf_counter()
-                    replies = list(c.session.get(BARE_KEY, payload=b"{}", express=True))
-                    t2 = time.perf_counter()
-                    # the same get as the RPC's: unconsolidated, done at the first reply
-                    for _reply in c.session.get(
-                        BARE_KEY, payload=b"{}", express=True, consolidation=CONSOLIDATION
-                    ):
-                        break
-                    t3 = time.perf_counter()
-                    if len(replies) != 1:
-                        raise RuntimeError(f"the bare queryable gave {len(replies)} replies")
+                    if i % 2 == 0:  # zenoh's default get, done when the query is finished
+                        replies = list(c.session.get(BARE_KEY, payload=b"{}", express=True))
+                        raw.append(1e3 * (time.perf_counter() - t1))
+                        if len(replies) != 1:
+                            raise RuntimeError(f"the bare queryable gave {len(replies)} replies")
+                    else:  # the get as the RPC makes it: unconsolidated, done at the first reply
+                        for _reply in c.session.get(
+                            BARE_KEY, payload=b"{}", express=True, consolidation=CONSOLIDATION
+                        ):
+                            break
+                        first.append(1e3 * (time.perf_counter() - t1))
                     rpc.append(1e3 * (t1 - t0))
-                    raw.append(1e3 * (t2 - t1))
-                    first.append(1e3 * (t3 - t2))
         finally:
             for proc in procs:
                 proc.kill()
