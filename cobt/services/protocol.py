@@ -529,13 +529,14 @@ def _compact_encoder(allow_nan: bool) -> Callable[[Any], bytes]:
     this one keeps no such table (a failed call would leave it dirty): what the services encode
     is built afresh from JSON values, and a cycle would end in RecursionError, the same internal
     error reply."""
+    encoder = json.JSONEncoder(allow_nan=allow_nan, separators=(",", ":"))
     make = getattr(json.encoder, "c_make_encoder", None)
-    if make is None:  # a Python without the _json accelerator
-        encoder = json.JSONEncoder(allow_nan=allow_nan, separators=(",", ":"))
+    try:  # the accelerator's constructor is CPython's own: any other Python uses the encoder
+        default = json.JSONEncoder().default  # TypeError for what JSON cannot hold
+        ascii_string = json.encoder.encode_basestring_ascii
+        encode = make(None, default, ascii_string, None, ":", ",", False, False, allow_nan)  # type: ignore[misc]
+    except TypeError:  # no accelerator (None is not callable) or another signature
         return lambda value: encoder.encode(value).encode()
-    default = json.JSONEncoder().default  # TypeError for what JSON cannot hold
-    ascii_string = json.encoder.encode_basestring_ascii
-    encode = make(None, default, ascii_string, None, ":", ",", False, False, allow_nan)
     return lambda value: "".join(encode(value, 0)).encode()
 
 
