@@ -37,3 +37,25 @@ def test_an_object_thrown_or_fallen_off_the_table_is_a_physics_fault():
     robot.step(1)
     assert "cube fell off the table" in physics_fault(robot)
     assert np.isfinite(robot.data.qpos).all()
+
+
+def test_an_arm_that_falls_behind_its_command_at_a_joint_limit_is_named():
+    from cobt.geometry import Pose
+    from cobt.sim.trial import LagWatch
+
+    robot = SimRobot("pick_place")
+    watch = LagWatch(robot)
+    watch(robot)
+    assert watch.reason() == ""  # at rest on its command
+    here = robot.ee_pose()
+    robot.command(Pose(here.position + [0.0, 0.3, 0.0], here.quaternion))
+    robot.step(10)
+    watch(robot)
+    assert watch.at is not None and watch.limited == ()
+    assert "cm behind its command" in watch.reason() and "limit" not in watch.reason()
+    # the same lag with the last wrist joint turned as far as it goes
+    wrist = robot.model.joint("wrist_3").id
+    robot.data.qpos[robot.model.jnt_qposadr[wrist]] = robot.model.jnt_range[wrist][1] - 0.01
+    watch.lag = 0.0
+    watch(robot)
+    assert watch.limited == ("wrist_3",) and "wrist_3 at its limit" in watch.reason()

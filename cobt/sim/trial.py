@@ -33,7 +33,9 @@ PLACE_TOLERANCE_M = 0.02  # design §10: each kit piece within 2 cm of its place
 
 # Why a trial failed (TrialResult.failure).
 SLIPPED = "object slipped"  # the held target left the closed gripper
-JOINT_LIMIT = "joint limit"  # the IK found no motion within the joint limits
+# the IK found no motion within the joint limits, or the arm fell behind its command with a
+# joint at its limit
+JOINT_LIMIT = "joint limit"
 TIMEOUT = "timeout"  # the tree was still running at the time limit
 WRONG_FINAL_STATE = "wrong final state"  # the tree finished, the task's success check disagrees
 SIMULATION = "simulation error"  # anything else the simulation refused
@@ -47,6 +49,8 @@ FAULT_SPIN = 60.0  # rad/s
 FAULT_DROP_M = 0.1  # m below the table top
 
 # Placements drawn for a trial before one has no two objects overlapping (wider areas, sizes).
+LAG_M = 0.05  # m the TCP may fall behind its command before a failed trial's reason says so
+LIMIT_MARGIN = 0.02  # rad from a joint's limit at which it counts as at the limit
 START_ATTEMPTS = 100
 
 Perturb = Callable[[SimRobot, py_trees.behaviour.Behaviour, int], None]
@@ -134,6 +138,36 @@ class SlipWatch:
         elif self.held and d > 2 * self.near and self.slipped_at is None:
             self.slipped_at = robot.time
             self.held = False
+
+
+class LagWatch:
+    """Notices the arm falling behind its command: the worst moment the TCP was more than LAG_M
+    from its commanded position, and the joints then within LIMIT_MARGIN of a limit (a wrist
+    that has turned as far as it can does not follow a command to turn further)."""
+
+    def __init__(self, robot: SimRobot):
+        ids = [robot.model.joint(name).id for name in mdl.JOINT_NAMES]
+        self.low, self.high = robot.model.jnt_range[ids].T
+        self.lag = LAG_M
+        self.at: float | None = None
+        self.limited: tuple[str, ...] = ()
+
+    def __call__(self, robot: SimRobot) -> None:
+        lag = float(np.linalg.norm(robot.target_pose().position - robot.ee_pose().position))
+        if lag > self.lag:
+            q = robot.joint_positions()
+            at_limit = (q - self.low < LIMIT_MARGIN) | (self.high - q < LIMIT_MARGIN)
+            self.lag, self.at = lag, robot.time
+            self.limited = tuple(n for n, hit in zip(mdl.JOINT_NAMES, at_limit, strict=True) if hit)
+
+    def reason(self) -> str:
+        """What the watch saw, for a failed trial's reason ("" when the arm kept up)."""
+        if self.at is None:
+            return ""
+        limits = f", {' and '.join(self.limited)} at its limit" if self.limited else ""
+        return (
+            f"at t={self.at:.1f} s the TCP was {self.lag * 100:.0f} cm behind its command{limits}"
+        )
 
 
 def composite_success(robot: SimRobot, skills: Sequence[Skill]) -> tuple[bool, str]:
@@ -275,12 +309,14 @@ def run_trial(
         recorder = TrialRecorder(robot, render)
     wall = time.perf_counter()
     slip = SlipWatch(parts[0]) if composite is None else None
+    lag = LagWatch(robot)
 
     def hook(ticks: int, root: py_trees.behaviour.Behaviour) -> None:
         if (fault := physics_fault(robot)) is not None:
             raise PhysicsFault(f"t={robot.time:.2f} s: {fault}")
         if slip is not None:
             slip(robot)
+        lag(robot)
         if perturb is not None:
             perturb(robot, root, ticks)
         if recorder is not None:
@@ -327,6 +363,10 @@ def run_trial(
     elif not ok:
         failure = WRONG_FINAL_STATE
         why = f"wrong final state: {why}" if composite is None else why
+    if not ok and lag.at is not None:
+        why = f"{why}; {lag.reason()}"
+        if lag.limited and failure in (TIMEOUT, WRONG_FINAL_STATE):
+            failure, why = JOINT_LIMIT, f"{JOINT_LIMIT}: {why}"
     if slip is not None and not ok and slip.slipped_at is not None:
         failure = SLIPPED
         why = (
