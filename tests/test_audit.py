@@ -37,3 +37,34 @@ def test_an_object_thrown_or_fallen_off_the_table_is_a_physics_fault():
     robot.step(1)
     assert "cube fell off the table" in physics_fault(robot)
     assert np.isfinite(robot.data.qpos).all()
+
+
+def _sweep_through_the_cylinder(target: str):
+    """The hand swept low through kitting's cylinder (default layout: at (0.55, 0.12) m) with a
+    KnockWatch on it, ``target`` the object the stand-in skill handles; the watch."""
+    from types import SimpleNamespace
+
+    from cobt.geometry import Pose
+    from cobt.sim.trial import KnockWatch
+
+    robot = SimRobot(task="kitting", seed=0)
+    skill = SimpleNamespace(
+        target=target, goal="kit_tray", grounder=SimpleNamespace(gripper_threshold=0.25)
+    )
+    watch = KnockWatch(robot, [skill], composite=False)
+    down = robot.ee_pose().quaternion
+    for where in ([0.55, 0.02, 0.06], [0.55, 0.02, 0.035], [0.55, 0.25, 0.035]):
+        robot.command(Pose.of(where, down), 0.0)
+        for _ in range(60):
+            robot.step(5)
+            watch(robot, None)
+    return watch
+
+
+def test_the_hand_knocking_a_piece_it_is_not_handling_is_noticed():
+    # Seed 2026, trial 2026012: a finger of the hand carrying the cube tipped the cylinder over;
+    # the trial ended as a "wrong final state" (earlier: the cylinder flew off, a physics fault).
+    watch = _sweep_through_the_cylinder("cube")
+    assert watch.first is not None and watch.first[2] == "cylinder", watch.first
+    assert "hit the cylinder at t=" in watch.describe()
+    assert _sweep_through_the_cylinder("cylinder").first is None  # handled, not knocked

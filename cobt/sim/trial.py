@@ -39,12 +39,19 @@ WRONG_FINAL_STATE = "wrong final state"  # the tree finished, the task's success
 SIMULATION = "simulation error"  # anything else the simulation refused
 PHYSICS_FAULT = "physics fault"  # an object fell off the table or moved faster than a hand can
 MISSED_MOVE = "reactive move missing"  # a reactive trial's planned move did not happen
+KNOCKED = "object knocked"  # the arm or what it carries moved an object it was not handling
 
 # A physics fault (design §10): no object is moved this fast by a person or by the arm (the TCP
 # is limited to about 1 m/s), and none of the tasks' objects belongs below the table top.
 FAULT_SPEED = 3.0  # m/s
 FAULT_SPIN = 60.0  # rad/s
 FAULT_DROP_M = 0.1  # m below the table top
+
+# A knock (KnockWatch): after the arm or the object it carries touched an object the tree is not
+# handling, that object moved this far or tipped this much within KNOCK_WINDOW_S.
+KNOCK_M = 0.01  # m
+KNOCK_TILT = np.radians(20.0)  # rad
+KNOCK_WINDOW_S = 1.0  # s
 
 # Placements drawn for a trial before one has no two objects overlapping (wider areas, sizes).
 START_ATTEMPTS = 100
@@ -56,7 +63,7 @@ Perturb = Callable[[SimRobot, py_trees.behaviour.Behaviour, int], None]
 class TrialResult:
     """One trial: ``seed``, whether it succeeded (judged from the physics), why, ``sim_time_s``,
     ``wall_time_s``, ``ticks``; for a failure, ``failure`` names its kind (SLIPPED, JOINT_LIMIT,
-    TIMEOUT, WRONG_FINAL_STATE, SIMULATION) and ``reason`` gives the details; ``moves`` what a
+    TIMEOUT, WRONG_FINAL_STATE, SIMULATION, PHYSICS_FAULT, KNOCKED, MISSED_MOVE) and ``reason`` gives the details; ``moves`` what a
     reactive harness did, in order."""
 
     seed: int
@@ -134,6 +141,91 @@ class SlipWatch:
         elif self.held and d > 2 * self.near and self.slipped_at is None:
             self.slipped_at = robot.time
             self.held = False
+
+
+def handled_target(
+    tip: py_trees.behaviour.Behaviour | None, skills: Sequence[Skill], composite: bool
+) -> Skill | None:
+    """The skill whose action ``tip`` is (a single skill: that one; a composite: the part whose
+    subtree holds it, named as the composite names its parts), else None."""
+    if not composite:
+        return skills[0]
+    parts = {f"{i}. {s.name}: {s.target} -> {s.goal}": s for i, s in enumerate(skills, start=1)}
+    node = tip
+    while node is not None:
+        if node.name in parts:
+            return parts[node.name]
+        node = node.parent
+    return None
+
+
+class KnockWatch:
+    """Notices the arm, or the object it carries, knocking an object the tree is not handling:
+    a contact (seen at a tick) of an arm geom, or of the running part's target while the gripper
+    is closed, with another free object, after which that object moves more than KNOCK_M or tips
+    more than KNOCK_TILT within KNOCK_WINDOW_S. The running part's target (and the object it
+    belongs to: a drawer's cabinet) is handled, not knocked. ``first`` is (time s, what touched
+    it, the object, how far it had moved m and tipped rad when that was seen, and when) of the
+    first knock; ``forget()``
+    drops the contacts being watched (a reactive move teleports objects)."""
+
+    def __init__(self, robot: SimRobot, skills: Sequence[Skill], composite: bool):
+        m = robot.model
+        self.skills, self.composite = list(skills), composite
+        self.arm_root = m.body("base").id
+        self.roots = {m.body(n).id: n for n in robot.free_objects}
+        self.closed_above = self.skills[0].grounder.gripper_threshold
+        self.pending: dict[str, tuple[float, str, np.ndarray, np.ndarray]] = {}
+        self.first: tuple[float, str, str, float, float, float] | None = None
+
+    def forget(self) -> None:
+        self.pending.clear()
+
+    def _root(self, robot: SimRobot, name: str) -> str:
+        body = robot.model.body(name).id
+        return self.roots.get(int(robot.model.body_rootid[body]), name)
+
+    def __call__(self, robot: SimRobot, tip: py_trees.behaviour.Behaviour | None) -> None:
+        if self.first is not None:
+            return
+        m, d, now = robot.model, robot.data, robot.time
+        part = handled_target(tip, self.skills, self.composite)
+        handled = set() if part is None else {part.target, self._root(robot, part.target)}
+        carried = part.target if part is not None else None
+        carrying = carried is not None and robot.gripper() > self.closed_above
+        for c in d.contact[: d.ncon]:
+            bodies = [int(m.body_rootid[m.geom_bodyid[g]]) for g in (c.geom1, c.geom2)]
+            for this, other, geom in ((0, 1, c.geom2), (1, 0, c.geom1)):
+                hit = self.roots.get(bodies[this])
+                if hit is None or hit in handled or hit in self.pending:
+                    continue
+                by = self.roots.get(bodies[other])
+                if bodies[other] == self.arm_root:
+                    what = m.geom(geom).name or m.body(m.geom_bodyid[geom]).name
+                elif carrying and by is not None and by in handled:
+                    what = f"the carried {carried}"
+                else:
+                    continue
+                pose = robot.object_pose(hit)
+                self.pending[hit] = (now, what, pose.position, pose.quaternion)
+        for name, (t0, what, position, quaternion) in list(self.pending.items()):
+            pose = robot.object_pose(name)
+            moved = float(np.linalg.norm(pose.position - position))
+            tipped = 2 * float(np.arccos(min(1.0, abs(float(np.dot(pose.quaternion, quaternion))))))
+            if moved > KNOCK_M or tipped > KNOCK_TILT:
+                self.first = (t0, what, name, moved, tipped, now)
+                return
+            if now - t0 > KNOCK_WINDOW_S:
+                del self.pending[name]
+
+    def describe(self) -> str:
+        if self.first is None:
+            return ""
+        t0, what, name, moved, tipped, seen = self.first
+        return (
+            f"{what} hit the {name} at t={t0:.2f} s, which by t={seen:.2f} s had moved "
+            f"{moved * 100:.1f} cm and tipped {np.degrees(tipped):.0f} deg"
+        )
 
 
 def composite_success(robot: SimRobot, skills: Sequence[Skill]) -> tuple[bool, str]:
@@ -275,14 +367,20 @@ def run_trial(
         recorder = TrialRecorder(robot, render)
     wall = time.perf_counter()
     slip = SlipWatch(parts[0]) if composite is None else None
+    knock = KnockWatch(robot, parts, composite is not None)
 
     def hook(ticks: int, root: py_trees.behaviour.Behaviour) -> None:
         if (fault := physics_fault(robot)) is not None:
-            raise PhysicsFault(f"t={robot.time:.2f} s: {fault}")
+            after = f" (after a knock: {knock.describe()})" if knock.first else ""
+            raise PhysicsFault(f"t={robot.time:.2f} s: {fault}{after}")
         if slip is not None:
             slip(robot)
+        knock(robot, root.tip() if root is not None else None)
         if perturb is not None:
+            moves = len(getattr(perturb, "log", ()))
             perturb(robot, root, ticks)
+            if len(getattr(perturb, "log", ())) != moves:
+                knock.forget()  # the harness moved an object: that is no knock
         if recorder is not None:
             recorder(ticks, root)
 
@@ -333,6 +431,9 @@ def run_trial(
             f"object slipped: {parts[0].target} left the closed gripper at "
             f"t={slip.slipped_at:.1f} s ({why})"
         )
+    if not ok and knock.first is not None and failure != SLIPPED:
+        failure = KNOCKED
+        why = f"object knocked: {knock.describe()} ({why})"
     missed = perturb.missed() if isinstance(perturb, ReactiveHarness) else []
     if ok and missed:
         ok, failure = False, MISSED_MOVE
