@@ -166,3 +166,60 @@ def test_an_unheld_relative_object_that_moves_is_warned_about(demo):
     objects = tuple(replace(o, positions=bumped) if o.name == "tray" else o for o in demo.objects)
     warning = moved_unheld(replace(demo, objects=objects), prim, t0, t1, closed)
     assert warning is not None and "tray moved 3.0 cm during action 3" in warning
+
+
+def _along(path, start, goal):
+    """Each point's distance along the horizontal start→goal direction, metres."""
+    u = (goal - start)[:2] / np.linalg.norm((goal - start)[:2])
+    return (path[:, :2] - start[:2]) @ u
+
+
+@pytest.mark.parametrize("factor", [0.5, 1.5])
+def test_a_carry_shorter_or_longer_than_demonstrated_keeps_its_shape_along_the_way(demo, factor):
+    # Seeds 31337 (trial 31337500) and 2026 (trial 2026012): unscaled, the spring's step response
+    # to a nearer goal drove a carry backwards first (out of the arm's reach), and to a farther one
+    # forwards before it had lifted (a finger through the piece in its way).
+    _, (t0, t1), _ = _segments(demo)
+    prim = learn_primitive(demo, 3, t0, t1, demo.gripper > 0.25)
+    a, b = demo.ee_positions[t0], demo.ee_positions[t1]
+    assert prim.travel == pytest.approx(np.linalg.norm((b - a)[:2]), abs=1e-6)
+    goal = a + factor * (b - a) * [1, 1, 0]
+    goal[2] = b[2]
+    path = _run(prim, Pose.of(a, DOWN), Pose.of(goal, DOWN))
+    along, travel = _along(path, a, goal), float(np.linalg.norm((goal - a)[:2]))
+    assert np.linalg.norm(path[-1] - goal) < 0.01
+    assert along.min() > -0.005  # never away from the goal
+    assert along.max() < travel + 0.005  # nor beyond it
+    # The lift keeps pace with the progress: at each fraction of the way as high as demonstrated.
+    shown = _run(prim, Pose.of(a, DOWN), Pose.of(b, DOWN))
+    shown_along = _along(shown, a, b)
+    for fraction in (0.1, 0.25, 0.5):
+        here = np.argmax(along >= fraction * travel)
+        there = np.argmax(shown_along >= fraction * np.linalg.norm((b - a)[:2]))
+        assert path[here, 2] == pytest.approx(shown[there, 2], abs=0.01)
+
+
+def test_a_motion_that_turns_back_keeps_its_demonstrated_size(demo):
+    from dataclasses import replace
+
+    _, (t0, t1), _ = _segments(demo)
+    a, b = demo.ee_positions[t0], demo.ee_positions[t1]
+    # The same carry, ending where it started plus 5 cm: it turns back along its travel.
+    back = demo.ee_positions.copy()
+    k = np.arange(t0, t1 + 1)
+    back[k, :2] = a[:2] + (back[k, :2] - a[:2]) * (1 - 2 * (k - t0) / (t1 - t0))[:, None]
+    back[k, :2] += np.outer((k - t0) / (t1 - t0), [0.0, 0.05])
+    turned = replace(demo, ee_positions=back)
+    prim = learn_primitive(turned, 3, t0, t1, turned.gripper > 0.25)
+    assert prim.travel == 0.0
+    runner = PrimitiveRunner(prim, Pose.of(a, DOWN), Pose.of(b, DOWN))
+    assert runner.scale == 1.0
+
+
+def test_a_skill_stored_before_travel_was_kept_runs_unscaled(demo):
+    from dataclasses import replace
+
+    _, (t0, t1), _ = _segments(demo)
+    prim = replace(learn_primitive(demo, 3, t0, t1, demo.gripper > 0.25), travel=0.0)
+    a, b = demo.ee_positions[t0], demo.ee_positions[t1]
+    assert PrimitiveRunner(prim, Pose.of(a, DOWN), Pose.of(a + 0.5 * (b - a), DOWN)).scale == 1.0
