@@ -1001,6 +1001,7 @@ def skill_to_record(skill: Skill) -> tuple[dict, dict[str, np.ndarray]]:
                     "gripper_after": a.primitive.gripper_after,
                     "switch_fraction": _r(a.primitive.switch_fraction, FRACTION_DIGITS),
                     "orientation_frame": a.primitive.orientation_frame,
+                    "travel_m": _r(a.primitive.travel, POSITION_DIGITS),
                 },
             }
             for a in skill.actions
@@ -1053,6 +1054,8 @@ def skill_from_record(meta: dict, arrays: dict[str, np.ndarray], facts: str) -> 
             switch_fraction=float(p["switch_fraction"]),
             # Skills stored before the orientation turned with the task frame ran it in the base.
             orientation_frame=_orientation_frame(p.get("orientation_frame", "base")),
+            # Skills stored before motions stretched with their travel keep their size.
+            travel=float(p.get("travel_m", 0.0)),
         )
         actions.append(from_json_dict(LearnedAction, a, primitive=prim))
     conflicts = tuple(

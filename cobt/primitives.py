@@ -10,6 +10,17 @@ towards it from any direction of approach, while turns about the vertical are th
 frame. (Skills stored before this was so keep their base-frame orientation:
 ``Primitive.orientation_frame``.)
 
+Along that x axis a motion that goes from its start to its goal without turning back (a reach, a
+carry; ``Primitive.travel``) stretches with the distance: its forcing term is scaled by the new
+horizontal travel over the demonstrated one (the amplitude scaling of Ijspeert et al. 2013, on x
+only; height and sideways detours keep their demonstrated size). Unscaled, the forcing term still
+holds back the spring's pull over the demonstrated distance, and the spring's fast step response to
+the new goal ran ahead of the demonstrated shape: a carry 22 cm shorter than demonstrated first went
+11 cm *away* from the tray (out of the arm's reach: seed 31337, trial 31337500), one 19 cm longer
+rushed 11 cm forwards before it had lifted and swept a finger through a piece in its way (seed
+2026, trial 2026012). A motion that turns back along x (an erasing stroke, a pour beyond the
+set-down spot) keeps its demonstrated size, as before.
+
 An action gets one forcing-term weight per dimension for every WEIGHT_PERIOD of its duration and at
 least N_WEIGHTS: the 12 of a short reach reproduce it within a few millimetres, and a 12 s pour,
 set-down included, gets 50 (43 mm off its demonstrated path with 12, 12 mm with 50).
@@ -34,6 +45,9 @@ N_WEIGHTS = 12
 WEIGHT_PERIOD = 0.25  # s of an action's duration per forcing-term weight, beyond N_WEIGHTS
 REGULARIZATION = 1e-6  # ridge coefficient of the forcing-term regression
 MIN_HEADING_TRAVEL_M = 0.02
+# m: a demonstrated motion whose task-frame x leaves [0, travel] by more than this turns back (or
+# is no motion from start to goal), so its shape is not scaled with the distance.
+TURN_BACK_M = 0.02
 DECREASE_M = 0.025  # the end effector "approaches" an object when its distance falls by this much
 
 
@@ -47,7 +61,10 @@ class Primitive:
     end in the relative object's frame (metres, wxyz); gripper command ``gripper_before`` until
     ``switch_fraction`` of the duration, ``gripper_after`` from then on (closedness 0/1);
     ``orientation_frame`` "task" (orientation learned and run in the task frame) or "base" (skills
-    stored before the orientation turned with the task frame).
+    stored before the orientation turned with the task frame); ``travel`` m, the demonstrated
+    horizontal start→goal distance when the motion goes along it without turning back (within
+    TURN_BACK_M), else 0: a motion with a travel stretches along x with the distance it runs over
+    (see the module), one without (and skills stored before this was so) keeps its size.
     """
 
     action: int
@@ -61,6 +78,7 @@ class Primitive:
     gripper_after: float
     switch_fraction: float
     orientation_frame: str = "task"
+    travel: float = 0.0
 
     def gripper_at(self, fraction: float) -> float:
         return self.gripper_after if fraction >= self.switch_fraction else self.gripper_before
@@ -147,6 +165,14 @@ def learn_primitive(
     nearest = np.clip(np.searchsorted(ts, grid), 0, ts.shape[0] - 1)
     heading = _heading(p[-1] - p[0])
     p_task = (p - p[0]) @ _rot_z(heading)  # row vectors: R(-heading) applied to each
+    travel = float(np.linalg.norm(p[-1, :2] - p[0, :2]))
+    along = p_task[:, 0]
+    if (
+        travel < MIN_HEADING_TRAVEL_M
+        or along.min() < -TURN_BACK_M
+        or along.max() > travel + TURN_BACK_M
+    ):
+        travel = 0.0  # no start→goal motion to stretch (see Primitive.travel)
     q_task = _continuous(quat_multiply(quat_from_yaw(-heading), quat[nearest]))
     n_weights = max(N_WEIGHTS, int(np.ceil(duration / WEIGHT_PERIOD)))
     weights = _imitate(grid, np.hstack([p_task, q_task]), n_weights, REGULARIZATION)
@@ -173,6 +199,7 @@ def learn_primitive(
         before,
         after,
         switch,
+        travel=travel,
     )
 
 
@@ -304,11 +331,23 @@ class PrimitiveRunner:
             n_weights_per_dim=primitive.n_weights,
             int_dt=DMP_DT,
         )
-        self._dmp.set_weights(primitive.weights)
+        self.scale = self._stretch(travel)
+        weights = primitive.weights.copy()
+        weights[: primitive.n_weights] *= self.scale  # the forcing term along x (task frame)
+        self._dmp.set_weights(weights)
         self._y = np.concatenate([np.zeros(3), quat_multiply(self._to_task, start.quaternion)])
         self._yd = np.zeros(6)
         self._dmp.configure(start_y=self._y.copy(), goal_y=self._goal_vector(goal))
         self.elapsed = 0.0
+
+    def _stretch(self, travel: np.ndarray) -> float:
+        """The factor along x: this run's horizontal travel over the demonstrated one, for a
+        motion with a travel (``Primitive.travel``) that runs along a heading of its own; else 1.
+        Fixed when the run starts, as the task frame is."""
+        distance = float(np.linalg.norm(travel[:2]))
+        if self.primitive.travel <= 0.0 or distance < MIN_HEADING_TRAVEL_M:
+            return 1.0
+        return distance / self.primitive.travel
 
     def _goal_vector(self, goal: Pose) -> np.ndarray:
         g = self._rot.T @ (goal.position - self.start.position)
