@@ -284,7 +284,15 @@ class Completed(Leaf):
 class Action(Leaf):
     """Runs an action's primitive: one DMP step per tick towards (relative object) ∘ T, the goal
     following the object while it moves; succeeds when the motion has ended, the end effector is at
-    its goal and the fingers have settled."""
+    its goal and the fingers have settled.
+
+    A gripper action (grasp, release: the action changes g) keeps the goal where the object was
+    when it began. Its fingers touch the object, or the piece they hold rests on it, so a goal that
+    followed the object would feed the hand's own push back into the hand: releasing a cube into a
+    drawer nudges the drawer, the goal follows it, the hand follows the goal and pushes the drawer
+    shut. An object moved during a gripper action is found by the next tick's conditions, and the
+    action that undid it runs again from the object's new pose.
+    """
 
     def __init__(self, skill: str, action: LearnedAction, memory: TreeMemory):
         super().__init__(name=f"Action {action.index} {action.label}")
@@ -293,6 +301,9 @@ class Action(Leaf):
         self.runner: PrimitiveRunner | None = None
         self._last_gripper = 0.0
         self._overtime = 0.0
+        changes = {v: x for v, x in action.eff.items() if action.pre.get(v) != x}
+        self.holds_goal = "g" in changes
+        self._held: Pose | None = None
 
     def setup(self, **kwargs) -> None:
         """Connect to the robot's view: ``world=`` (see :func:`connect`)."""
@@ -301,13 +312,18 @@ class Action(Leaf):
     def _goal(self) -> Pose:
         if self.world is None:
             raise ExecutionError(f"{self.name}: not connected to a robot (tree.connect)")
+        if self._held is not None:
+            return self._held
         p = self.action.primitive
         return self.world.object_pose(p.relative_object).upright().compose(p.goal_offset)
 
     def initialise(self) -> None:
         self.memory.completed[(self.skill, self.action.index)] = False
+        self._held = None
         if self.world is None:
             return
+        if self.holds_goal:
+            self._held = self._goal()
         self.runner = PrimitiveRunner(self.action.primitive, self.world.ee_pose(), self._goal())
         self._last_gripper = self.world.gripper()
         self._overtime = 0.0

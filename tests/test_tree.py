@@ -2,11 +2,21 @@ import dataclasses
 
 import numpy as np
 import py_trees
+import pytest
 from py_trees.common import Status
 
 from cobt.geometry import Pose
 from cobt.grounding import GroundedState
-from cobt.tree import Action, Completed, Condition, build_tree, connect, render_text, to_btcpp_xml
+from cobt.tree import (
+    Action,
+    Completed,
+    Condition,
+    TreeMemory,
+    build_tree,
+    connect,
+    render_text,
+    to_btcpp_xml,
+)
 
 
 def test_chain_nests_one_atomic_tree_per_action_with_the_last_at_the_root(synthetic_skill):
@@ -147,3 +157,36 @@ def test_tick_once_runs_the_tree_exactly_as_py_trees_generator_tick_does(synthet
     fast.stop(Status.INVALID)
     slow.stop(Status.INVALID)
     assert _snapshot(fast) == _snapshot(slow)
+
+
+class _SlidingWorld(FakeWorld):
+    """A FakeWorld whose objects slide 1 mm along x each tick from the tick ``after`` on."""
+
+    def __init__(self, after):
+        super().__init__(GroundedState(None, None, "near"))
+        self.ticks, self.after = 0, after
+
+    def object_pose(self, name):
+        shift = 0.001 * max(0, self.ticks - self.after)
+        return Pose.of([0.4 + shift, 0.0, 0.2], [1, 0, 0, 0])
+
+
+@pytest.mark.parametrize(
+    "label,follows", [("release", False), ("grasp", False), ("transport", True)]
+)
+def test_a_gripper_action_holds_its_goal_where_the_object_was_when_it_began(
+    synthetic_skill, label, follows
+):
+    # A release whose goal followed a drawer its own push slides would push it further (the
+    # drawer-and-cube composite shut its drawer 2–3 cm that way); a transport follows.
+    action = next(a for a in synthetic_skill.actions if a.label == label)
+    world = _SlidingWorld(after=5)
+    node = Action(synthetic_skill.name, action, TreeMemory())
+    node.setup(world=world)
+    node.initialise()
+    start_goal = node._goal().position.copy()
+    for _ in range(40):
+        world.ticks += 1
+        node.update()
+    moved = float(np.linalg.norm(node._goal().position - start_goal))
+    assert (moved > 0.03) if follows else (moved < 1e-9), (label, moved)
