@@ -90,3 +90,31 @@ def test_the_hand_knocking_a_piece_it_is_not_handling_is_noticed():
     assert watch.first is not None and watch.first[2] == "cylinder", watch.first
     assert "hit the cylinder at t=" in watch.describe()
     assert _sweep_through_the_cylinder("cylinder").first is None  # handled, not knocked
+
+
+def test_a_kit_tray_with_no_room_to_leave_its_piece_behind_is_moved_with_it(synthetic_skill):
+    # Seed 2's layout leaves no spot for the tray 7.5 cm clear of all three pieces once the cube
+    # lies in it (a grid search over the workspace finds none); a reactive move then carries the
+    # cube along rather than being missed.
+    from cobt.geometry import Pose
+    from cobt.sim import tasks
+    from cobt.sim.scenes import kitting
+    from cobt.sim.trial import scene_placements
+
+    layout = scene_placements("kitting", np.random.default_rng(2), tasks.WORKSPACE)
+    robot = SimRobot("kitting", placements=layout)
+    tray = robot.object_pose(kitting.TRAY)
+    floor = kitting.KIT_TRAY_BASE + kitting.PIECE_HALF_HEIGHT["cube"] + 0.001
+    tasks.set_free_pose(robot, "cube", Pose.of(tray.position + [0, 0, floor], tray.quaternion))
+    tasks.settled_poses(robot, 0.5)
+    assert robot.resting_on(kitting.TRAY) == ("cube",)
+    in_tray = robot.object_pose("cube").relative_to(robot.object_pose(kitting.TRAY))
+    harness = ReactiveHarness(
+        synthetic_skill, "kitting", 2, moves=(), layout_ok=kitting.layout_ok, composite=True
+    )
+    harness._jump_sampled(robot, kitting.TRAY)
+    assert len(harness.log) == 1 and "with the cube in it" in harness.log[0], harness.log
+    moved = robot.object_pose(kitting.TRAY)
+    assert np.linalg.norm(moved.position[:2] - tray.position[:2]) >= 0.08
+    after = robot.object_pose("cube").relative_to(moved)
+    assert np.allclose(after.position, in_tray.position, atol=1e-9)

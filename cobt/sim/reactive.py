@@ -6,8 +6,10 @@ order; 1 for a single skill) has run its action ``label`` for ``fraction`` of th
 duration, the object ``role`` ("target" or "goal" of that skill; for a composite also an object's
 name) jumps MOVE_MIN_M–MOVE_MAX_M (further when no spot that near is free). A single skill's
 object lands anywhere in its task region clear of the other objects; a composite's at a spot the
-task's sampler could have chosen, with the task's layout rule holding for the new layout. A
-tracked inner body (a drawer) is moved by moving the object it belongs to.
+task's sampler could have chosen, with the task's layout rule holding for the new layout. When no
+spot keeps the rule with what lies in the object left behind (a kit tray's first piece), the object
+is moved with its contents. A tracked inner body (a drawer) is moved by moving the object it
+belongs to.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from .robot import SimRobot
 # a fraction of its duration), used when the task has none of its own (TaskSpec.reactive_moves).
 REACTIVE_MOVES = (("reach", "target", 0.4), ("transport", "goal", 0.3), ("retreat", "target", 0.5))
 MOVE_MIN_M, MOVE_MAX_M = 0.08, 0.15
+CARRY_ATTEMPTS = 1000  # sampled spots for an object moved with its contents
 
 Move = tuple[int, str, str, float]
 LayoutRule = Callable[[dict, str], bool]
@@ -165,4 +168,22 @@ class ReactiveHarness:
                 robot.move_object(name, float(x), float(y))
                 self.log.append(f"t={robot.time:.1f}s moved {name} {dist * 100:.0f} cm")
                 return
+        # No spot clears what lies in it (a kit tray leaving its first piece behind needs room for
+        # three pieces): move it with its contents, as a person sliding it would.
+        carried = robot.resting_on(name)
+        if carried:
+            rest = {o: p for o, p in layout.items() if o not in carried}
+            for attempt in range(CARRY_ATTEMPTS):
+                far = MOVE_MAX_M * (1 + attempt // 200)
+                x, y, _ = tasks.sample_placements(self.task, self.rng)[name]
+                dist = float(np.hypot(x - here[0], y - here[1]))
+                if not MOVE_MIN_M <= dist <= far:
+                    continue
+                if self.layout_ok({**rest, name: (x, y, layout[name][2])}, name):
+                    robot.move_object(name, float(x), float(y), carry=carried)
+                    self.log.append(
+                        f"t={robot.time:.1f}s moved {name} {dist * 100:.0f} cm "
+                        f"with the {', the '.join(carried)} in it"
+                    )
+                    return
         self.log.append(f"t={robot.time:.1f}s found no free spot to move {name} to")

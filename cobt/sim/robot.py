@@ -13,7 +13,7 @@ physics-fault watch.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 
 import daqp
 import mink
@@ -636,13 +636,50 @@ class SimRobot:
                 f"the table, x in [{x_range[0]:.2f}, {x_range[1]:.2f}] m, |y| <= {mdl.TABLE_HALF[1]} m"
             )
 
-    def move_object(self, name: str, x: float, y: float, yaw: float | None = None) -> None:
+    def move_object(
+        self, name: str, x: float, y: float, yaw: float | None = None, carry: Sequence[str] = ()
+    ) -> None:
         """Relocate an object to rest flat on the table at (x, y), base frame; ``yaw`` None keeps
-        its current heading. For the evaluation harness (reactive trials) only."""
+        its current heading; the free objects ``carry`` (what lies in it: :meth:`resting_on`) keep
+        their pose relative to it. For the evaluation harness (reactive trials) only."""
         self._check_on_table(name, x, y, yaw)
         if yaw is None:
             q = self.object_pose(name).quaternion
             x_axis = quat_multiply(quat_multiply(q, [0.0, 1.0, 0.0, 0.0]), q * [1, -1, -1, -1])
             yaw = float(np.arctan2(x_axis[2], x_axis[1]))
+        held = [(self._free_pose(self._body(o)), o) for o in carry]
+        before = self._free_pose(self._body(name))[2]
         self._place(name, x, y, yaw)
+        after = self._free_pose(self._body(name))[2]
+        for (_, _, pose), other in held:
+            moved = after.compose(pose.relative_to(before))
+            self._place_pose(other, moved)
         mujoco.mj_forward(self.model, self.data)
+
+    def _place_pose(self, name: str, pose: Pose) -> None:
+        """Set a free object (and its loose bodies, rigidly) to ``pose``, at rest."""
+        adr, dof, before = self._free_pose(self._body(name))
+        loose = [self._free_pose(b) for b in self._loose[name]]
+        self.data.qpos[adr : adr + 3] = pose.position
+        self.data.qpos[adr + 3 : adr + 7] = pose.quaternion
+        self.data.qvel[dof : dof + 6] = 0.0
+        for b_adr, b_dof, b_pose in loose:
+            moved = pose.compose(b_pose.relative_to(before))
+            self.data.qpos[b_adr : b_adr + 3] = moved.position
+            self.data.qpos[b_adr + 3 : b_adr + 7] = moved.quaternion
+            self.data.qvel[b_dof : b_dof + 6] = 0.0
+
+    def resting_on(self, name: str) -> tuple[str, ...]:
+        """The free objects touching object ``name`` with their frame above its frame: what lies
+        on it or in it (a piece in a tray)."""
+        m, d = self.model, self.data
+        root = int(m.body_rootid[self._body(name)])
+        roots = {int(m.body_rootid[self._body(o)]): o for o in self.free_objects if o != name}
+        z = self.object_pose(name).position[2]
+        found = set()
+        for c in d.contact[: d.ncon]:
+            a, b = (int(m.body_rootid[m.geom_bodyid[g]]) for g in (c.geom1, c.geom2))
+            other = roots.get(b if a == root else a if b == root else -1)
+            if other is not None and self.object_pose(other).position[2] > z:
+                found.add(other)
+        return tuple(o for o in self.free_objects if o in found)
