@@ -45,6 +45,7 @@ class RobotWorld:
             tgt = robot.object_pose(s.target).position
             goal = s.grounder.goal_position(robot.object_pose(s.goal))
             self._start_distance[s.name] = float(np.linalg.norm(tgt - goal))
+        self._near: set[str] = set()  # skills whose held target has come near its goal
         # The snapshot of the robot's current instant (robot.time): every leaf of a tick reads
         # the same poses and grounded states, each measured or grounded once.
         self._time = -1.0
@@ -73,12 +74,24 @@ class RobotWorld:
             goal = gr.goal_position(self.object_pose(s.goal))
             # e as ground_at decides it (it does not depend on the start distance), so that the
             # state is grounded once
-            if not (g == "close" and length(ee - target) <= gr.threshold):
+            held = g == "close" and length(ee - target) <= gr.threshold
+            if not held:
                 # On a live robot, design §4's "start" is where the target was last picked up:
                 # while it is not held its start distance follows it, so a target that someone
                 # moves (or that is put down) nearer its goal is not "near" it.
                 self._start_distance[skill] = length(target - goal)
-            st = gr.ground_at(g, ee, target, goal, self._start_distance[skill])
+            # Once a held target has come near its goal it stays near until it is back as far as
+            # where it was picked up: a target picked up close to its goal (its start distance
+            # little more than the threshold plus its distance at the transport's end) would
+            # otherwise flip between near and not at the next action's first motion, and the tree
+            # would re-run the transport instead of going on (a pour whose cup was moved near its
+            # set-down spot).
+            band = gr.threshold if skill in self._near else 0.0
+            st = gr.ground_at(g, ee, target, goal, self._start_distance[skill] + band)
+            if held and st.o is not None:
+                self._near.add(skill)
+            else:
+                self._near.discard(skill)
             self._states[skill] = st
         return st
 

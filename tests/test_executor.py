@@ -111,3 +111,46 @@ def test_a_target_moved_nearer_its_goal_while_not_held_is_not_near(skill):
     scene.time, scene.cube = 3.0, scene.np.array([0.45, -0.1, 0.1])  # carried 10 cm nearer
     scene.tcp = scene.cube.copy()
     assert world.state(skill.name).o == "near"
+
+
+class _Carried:
+    """A stand-in robot whose hand holds the cube at a scripted distance from its place."""
+
+    def __init__(self, skill):
+        import numpy as np
+
+        from cobt.geometry import Pose
+
+        self.np, self.pose = np, Pose
+        self.object_names = ("cube", "tray")
+        self.tray = Pose.of([0.45, -0.2, 0.0])
+        self.place = skill.grounder.goal_position(self.tray)
+        self.time, self.closed, self.d = 0.0, 0.0, 0.30
+
+    def _cube(self):
+        return self.place + self.np.array([self.d, 0.0, 0.0])
+
+    def object_pose(self, name):
+        return self.tray if name == "tray" else self.pose.of(self._cube())
+
+    def ee_pose(self):
+        return self.pose.of(self._cube())
+
+    def gripper(self):
+        return self.closed
+
+
+def test_a_held_target_that_came_near_its_goal_stays_near_until_back_where_it_was_picked_up(skill):
+    # Picked up 30 cm from its place: near from 25 cm; once near it stays near up to 30 cm, so
+    # the next action's first motion (a pour swinging the cup 1 cm back) does not re-run the
+    # transport. Set down, the start distance follows the cube again.
+    robot = _Carried(skill)
+    world = SimWorld(robot, [skill])
+    seen = []
+    for t, (closed, d) in enumerate(
+        [(0.0, 0.30), (1.0, 0.30), (1.0, 0.27), (1.0, 0.24), (1.0, 0.27), (1.0, 0.31), (1.0, 0.27)]
+        + [(0.0, 0.27), (1.0, 0.27), (1.0, 0.24)]
+    ):
+        robot.time, robot.closed, robot.d = float(t), closed, d
+        seen.append(world.state(skill.name).o)
+    assert seen == [None, None, None, "near", "near", None, None, None, None, None], seen
