@@ -286,12 +286,12 @@ class Action(Leaf):
     following the object while it moves; succeeds when the motion has ended, the end effector is at
     its goal and the fingers have settled.
 
-    A gripper action (grasp, release: the action changes g) keeps the goal where the object was
-    when it began. Its fingers touch the object, or the piece they hold rests on it, so a goal that
-    followed the object would feed the hand's own push back into the hand: releasing a cube into a
-    drawer nudges the drawer, the goal follows it, the hand follows the goal and pushes the drawer
-    shut. An object moved during a gripper action is found by the next tick's conditions, and the
-    action that undid it runs again from the object's new pose.
+    A release keeps its goal where its relative object was when the release began. The piece it
+    sets down rests on that object, so a goal that followed the object would feed the hand's own
+    push back into the hand: releasing a cube into a drawer nudges the drawer, the goal follows it,
+    the hand follows the goal and pushes the drawer shut. An object moved during a release is found
+    by the next tick's conditions, and the action that undid it runs again from the object's new
+    pose. A grasp follows its object: the closing fingers centre it, and the hand stays on it.
     """
 
     def __init__(self, skill: str, action: LearnedAction, memory: TreeMemory):
@@ -302,7 +302,7 @@ class Action(Leaf):
         self._last_gripper = 0.0
         self._overtime = 0.0
         changes = {v: x for v, x in action.eff.items() if action.pre.get(v) != x}
-        self.holds_goal = "g" in changes
+        self.holds_goal = changes.get("g") == "open"
         self._held: Pose | None = None
 
     def setup(self, **kwargs) -> None:

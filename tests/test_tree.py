@@ -172,13 +172,13 @@ class _SlidingWorld(FakeWorld):
 
 
 @pytest.mark.parametrize(
-    "label,follows", [("release", False), ("grasp", False), ("transport", True)]
+    "label,follows", [("release", False), ("grasp", True), ("transport", True)]
 )
-def test_a_gripper_action_holds_its_goal_where_the_object_was_when_it_began(
+def test_a_release_holds_its_goal_where_the_object_was_when_it_began(
     synthetic_skill, label, follows
 ):
     # A release whose goal followed a drawer its own push slides would push it further (the
-    # drawer-and-cube composite shut its drawer 2–3 cm that way); a transport follows.
+    # drawer-and-cube composite shut its drawer 2–3 cm that way); a grasp and a transport follow.
     action = next(a for a in synthetic_skill.actions if a.label == label)
     world = _SlidingWorld(after=5)
     node = Action(synthetic_skill.name, action, TreeMemory())
