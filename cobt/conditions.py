@@ -29,6 +29,10 @@ CONFLICT_KINDS = ("livelock", "no_change", "goal_not_reached", "flip_inside")
 REASON_KINDS = ("holds_before", "changed", "needed_by", "task_goal")
 """Reason kinds: why a precondition (holds_before) or an effect (the others) is there."""
 
+answers_kept = asp.answers_kept
+"""A block inside which the same condition facts are solved once (learning a skill, then storing
+it with the reasons of its facts: :func:`cobt.asp.answers_kept`)."""
+
 
 class StatesInputError(LogicError):
     """Grounded states (a JSON file or Python values) are malformed: names the state, key, value."""

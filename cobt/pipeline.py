@@ -163,10 +163,13 @@ def learn_and_store(
     """Learn ``demo`` (read from a file of sha256 ``digest`` since ``t0``, perf_counter s, its
     reading already in ``timer``) with :func:`learn`'s ``options`` and store it: the stored skill
     with every stage's time and the total since ``t0``."""
-    skill = learn(demo, name, timer=timer, **options)
-    if store:
-        with timer.stage("store"):
-            kb.save(dataclasses.replace(skill, source_sha256=digest, timing_s=dict(timer.timing)))
+    with conditions.answers_kept():  # storing derives the reasons of the facts just solved
+        skill = learn(demo, name, timer=timer, **options)
+        if store:
+            with timer.stage("store"):
+                kb.save(
+                    dataclasses.replace(skill, source_sha256=digest, timing_s=dict(timer.timing))
+                )
     timing = dict(timer.timing)
     timing["total"] = round(time.perf_counter() - t0, 5)
     return dataclasses.replace(skill, source_sha256=digest, timing_s=timing)

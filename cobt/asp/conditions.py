@@ -10,7 +10,9 @@ Long because it declares every input and output predicate of the six condition p
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import contextlib
+import contextvars
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -418,8 +420,34 @@ def facts_text(facts: Iterable[Predicate]) -> str:
 
 def solve_conditions(facts: Iterable[Predicate] = (), texts: Sequence[str] = ()) -> ConditionAtoms:
     """Derive conditions, conflicts and reasons from :func:`condition_facts` output, or from
-    the same facts as ASP text (``texts``: a skill's stored ``facts.lp``)."""
-    return typed_record(ConditionAtoms, solve(CONDITION_PROGRAMS, facts, texts=texts))
+    the same facts as ASP text (``texts``: a skill's stored ``facts.lp``). Inside
+    :func:`answers_kept`, the same facts are solved once."""
+    facts = tuple(facts)
+    kept = _kept.get()
+    if kept is None:
+        return typed_record(ConditionAtoms, solve(CONDITION_PROGRAMS, facts, texts=texts))
+    key = "\n".join([facts_text(facts)] * bool(facts) + list(texts))
+    if key not in kept:
+        kept[key] = typed_record(ConditionAtoms, solve(CONDITION_PROGRAMS, facts, texts=texts))
+    return kept[key]
+
+
+_kept: contextvars.ContextVar[dict[str, ConditionAtoms] | None] = contextvars.ContextVar(
+    "cobt_condition_answers", default=None
+)
+
+
+@contextlib.contextmanager
+def answers_kept() -> Iterator[None]:
+    """While inside, :func:`solve_conditions` answers the same facts (typed, or as the text they
+    are stored as) from the answer it gave first: learning a skill and storing it (whose
+    ``derived.lp`` holds the reasons of its ``facts.lp``) solve the same facts twice. Nothing is
+    kept after the block, so a learning is never answered from another's solve."""
+    token = _kept.set({})
+    try:
+        yield
+    finally:
+        _kept.reset(token)
 
 
 def solve_repairs(facts: Iterable[Predicate]) -> tuple[RepairAtoms, ...]:
