@@ -20,8 +20,9 @@ Layout (documented in ``kb/README.md``)::
       .lock                            held (flock) while the store is written
 
 There are no symbolic links: a copied (``cp -r``) or zipped knowledge base loads. A write builds a
-complete version folder under a ``.tmp-`` name, fsyncs its files, renames it into place and then
-swaps ``current`` atomically (temp file, fsync, ``os.replace``, fsync of the folder): a write killed
+complete version folder under a ``.tmp-`` name and the new ``current`` under another, fsyncs them
+(all at once), renames the folder into place (fsync of the name folder) and then swaps ``current``
+atomically (``os.replace``, fsync of the folder): a write killed
 at any moment leaves the previous version current and readable. ``.tmp-`` leftovers are removed when
 the knowledge base is next opened. No operation follows a symbolic link found inside the store.
 
@@ -47,6 +48,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -602,9 +604,9 @@ class KnowledgeBase:
                 os.mkdir(tmp)
                 try:
                     vid = _version_id(1)
-                    _write_version(tmp / vid, files)
-                    _write_file(tmp / CURRENT, (vid + "\n").encode())
-                    _fsync_dir(tmp)
+                    written = _write_version(tmp / vid, files, sync=False)
+                    _write_file(tmp / CURRENT, (vid + "\n").encode(), sync=False)
+                    _fsync_all([*written, tmp / CURRENT, tmp])
                     os.rename(tmp, ndir)
                     _fsync_dir(kdir)
                 except BaseException:
@@ -614,14 +616,23 @@ class KnowledgeBase:
             numbers = [n for _, n in self._versions(kind, name)]
             vid = _version_id(max(numbers, default=0) + 1)
             tmp = ndir / f"{TMP}{uuid.uuid4().hex}"
+            pointer = ndir / f"{TMP}{CURRENT}-{uuid.uuid4().hex}"
             try:
-                _write_version(tmp, files)
+                # The version's files and the new pointer are flushed together, before either is
+                # renamed into place; then the version's name, then the pointer's (in that order,
+                # so that `current` never names a version that a crash could lose).
+                written = _write_version(tmp, files, sync=False)
+                _write_file(pointer, (vid + "\n").encode(), sync=False)
+                _fsync_all([*written, pointer])
                 os.rename(tmp, ndir / vid)
                 _fsync_dir(ndir)
+                os.replace(pointer, ndir / CURRENT)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(pointer)
                 raise
-            self._write_pointer(ndir, vid)
+            _fsync_dir(ndir)
             return ndir / vid
 
     def _write_pointer(self, ndir: Path, vid: str) -> None:
@@ -896,19 +907,48 @@ def _read_text(path: Path) -> str:
     return _read_bytes(path).decode("utf-8")
 
 
-def _write_file(path: Path, data: bytes) -> None:
+def _write_file(path: Path, data: bytes, sync: bool = True) -> None:
+    """A new file ``path`` holding ``data``; flushed to disk unless ``sync`` is False (the caller
+    then flushes it with :func:`_fsync_all` before it renames anything that makes it count)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
         f.flush()
-        os.fsync(f.fileno())
+        if sync:
+            os.fsync(f.fileno())
 
 
-def _write_version(path: Path, files: dict[str, bytes]) -> None:
+def _write_version(path: Path, files: dict[str, bytes], sync: bool = True) -> list[Path]:
+    """A new folder ``path`` holding ``files``; what was written (the files, then the folder),
+    flushed to disk unless ``sync`` is False (see :func:`_write_file`)."""
     os.mkdir(path)
     for name, data in files.items():
-        _write_file(path / name, data)
-    _fsync_dir(path)
+        _write_file(path / name, data, sync)
+    written = [path / name for name in files] + [path]
+    if sync:
+        _fsync_dir(path)
+    return written
+
+
+def _fsync_all(paths: list[Path]) -> None:
+    """Flush every file and folder of ``paths`` to disk, all at once: the file system commits
+    concurrent flushes together (ext4: one journal commit), so a version of five files costs
+    about one flush rather than six in a row. Returns when all are flushed; raises the first
+    failure. Threads of their own, not a shared pool: a pool's idle threads do not survive a
+    fork, and a forked child would wait on them."""
+    fds: list[int] = []
+    try:
+        for p in paths:
+            fds.append(os.open(p, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC))
+        if len(fds) == 1:
+            os.fsync(fds[0])
+            return
+        with ThreadPoolExecutor(max_workers=len(fds)) as pool:
+            for done in [pool.submit(os.fsync, fd) for fd in fds]:
+                done.result()
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 def _remove(path: Path) -> None:
