@@ -20,6 +20,8 @@ Long because the checks for sense belong with the format they check: one boundar
 
 from __future__ import annotations
 
+import codecs
+import hashlib
 import io
 import stat
 import warnings
@@ -198,7 +200,15 @@ def _running_median(x: np.ndarray, width: int) -> np.ndarray:
 
 def read_csv(path: str | Path) -> Demonstration:
     """Read and validate a demonstration CSV file (design §2)."""
-    path = Path(path)
+    return _read_csv(Path(path), digest=False)[0]
+
+
+def read_csv_digest(path: str | Path) -> tuple[Demonstration, str]:
+    """:func:`read_csv`, and the sha256 (hex) of the file's bytes: the file is read once."""
+    return _read_csv(Path(path), digest=True)
+
+
+def _read_csv(path: Path, digest: bool) -> tuple[Demonstration, str]:
     try:
         st = path.stat()
     except FileNotFoundError:
@@ -213,26 +223,42 @@ def read_csv(path: str | Path) -> Demonstration:
         raise DemonstrationError(
             f"{path}: {st.st_size / 1e9:.1f} GB; at most {MAX_CSV_BYTES / 1e9:.0f} GB of CSV"
         )
-    try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
-        with path.open(encoding="utf-8-sig") as f:
-            header = _header(f.readline(), str(path))
-            with warnings.catch_warnings():  # no rows: a warning, then the check of the count
-                warnings.simplefilter("ignore", UserWarning)
-                table = np.loadtxt(f, delimiter=",", ndmin=2)  # streamed: no copy of the text
-        return _checked(header, table, str(path))
-    except (ValueError, MemoryError):  # a bad cell or byte: located from the lines below
-        pass
-    except OSError as exc:
-        raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
-    except UnicodeDecodeError as exc:
-        raise DemonstrationError(f"{path}: not a text CSV file ({exc.reason})") from None
+        data = path.read_bytes()
     except MemoryError:
         raise DemonstrationError(f"{path}: too large to read into memory") from None
     except OSError as exc:
         raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    return _parse_lines(lines, str(path))
+    return _parse_bytes(data, str(path)), hashlib.sha256(data).hexdigest() if digest else ""
+
+
+def _parse_bytes(data: bytes, source: str) -> Demonstration:
+    """Parse and validate the bytes of a CSV file. An ASCII file (``\\n`` or ``\\r\\n`` line
+    ends) is parsed from its bytes as they are (no decoded copy of the text); anything else, and
+    any bad cell or byte, goes through :func:`_parse_lines`, which locates what is wrong."""
+    if data.startswith(codecs.BOM_UTF8):  # written by spreadsheet programs; no column name
+        data = data[len(codecs.BOM_UTF8) :]
+    if data.isascii():
+        if b"\r" in data:  # the \r\n of a spreadsheet export; a lone \r is left to the lines
+            data = data.replace(b"\r\n", b"\n")
+        if b"\r" not in data:
+            f = io.BytesIO(data)  # shares the bytes
+            header = _header(f.readline().decode("ascii"), source)
+            try:
+                with warnings.catch_warnings():  # no rows: a warning, then the check of the count
+                    warnings.simplefilter("ignore", UserWarning)
+                    table = np.loadtxt(f, delimiter=",", ndmin=2, encoding="latin1")
+                return _checked(header, table, source)
+            except (ValueError, MemoryError):  # a bad cell: located from the lines below
+                pass
+    try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
+        lines = data.decode("utf-8-sig").splitlines()
+    except UnicodeDecodeError as exc:
+        raise DemonstrationError(f"{source}: not a text CSV file ({exc.reason})") from None
+    except MemoryError:
+        raise DemonstrationError(f"{source}: too large to read into memory") from None
+    del data
+    return _parse_lines(lines, source)
 
 
 def parse_csv(text: str, source: str = "<csv>") -> Demonstration:

@@ -11,7 +11,6 @@ boundaries, states, interiors, measurements, the closed-gripper mask), a
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -144,8 +143,7 @@ def learn_file(
     timer = Timer()
     t0 = time.perf_counter()
     with timer.stage("read"):
-        demo = demonstration.read_csv(path)
-        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        demo, digest = demonstration.read_csv_digest(path)
     options = dict(target=target, goal=goal, threshold=threshold, repair=repair)
     return learn_and_store(demo, name, kb, digest, t0, timer, store, sampling=sampling, **options)
 
