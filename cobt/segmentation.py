@@ -440,7 +440,7 @@ class SegmentationTrace:
         """The trace as JSON (``trace.json`` of a skill version): 1 ms, 0.1 mm/s, 1e-4 closedness."""
 
         def r(x: np.ndarray, digits: int) -> list[float]:
-            return [round(float(v), digits) + 0.0 for v in x]
+            return [round(v, digits) + 0.0 for v in np.asarray(x, float).tolist()]
 
         return {
             "format": TRACE_FORMAT,
