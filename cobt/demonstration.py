@@ -229,28 +229,12 @@ def _read_csv(path: Path, digest: bool) -> tuple[Demonstration, str]:
         raise DemonstrationError(f"{path}: too large to read into memory") from None
     except OSError as exc:
         raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    return _parse_bytes(data, str(path)), hashlib.sha256(data).hexdigest() if digest else ""
-
-
-def _parse_bytes(data: bytes, source: str) -> Demonstration:
-    """Parse and validate the bytes of a CSV file. An ASCII file (``\\n`` or ``\\r\\n`` line
-    ends) is parsed from its bytes as they are (no decoded copy of the text); anything else, and
-    any bad cell or byte, goes through :func:`_parse_lines`, which locates what is wrong."""
-    if data.startswith(codecs.BOM_UTF8):  # written by spreadsheet programs; no column name
-        data = data[len(codecs.BOM_UTF8) :]
-    if data.isascii():
-        if b"\r" in data:  # the \r\n of a spreadsheet export; a lone \r is left to the lines
-            data = data.replace(b"\r\n", b"\n")
-        if b"\r" not in data:
-            f = io.BytesIO(data)  # shares the bytes
-            header = _header(f.readline().decode("ascii"), source)
-            try:
-                with warnings.catch_warnings():  # no rows: a warning, then the check of the count
-                    warnings.simplefilter("ignore", UserWarning)
-                    table = np.loadtxt(f, delimiter=",", ndmin=2, encoding="latin1")
-                return _checked(header, table, source)
-            except (ValueError, MemoryError):  # a bad cell: located from the lines below
-                pass
+    sha256 = hashlib.sha256(data).hexdigest() if digest else ""
+    source = str(path)
+    parsed = _table_of_bytes(data, source)
+    if parsed is not None:
+        del data  # not held while the table is checked: a long recording's peak memory
+        return _checked(*parsed, source), sha256
     try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
         lines = data.decode("utf-8-sig").splitlines()
     except UnicodeDecodeError as exc:
@@ -258,7 +242,29 @@ def _parse_bytes(data: bytes, source: str) -> Demonstration:
     except MemoryError:
         raise DemonstrationError(f"{source}: too large to read into memory") from None
     del data
-    return _parse_lines(lines, source)
+    return _parse_lines(lines, source), sha256
+
+
+def _table_of_bytes(data: bytes, source: str) -> tuple[list[str], np.ndarray] | None:
+    """The header and the numeric table of an ASCII CSV file's bytes (``\\n`` or ``\\r\\n`` line
+    ends), parsed as they are (no decoded copy of the text). None for anything else and for a
+    bad cell or byte: :func:`_parse_lines` then parses the text and locates what is wrong."""
+    if data.startswith(codecs.BOM_UTF8):  # written by spreadsheet programs; no column name
+        data = data[len(codecs.BOM_UTF8) :]
+    if not data.isascii():
+        return None
+    if b"\r" in data:  # the \r\n of a spreadsheet export; a lone \r is left to the lines
+        data = data.replace(b"\r\n", b"\n")
+        if b"\r" in data:
+            return None
+    f = io.BytesIO(data)  # shares the bytes
+    header = _header(f.readline().decode("ascii"), source)
+    try:
+        with warnings.catch_warnings():  # no rows: a warning, then the check of the count
+            warnings.simplefilter("ignore", UserWarning)
+            return header, np.loadtxt(f, delimiter=",", ndmin=2, encoding="latin1")
+    except (ValueError, MemoryError):
+        return None
 
 
 def parse_csv(text: str, source: str = "<csv>") -> Demonstration:
