@@ -20,6 +20,8 @@ Long because the checks for sense belong with the format they check: one boundar
 
 from __future__ import annotations
 
+import codecs
+import hashlib
 import io
 import stat
 import warnings
@@ -198,7 +200,15 @@ def _running_median(x: np.ndarray, width: int) -> np.ndarray:
 
 def read_csv(path: str | Path) -> Demonstration:
     """Read and validate a demonstration CSV file (design §2)."""
-    path = Path(path)
+    return _read_csv(Path(path), digest=False)[0]
+
+
+def read_csv_digest(path: str | Path) -> tuple[Demonstration, str]:
+    """:func:`read_csv`, and the sha256 (hex) of the file's bytes: the file is read once."""
+    return _read_csv(Path(path), digest=True)
+
+
+def _read_csv(path: Path, digest: bool) -> tuple[Demonstration, str]:
     try:
         st = path.stat()
     except FileNotFoundError:
@@ -213,26 +223,48 @@ def read_csv(path: str | Path) -> Demonstration:
         raise DemonstrationError(
             f"{path}: {st.st_size / 1e9:.1f} GB; at most {MAX_CSV_BYTES / 1e9:.0f} GB of CSV"
         )
-    try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
-        with path.open(encoding="utf-8-sig") as f:
-            header = _header(f.readline(), str(path))
-            with warnings.catch_warnings():  # no rows: a warning, then the check of the count
-                warnings.simplefilter("ignore", UserWarning)
-                table = np.loadtxt(f, delimiter=",", ndmin=2)  # streamed: no copy of the text
-        return _checked(header, table, str(path))
-    except (ValueError, MemoryError):  # a bad cell or byte: located from the lines below
-        pass
-    except OSError as exc:
-        raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
     try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()
-    except UnicodeDecodeError as exc:
-        raise DemonstrationError(f"{path}: not a text CSV file ({exc.reason})") from None
+        data = path.read_bytes()
     except MemoryError:
         raise DemonstrationError(f"{path}: too large to read into memory") from None
     except OSError as exc:
         raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    return _parse_lines(lines, str(path))
+    sha256 = hashlib.sha256(data).hexdigest() if digest else ""
+    source = str(path)
+    parsed = _table_of_bytes(data, source)
+    if parsed is not None:
+        del data  # not held while the table is checked: a long recording's peak memory
+        return _checked(*parsed, source), sha256
+    try:  # utf-8-sig: the byte-order mark spreadsheet programs write is no column name
+        lines = data.decode("utf-8-sig").splitlines()
+    except UnicodeDecodeError as exc:
+        raise DemonstrationError(f"{source}: not a text CSV file ({exc.reason})") from None
+    except MemoryError:
+        raise DemonstrationError(f"{source}: too large to read into memory") from None
+    del data
+    return _parse_lines(lines, source), sha256
+
+
+def _table_of_bytes(data: bytes, source: str) -> tuple[list[str], np.ndarray] | None:
+    """The header and the numeric table of an ASCII CSV file's bytes (``\\n`` or ``\\r\\n`` line
+    ends), parsed as they are (no decoded copy of the text). None for anything else and for a
+    bad cell or byte: :func:`_parse_lines` then parses the text and locates what is wrong."""
+    if data.startswith(codecs.BOM_UTF8):  # written by spreadsheet programs; no column name
+        data = data[len(codecs.BOM_UTF8) :]
+    if not data.isascii():
+        return None
+    if b"\r" in data:  # the \r\n of a spreadsheet export; a lone \r is left to the lines
+        data = data.replace(b"\r\n", b"\n")
+        if b"\r" in data:
+            return None
+    f = io.BytesIO(data)  # shares the bytes
+    header = _header(f.readline().decode("ascii"), source)
+    try:
+        with warnings.catch_warnings():  # no rows: a warning, then the check of the count
+            warnings.simplefilter("ignore", UserWarning)
+            return header, np.loadtxt(f, delimiter=",", ndmin=2, encoding="latin1")
+    except (ValueError, MemoryError):
+        return None
 
 
 def parse_csv(text: str, source: str = "<csv>") -> Demonstration:

@@ -11,7 +11,6 @@ boundaries, states, interiors, measurements, the closed-gripper mask), a
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
@@ -144,8 +143,7 @@ def learn_file(
     timer = Timer()
     t0 = time.perf_counter()
     with timer.stage("read"):
-        demo = demonstration.read_csv(path)
-        digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        demo, digest = demonstration.read_csv_digest(path)
     options = dict(target=target, goal=goal, threshold=threshold, repair=repair)
     return learn_and_store(demo, name, kb, digest, t0, timer, store, sampling=sampling, **options)
 
@@ -163,10 +161,13 @@ def learn_and_store(
     """Learn ``demo`` (read from a file of sha256 ``digest`` since ``t0``, perf_counter s, its
     reading already in ``timer``) with :func:`learn`'s ``options`` and store it: the stored skill
     with every stage's time and the total since ``t0``."""
-    skill = learn(demo, name, timer=timer, **options)
-    if store:
-        with timer.stage("store"):
-            kb.save(dataclasses.replace(skill, source_sha256=digest, timing_s=dict(timer.timing)))
+    with conditions.answers_kept():  # storing derives the reasons of the facts just solved
+        skill = learn(demo, name, timer=timer, **options)
+        if store:
+            with timer.stage("store"):
+                kb.save(
+                    dataclasses.replace(skill, source_sha256=digest, timing_s=dict(timer.timing))
+                )
     timing = dict(timer.timing)
     timing["total"] = round(time.perf_counter() - t0, 5)
     return dataclasses.replace(skill, source_sha256=digest, timing_s=timing)
