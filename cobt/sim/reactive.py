@@ -28,7 +28,8 @@ from .robot import SimRobot
 # a fraction of its duration), used when the task has none of its own (TaskSpec.reactive_moves).
 REACTIVE_MOVES = (("reach", "target", 0.4), ("transport", "goal", 0.3), ("retreat", "target", 0.5))
 MOVE_MIN_M, MOVE_MAX_M = 0.08, 0.15
-CARRY_ATTEMPTS = 1000  # sampled spots for an object moved with its contents
+SAMPLED_ATTEMPTS = 2000  # draws of the task's sampler for a composite's object
+CARRY_ATTEMPTS = 1000  # the same for an object moved with its contents
 
 Move = tuple[int, str, str, float]
 LayoutRule = Callable[[dict, str], bool]
@@ -158,32 +159,38 @@ class ReactiveHarness:
                 float(np.arctan2(x_axis[1], x_axis[0])),
             )
         here = np.array(layout[name][:2])
-        for attempt in range(2000):
-            far = MOVE_MAX_M * (1 + attempt // 200)
-            x, y, _ = tasks.sample_placements(self.task, self.rng)[name]
-            dist = float(np.hypot(x - here[0], y - here[1]))
-            if not MOVE_MIN_M <= dist <= far:
-                continue
-            if self.layout_ok({**layout, name: (x, y, layout[name][2])}, name):
-                robot.move_object(name, float(x), float(y))
-                self.log.append(f"t={robot.time:.1f}s moved {name} {dist * 100:.0f} cm")
-                return
+        spot = self._spot(name, layout, here, SAMPLED_ATTEMPTS)
+        if spot is not None:
+            robot.move_object(name, spot[0], spot[1])
+            self.log.append(f"t={robot.time:.1f}s moved {name} {spot[2] * 100:.0f} cm")
+            return
         # No spot clears what lies in it (a kit tray leaving its first piece behind needs room for
         # three pieces): move it with its contents, as a person sliding it would.
         carried = robot.resting_on(name)
         if carried:
             rest = {o: p for o, p in layout.items() if o not in carried}
-            for attempt in range(CARRY_ATTEMPTS):
-                far = MOVE_MAX_M * (1 + attempt // 200)
-                x, y, _ = tasks.sample_placements(self.task, self.rng)[name]
-                dist = float(np.hypot(x - here[0], y - here[1]))
-                if not MOVE_MIN_M <= dist <= far:
-                    continue
-                if self.layout_ok({**rest, name: (x, y, layout[name][2])}, name):
-                    robot.move_object(name, float(x), float(y), carry=carried)
-                    self.log.append(
-                        f"t={robot.time:.1f}s moved {name} {dist * 100:.0f} cm "
-                        f"with the {', the '.join(carried)} in it"
-                    )
-                    return
+            spot = self._spot(name, rest, here, CARRY_ATTEMPTS)
+            if spot is not None:
+                robot.move_object(name, spot[0], spot[1], carry=carried)
+                self.log.append(
+                    f"t={robot.time:.1f}s moved {name} {spot[2] * 100:.0f} cm "
+                    f"with the {', the '.join(carried)} in it"
+                )
+                return
         self.log.append(f"t={robot.time:.1f}s found no free spot to move {name} to")
+
+    def _spot(
+        self, name: str, layout: dict, here: np.ndarray, attempts: int
+    ) -> tuple[float, float, float] | None:
+        """(x, y, distance moved) of a spot for ``name`` drawn from the task's sampler, MOVE_MIN_M
+        to a reach that widens every 200 draws, with the layout rule holding; None after
+        ``attempts`` draws."""
+        for attempt in range(attempts):
+            far = MOVE_MAX_M * (1 + attempt // 200)
+            x, y, _ = tasks.sample_placements(self.task, self.rng)[name]
+            dist = float(np.hypot(x - here[0], y - here[1]))
+            if MOVE_MIN_M <= dist <= far and self.layout_ok(
+                {**layout, name: (x, y, layout[name][2])}, name
+            ):
+                return float(x), float(y), dist
+        return None
