@@ -227,8 +227,17 @@ class KnockWatch:
         handled = set() if part is None else {part.target, self._root(robot, part.target)}
         carried = part.target if part is not None else None
         carrying = carried is not None and robot.gripper() > self.closed_above
-        for c in d.contact[: d.ncon]:
-            bodies = [int(m.body_rootid[m.geom_bodyid[g]]) for g in (c.geom1, c.geom2)]
+        # Only a contact with the arm, or with the carried target, can start a knock: those are
+        # picked out in one array operation (most contacts, objects on the table, are neither),
+        # then looked at one by one in MuJoCo's order.
+        actors = [self.arm_root]
+        if carrying:
+            actors += [b for b, name in self.roots.items() if name in handled]
+        roots = m.body_rootid[m.geom_bodyid[d.contact.geom]]  # (ncon, 2)
+        touching = np.flatnonzero(np.isin(roots, actors).any(axis=1))
+        for k in touching.tolist():
+            c = d.contact[k]
+            bodies = [int(b) for b in roots[k]]
             for this, other, geom in ((0, 1, c.geom2), (1, 0, c.geom1)):
                 hit = self.roots.get(bodies[this])
                 if hit is None or hit in handled or hit in self.pending:
