@@ -15,7 +15,7 @@ from ..knowledge_base import KnowledgeBase
 from ..sim.evaluation import (
     COMPOSITE_EVALUATIONS,
     PAPER_TASKS,
-    evaluate_task,
+    evaluate_tasks,
     format_table,
     write_chart,
     write_results,
@@ -199,22 +199,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
     out = Path(args.out)
     t0 = time.perf_counter()
     per_task = args.trials + args.reactive
-    results = []
     with Progress("eval", len(tasks) * per_task, unit="trials") as line:
-        for i, t in enumerate(tasks):
-            results.append(
-                evaluate_task(
-                    t,
-                    args.trials,
-                    args.reactive,
-                    args.seed,
-                    out / t,
-                    args.jobs,
-                    line.say,
-                    args.perturb,
-                    advance=line.hook(f"eval {t} ({i + 1}/{len(tasks)})", offset=i * per_task),
-                )
-            )
+        results = evaluate_tasks(
+            tasks,
+            args.trials,
+            args.reactive,
+            args.seed,
+            out,
+            args.jobs,
+            line.say,
+            args.perturb,
+            advance=line.hook("eval"),
+        )
     print()
     print(format_table(results))
     print(

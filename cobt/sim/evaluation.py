@@ -14,7 +14,7 @@ import json
 import multiprocessing
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from importlib import import_module
@@ -148,31 +148,30 @@ def _learn(
     return float(rec.t[-1] - rec.t[0]), time.perf_counter() - t0, len(learned.actions)
 
 
-def evaluate_task(
+def _prepare(
     task: str,
     trials: int,
     reactive: int,
     seed: int,
     out_dir: Path,
-    jobs: int = 1,
-    progress: Callable[[str], None] = lambda line: None,
     cell: str = "none",
     advance: Callable[[str, int, int], None] = lambda what, done, total: None,
-) -> TaskResult:
-    """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
-    ``reactive`` reactive trials; ``progress`` gets a line per step and per trial. ``cell``: the
-    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`). ``advance(what, trials
-    done, trials)`` is told what runs now (for a progress line)."""
+) -> tuple[TaskResult, list[tuple], list[str]]:
+    """Record the demonstration(s) of ``task`` and learn (and compose) it in ``out_dir``: its
+    result so far (demonstration and programming time), its trials as :func:`_trial_job`'s
+    arguments (normal ones, then reactive ones) and the lines it has to say. Runs in a worker
+    process of the evaluation's pool, or in the evaluation's own."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     kb = KnowledgeBase(out_dir / "kb")
     spec = COMPOSITE_EVALUATIONS.get(task)
+    lines = []
     if spec is None:
         demo_s, programming, n = _learn(task, task, seed, out_dir, kb, advance)
         result = TaskResult(
             task, demo_time_s=round(demo_s, 2), programming_time_s=round(programming, 3)
         )
-        progress(
+        lines.append(
             f"{task}: demonstration {result.demo_time_s:.1f} s, learned {n} actions "
             f"in {programming:.2f} s"
         )
@@ -183,7 +182,9 @@ def evaluate_task(
             # separate demonstrations, each its own seed
             d, p, n = _learn(demo_task, skill, seed + k, out_dir, kb, advance)
             demo_s, programming = demo_s + d, programming + p
-            progress(f"{task}: {skill} from one {demo_task} demonstration ({d:.1f} s), {n} actions")
+            lines.append(
+                f"{task}: {skill} from one {demo_task} demonstration ({d:.1f} s), {n} actions"
+            )
         advance(f"composing {task}", 0, 0)
         scene = goal_scene(task, seed)
         save_scene(scene, out_dir / "scene.json")
@@ -191,7 +192,7 @@ def evaluate_task(
         composite = compose_from_kb(scene, task, kb)
         save_composite(kb, composite)
         programming += time.perf_counter() - t0
-        progress(
+        lines.append(
             f"{task}: composed {', '.join(c.step.skill for c in composite.components)} from "
             f"{out_dir / 'scene.json'} ({composite.timing_s['total'] * 1000:.0f} ms)"
         )
@@ -206,84 +207,209 @@ def evaluate_task(
         (str(kb.root), task, task, seed * 1000 + 500 + k, False, True, cell)
         for k in range(reactive)
     ]
-    run_trials(
-        result,
-        _trial_job,
-        jobs_list,
-        [job[5] for job in jobs_list],
-        kb.root,
-        jobs,
-        progress,
-        advance,
+    return result, jobs_list, lines
+
+
+def _time_limit(result: TaskResult) -> float:
+    """The simulated seconds a trial of the task may run (:func:`cobt.executor.time_limit` of
+    its skills, from their demonstrations' total duration): what orders the trials, longest
+    first."""
+    spec = COMPOSITE_EVALUATIONS.get(result.task)
+    skills = 1 if spec is None else len(spec.demonstrations)
+    return 2.0 * result.demo_time_s + 20.0 * skills
+
+
+def evaluate_task(
+    task: str,
+    trials: int,
+    reactive: int,
+    seed: int,
+    out_dir: Path,
+    jobs: int = 1,
+    progress: Callable[[str], None] = lambda line: None,
+    cell: str = "none",
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
+) -> TaskResult:
+    """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
+    ``reactive`` reactive trials; ``progress`` gets a line per step and per trial. ``cell``: the
+    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`). ``advance(what, trials
+    done, trials)`` is told what runs now (for a progress line). One task of
+    :func:`evaluate_tasks`, in ``out_dir`` itself."""
+    return evaluate_tasks(
+        [task], trials, reactive, seed, out_dir, jobs, progress, cell, advance, nest=False
+    )[0]
+
+
+def evaluate_tasks(
+    tasks: list[str],
+    trials: int,
+    reactive: int,
+    seed: int,
+    out_dir: Path,
+    jobs: int = 1,
+    progress: Callable[[str], None] = lambda line: None,
+    cell: str = "none",
+    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
+    nest: bool = True,
+) -> list[TaskResult]:
+    """:func:`evaluate_task` of each of ``tasks``, each in ``out_dir``/TASK (``nest`` False: one
+    task, in ``out_dir``), sharing one pool of ``jobs`` processes: every task's demonstrations
+    are recorded and learned side by side, then all trials of all tasks are queued together,
+    the tasks whose trials may run longest first, so that no process waits for another to end
+    a task (the last trials are the shortest). Each trial's outcome depends on its arguments
+    alone, so the results are those of a serial run (``jobs`` 1); the lines are said in the
+    same order too, task by task."""
+    out_dir = Path(out_dir)
+    dirs = [out_dir / t if nest else out_dir for t in tasks]
+    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+    try:
+        if pool is None:
+            prepared = []
+            for t, d in zip(tasks, dirs, strict=True):
+                prepared.append(_prepare(t, trials, reactive, seed, d, cell, advance))
+                for line in prepared[-1][2]:
+                    progress(line)
+        else:
+            advance(f"recording and learning {', '.join(tasks)}", 0, 0)
+            # composites first: their several demonstrations take longest to record
+            longest = sorted(
+                range(len(tasks)),
+                key=lambda i: (
+                    -len(getattr(COMPOSITE_EVALUATIONS.get(tasks[i]), "demonstrations", "x"))
+                ),
+            )
+            futures = {
+                i: pool.submit(_prepare, tasks[i], trials, reactive, seed, dirs[i], cell)
+                for i in longest
+            }
+            prepared = []
+            for i in range(len(tasks)):
+                prepared.append(futures[i].result())
+                for line in prepared[-1][2]:
+                    progress(line)
+        results = [r for r, _, _ in prepared]
+        work = [(i, job) for i, (_, jobs_list, _) in enumerate(prepared) for job in jobs_list]
+        run_trials(results, work, pool, progress, advance)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    failed = [
+        (result, jobs_list, d)
+        for result, (_, jobs_list, _), d in zip(results, prepared, dirs, strict=True)
+        if result.failures
+    ]
+    for k in range(0, len(failed), jobs):  # ``jobs`` sheets at a time
+        _draw_first_failures(failed[k : k + jobs], progress, advance)
+    return results
+
+
+def run_trials(
+    results: list[TaskResult],
+    work: list[tuple[int, tuple]],
+    pool: ProcessPoolExecutor | None,
+    progress: Callable[[str], None],
+    advance: Callable[[str, int, int], None],
+) -> None:
+    """Run every trial of ``work`` ((index of its task's result, :func:`_trial_job`'s
+    arguments)) in ``pool`` (None: here, in order), adding each to its task's result in the
+    order of ``work``; in a pool, the trials of the tasks with the longest time limit go
+    first."""
+    advance("running", 0, len(work))
+    if pool is None:
+        outcomes = map(_trial_job, (job for _, job in work))
+    else:
+        order = sorted(
+            range(len(work)),
+            key=lambda n: (-_time_limit(results[work[n][0]]), not work[n][1][5], n),
+        )
+        futures: dict[int, Future] = {n: pool.submit(_trial_job, work[n][1]) for n in order}
+        outcomes = _in_order([futures[n] for n in range(len(work))], advance)
+    counted = {i: 0 for i in range(len(results))}
+    totals = {i: sum(1 for j, _ in work if j == i) for i in range(len(results))}
+    for n, ((i, job), r) in enumerate(zip(work, outcomes, strict=True), 1):
+        counted[i] += 1
+        progress(_tally(results[i], job, r, counted[i], totals[i]))
+        if pool is None:
+            advance("running", n, len(work))
+
+
+def _in_order(futures: list[Future], advance: Callable[[str, int, int], None]):
+    """The results of ``futures`` in their order, while ``advance`` counts them as they end."""
+    pending = set(futures)
+    for f in futures:
+        while f in pending:
+            _, pending = wait(pending, return_when=FIRST_COMPLETED)
+            advance("running", len(futures) - len(pending), len(futures))
+        yield f.result()
+
+
+def _tally(result: TaskResult, job: tuple, r: TrialResult, n: int, total: int) -> str:
+    """Add trial ``r`` (of ``job``, the ``n``th of ``total``) to ``result``, a failure with the
+    command that replays it alone; its progress line."""
+    task, is_reactive, kb_root = result.task, job[5], job[0]
+    kind = "reactive" if is_reactive else ("reverse" if r.reverse else "normal")
+    if is_reactive:
+        result.reactive_trials += 1
+        result.reactive_success += r.success
+    else:
+        result.normal_trials += 1
+        result.normal_success += r.success
+    if not r.success:
+        result.failures.append(
+            {
+                **r.as_dict(),
+                "kind": kind,
+                "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
+                + (" --reverse" if r.reverse else "")
+                + (" --reactive" if is_reactive else "")
+                + (f" --perturb {job[6]}" if job[6] != "none" else ""),
+            }
+        )
+    return (
+        f"  {task} {n:>3}/{total} {kind:<8} seed {r.seed:<6} "
+        f"{'ok  ' if r.success else 'FAIL'} {r.reason}"
     )
-    if result.failures:
+
+
+def _draw_first_failures(
+    failed: list[tuple[TaskResult, list[tuple], Path]],
+    progress: Callable[[str], None],
+    advance: Callable[[str, int, int], None],
+) -> None:
+    """Re-run the first failed trial of each (result, its trials' arguments, its directory) of
+    ``failed`` with rendering on, side by side: its key frames in DIRECTORY/failed_trial_SEED.png
+    (``result.failure_sheet``)."""
+    drawing = []
+    for result, jobs_list, out_dir in failed:
         first = result.failures[0]
         job = next(
             j for j in jobs_list if j[3] == first["seed"] and j[5] == (first["kind"] == "reactive")
         )
-        sheet = out_dir / f"failed_trial_{first['seed']}.png"
-        advance(f"drawing the failed trial {first['seed']}", len(jobs_list), len(jobs_list))
-        # In a process of its own: a second offscreen GL context after a failed one aborted the
-        # whole evaluation in libc++ (seen at the end of a 175-trial run), losing its results.
-        try:
-            with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as one:
-                one.submit(_trial_job, job, str(sheet)).result()
-            result.failure_sheet = str(sheet)
-            progress(f"{task}: key frames of the failed trial {first['seed']} -> {sheet}")
-        except SimulationError as exc:  # no offscreen GL: the figures stand without the sheet
-            progress(f"{task}: could not draw the failed trial {first['seed']}: {exc}")
-        except BrokenProcessPool:
-            progress(f"{task}: could not draw the failed trial {first['seed']}: the renderer died")
-    return result
-
-
-def run_trials(
-    result: TaskResult,
-    job_fn: Callable,
-    jobs_list: list,
-    reactive: list[bool],
-    kb_root,
-    jobs: int,
-    progress: Callable[[str], None],
-    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
-) -> None:
-    """Run ``job_fn`` on each of ``jobs_list`` (``jobs`` processes), adding each trial to ``result``
-    (``reactive[k]``: whether job k is a reactive trial), logging it, and recording each failure
-    with the command that replays it alone; ``advance("running", done, total)`` as they end."""
-    task = result.task
-    advance("running", 0, len(jobs_list))
-    pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
+        drawing.append((result, first["seed"], out_dir / f"failed_trial_{first['seed']}.png", job))
+    what = ", ".join(f"{seed} of {result.task}" for result, seed, _, _ in drawing)
+    advance(f"drawing the failed trial {what}", 0, 0)
+    # Each in a process of its own: a second offscreen GL context after a failed one aborted
+    # the whole evaluation in libc++ (seen at the end of a 175-trial run), losing its results.
+    spawn = multiprocessing.get_context("spawn")
+    renderers = [ProcessPoolExecutor(1, mp_context=spawn) for _ in drawing]
     try:
-        results = pool.map(job_fn, jobs_list) if pool else map(job_fn, jobs_list)
-        for n, (job, is_reactive, r) in enumerate(
-            zip(jobs_list, reactive, results, strict=True), 1
-        ):
-            kind = "reactive" if is_reactive else ("reverse" if r.reverse else "normal")
-            if is_reactive:
-                result.reactive_trials += 1
-                result.reactive_success += r.success
-            else:
-                result.normal_trials += 1
-                result.normal_success += r.success
-            if not r.success:
-                result.failures.append(
-                    {
-                        **r.as_dict(),
-                        "kind": kind,
-                        "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
-                        + (" --reverse" if r.reverse else "")
-                        + (" --reactive" if is_reactive else "")
-                        + (f" --perturb {job[6]}" if job[6] != "none" else ""),
-                    }
-                )
-            progress(
-                f"  {task} {n:>3}/{len(jobs_list)} {kind:<8} seed {r.seed:<6} "
-                f"{'ok  ' if r.success else 'FAIL'} {r.reason}"
-            )
-            advance("running", n, len(jobs_list))
+        futures = [
+            one.submit(_trial_job, job, str(sheet))
+            for one, (_, _, sheet, job) in zip(renderers, drawing, strict=True)
+        ]
+        for future, (result, seed, sheet, _) in zip(futures, drawing, strict=True):
+            task = result.task
+            try:
+                future.result()
+                result.failure_sheet = str(sheet)
+                progress(f"{task}: key frames of the failed trial {seed} -> {sheet}")
+            except SimulationError as exc:  # no offscreen GL: the figures stand without it
+                progress(f"{task}: could not draw the failed trial {seed}: {exc}")
+            except BrokenProcessPool:
+                progress(f"{task}: could not draw the failed trial {seed}: the renderer died")
     finally:
-        if pool:
-            pool.shutdown()
+        for one in renderers:
+            one.shutdown()
 
 
 def write_results(results: list[TaskResult], out_dir: Path) -> Path:
