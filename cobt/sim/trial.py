@@ -234,7 +234,10 @@ class KnockWatch:
         if carrying:
             actors += [b for b, name in self.roots.items() if name in handled]
         roots = m.body_rootid[m.geom_bodyid[d.contact.geom]]  # (ncon, 2)
-        touching = np.flatnonzero(np.isin(roots, actors).any(axis=1))
+        touched = roots == actors[0]
+        for actor in actors[1:]:  # np.isin's set logic costs more than these few comparisons
+            touched |= roots == actor
+        touching = np.flatnonzero(touched.any(axis=1))
         for k in touching.tolist():
             c = d.contact[k]
             bodies = [int(b) for b in roots[k]]
