@@ -14,7 +14,7 @@ import json
 import multiprocessing
 import time
 from collections.abc import Callable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from importlib import import_module
@@ -257,8 +257,8 @@ def evaluate_tasks(
     are recorded and learned side by side, then all trials of all tasks are queued together,
     the tasks whose trials may run longest first, so that no process waits for another to end
     a task (the last trials are the shortest). Each trial's outcome depends on its arguments
-    alone, so the results are those of a serial run (``jobs`` 1); the lines are said in the
-    same order too, task by task."""
+    alone, so the results are those of a serial run (``jobs`` 1); a trial is said when it
+    ends, each numbered as a serial run numbers it."""
     out_dir = Path(out_dir)
     dirs = [out_dir / t if nest else out_dir for t in tasks]
     pool = ProcessPoolExecutor(max_workers=jobs) if jobs > 1 else None
@@ -292,7 +292,7 @@ def evaluate_tasks(
         run_trials(results, work, pool, progress, advance)
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.shutdown(cancel_futures=True)  # after an error, the trials not begun
     failed = [
         (result, jobs_list, d)
         for result, (_, jobs_list, _), d in zip(results, prepared, dirs, strict=True)
@@ -311,43 +311,55 @@ def run_trials(
     advance: Callable[[str, int, int], None],
 ) -> None:
     """Run every trial of ``work`` ((index of its task's result, :func:`_trial_job`'s
-    arguments)) in ``pool`` (None: here, in order), adding each to its task's result in the
-    order of ``work``; in a pool, the trials of the tasks with the longest time limit go
-    first."""
+    arguments)) in ``pool`` (None: here, in order), each said as it ends, and add them to
+    their tasks' results in the order of ``work`` (what a serial run adds). In a pool the trials
+    of the tasks with the longest time limit go first."""
+    totals = {i: sum(1 for j, _ in work if j == i) for i in range(len(results))}
+    numbers, counted = [], dict.fromkeys(totals, 0)
+    for i, _ in work:  # each trial's number within its task, as a serial run counts them
+        counted[i] += 1
+        numbers.append(counted[i])
+
+    def say(n: int, r: TrialResult, done: int) -> None:
+        i, job = work[n]
+        progress(_line(results[i].task, job, r, numbers[n], totals[i]))
+        advance("running", done, len(work))
+
     advance("running", 0, len(work))
+    outcomes: list[TrialResult] = []
     if pool is None:
-        outcomes = map(_trial_job, (job for _, job in work))
+        for n, (_, job) in enumerate(work):
+            outcomes.append(_trial_job(job))
+            say(n, outcomes[-1], n + 1)
     else:
         order = sorted(
             range(len(work)),
             key=lambda n: (-_time_limit(results[work[n][0]]), not work[n][1][5], n),
         )
-        futures: dict[int, Future] = {n: pool.submit(_trial_job, work[n][1]) for n in order}
-        outcomes = _in_order([futures[n] for n in range(len(work))], advance)
-    counted = {i: 0 for i in range(len(results))}
-    totals = {i: sum(1 for j, _ in work if j == i) for i in range(len(results))}
-    for n, ((i, job), r) in enumerate(zip(work, outcomes, strict=True), 1):
-        counted[i] += 1
-        progress(_tally(results[i], job, r, counted[i], totals[i]))
-        if pool is None:
-            advance("running", n, len(work))
+        futures = {pool.submit(_trial_job, work[n][1]): n for n in order}
+        for done, future in enumerate(as_completed(futures), 1):
+            say(futures[future], future.result(), done)
+        outcomes = [f.result() for f in sorted(futures, key=futures.__getitem__)]
+    for (i, job), r in zip(work, outcomes, strict=True):
+        _add(results[i], job, r)
 
 
-def _in_order(futures: list[Future], advance: Callable[[str, int, int], None]):
-    """The results of ``futures`` in their order, while ``advance`` counts them as they end."""
-    pending = set(futures)
-    for f in futures:
-        while f in pending:
-            _, pending = wait(pending, return_when=FIRST_COMPLETED)
-            advance("running", len(futures) - len(pending), len(futures))
-        yield f.result()
+def _kind(job: tuple, r: TrialResult) -> str:
+    return "reactive" if job[5] else ("reverse" if r.reverse else "normal")
 
 
-def _tally(result: TaskResult, job: tuple, r: TrialResult, n: int, total: int) -> str:
-    """Add trial ``r`` (of ``job``, the ``n``th of ``total``) to ``result``, a failure with the
-    command that replays it alone; its progress line."""
+def _line(task: str, job: tuple, r: TrialResult, n: int, total: int) -> str:
+    """The progress line of trial ``r`` of ``job``, the ``n``th of ``total`` of ``task``."""
+    return (
+        f"  {task} {n:>3}/{total} {_kind(job, r):<8} seed {r.seed:<6} "
+        f"{'ok  ' if r.success else 'FAIL'} {r.reason}"
+    )
+
+
+def _add(result: TaskResult, job: tuple, r: TrialResult) -> None:
+    """Add trial ``r`` of ``job`` to ``result``, a failure with the command that replays it
+    alone."""
     task, is_reactive, kb_root = result.task, job[5], job[0]
-    kind = "reactive" if is_reactive else ("reverse" if r.reverse else "normal")
     if is_reactive:
         result.reactive_trials += 1
         result.reactive_success += r.success
@@ -358,17 +370,13 @@ def _tally(result: TaskResult, job: tuple, r: TrialResult, n: int, total: int) -
         result.failures.append(
             {
                 **r.as_dict(),
-                "kind": kind,
+                "kind": _kind(job, r),
                 "replay": f"cobt run {task} --kb {kb_root} --task {task} --seed {r.seed}"
                 + (" --reverse" if r.reverse else "")
                 + (" --reactive" if is_reactive else "")
                 + (f" --perturb {job[6]}" if job[6] != "none" else ""),
             }
         )
-    return (
-        f"  {task} {n:>3}/{total} {kind:<8} seed {r.seed:<6} "
-        f"{'ok  ' if r.success else 'FAIL'} {r.reason}"
-    )
 
 
 def _draw_first_failures(
