@@ -349,13 +349,17 @@ class PrimitiveRunner:
         self._to_task, self._from_task = quat_from_yaw(-turn), quat_from_yaw(turn)
         from movement_primitives.dmp import CartesianDMP
 
+        self.scale = self._stretch(travel)
+        # A stretched motion longer than demonstrated takes longer in proportion: its speeds stay
+        # the demonstrated ones (a carry 1.5 times as long at the demonstrated duration ran 1.5
+        # times as fast, and a cylinder slid 2 cm along the finger pads: kitting, seed 41110).
+        self.duration = primitive.duration * max(1.0, self.scale)
         self._dmp = CartesianDMP(
-            execution_time=primitive.duration,
+            execution_time=self.duration,
             dt=DMP_DT,
             n_weights_per_dim=primitive.n_weights,
             int_dt=DMP_DT,
         )
-        self.scale = self._stretch(travel)
         weights = primitive.weights.copy()
         weights[: primitive.n_weights] *= self.scale  # the forcing term along x (task frame)
         self._dmp.set_weights(weights)
@@ -384,11 +388,11 @@ class PrimitiveRunner:
 
     @property
     def fraction(self) -> float:
-        return min(1.0, self.elapsed / max(self.primitive.duration, 1e-9))
+        return min(1.0, self.elapsed / max(self.duration, 1e-9))
 
     @property
     def finished(self) -> bool:
-        return self.elapsed >= self.primitive.duration - 1e-9
+        return self.elapsed >= self.duration - 1e-9
 
     def step(self) -> Pose:
         if not self.finished:

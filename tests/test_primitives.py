@@ -21,7 +21,7 @@ def _segments(demo):
 
 def _run(prim, start, goal):
     runner = PrimitiveRunner(prim, start, goal)
-    path = [runner.step().position for _ in range(int(prim.duration / 0.01) + 1)]
+    path = [runner.step().position for _ in range(int(round(runner.duration / 0.01)) + 1)]
     return np.array(path)
 
 
@@ -223,3 +223,22 @@ def test_a_skill_stored_before_travel_was_kept_runs_unscaled(demo):
     prim = replace(learn_primitive(demo, 3, t0, t1, demo.gripper > 0.25), travel=0.0)
     a, b = demo.ee_positions[t0], demo.ee_positions[t1]
     assert PrimitiveRunner(prim, Pose.of(a, DOWN), Pose.of(a + 0.5 * (b - a), DOWN)).scale == 1.0
+
+
+@pytest.mark.parametrize("factor", [0.6, 1.0, 1.6])
+def test_a_carry_longer_than_demonstrated_takes_longer_at_the_demonstrated_speed(demo, factor):
+    # Kitting at seed 41110: carried 1.5 times as far in the demonstrated time, the cylinder slid
+    # 1.5–2 cm along the finger pads and was set down more than 2 cm from its place.
+    _, (t0, t1), _ = _segments(demo)
+    prim = learn_primitive(demo, 3, t0, t1, demo.gripper > 0.25)
+    a, b = demo.ee_positions[t0], demo.ee_positions[t1]
+    goal = a + factor * (b - a) * [1, 1, 0]
+    goal[2] = b[2]
+    runner = PrimitiveRunner(prim, Pose.of(a, DOWN), Pose.of(goal, DOWN))
+    assert runner.duration == pytest.approx(prim.duration * max(1.0, factor), rel=1e-6)
+    shown = _run(prim, Pose.of(a, DOWN), Pose.of(b, DOWN))
+    path = _run(prim, Pose.of(a, DOWN), Pose.of(goal, DOWN))
+    peak = np.linalg.norm(np.diff(path, axis=0), axis=1).max()
+    shown_peak = np.linalg.norm(np.diff(shown, axis=0), axis=1).max()
+    # Longer: as fast as demonstrated, not faster; shorter: slower, in the demonstrated time.
+    assert peak == pytest.approx(shown_peak, rel=0.1) if factor >= 1 else peak < shown_peak
