@@ -58,12 +58,8 @@ class TreeMemory:
 # calls, and a stop() without the debug string. tick() is py_trees' generator, unchanged, for
 # py_trees' BehaviourTree and its visitors; both give the same tree.
 
-_RUNNING, _SUCCESS, _FAILURE, _INVALID = (
-    Status.RUNNING,
-    Status.SUCCESS,
-    Status.FAILURE,
-    Status.INVALID,
-)
+_RUNNING, _SUCCESS = Status.RUNNING, Status.SUCCESS
+_FAILURE, _INVALID = Status.FAILURE, Status.INVALID
 
 
 class Leaf(py_trees.behaviour.Behaviour):
@@ -284,14 +280,9 @@ class Completed(Leaf):
 class Action(Leaf):
     """Runs an action's primitive: one DMP step per tick towards (relative object) ∘ T, the goal
     following the object while it moves; succeeds when the motion has ended, the end effector is at
-    its goal and the fingers have settled.
-
-    A release keeps its goal where its relative object was when the release began. The piece it
-    sets down rests on that object, so a goal that followed the object would feed the hand's own
-    push back into the hand: releasing a cube into a drawer nudges the drawer, the goal follows it,
-    the hand follows the goal and pushes the drawer shut. An object moved during a release is found
-    by the next tick's conditions, and the action that undid it runs again from the object's new
-    pose. A grasp follows its object: the closing fingers centre it, and the hand stays on it.
+    its goal and the fingers have settled. A release holds its goal where its object was when it
+    began: the piece it sets down rests on that object, and a goal that followed it would feed the
+    hand's push back to the hand (a cube released into a drawer pushed it shut). A grasp follows.
     """
 
     def __init__(self, skill: str, action: LearnedAction, memory: TreeMemory):
@@ -299,11 +290,8 @@ class Action(Leaf):
         self.skill, self.action, self.memory = skill, action, memory
         self.world: World | None = None
         self.runner: PrimitiveRunner | None = None
-        self._last_gripper = 0.0
-        self._overtime = 0.0
-        changes = {v: x for v, x in action.eff.items() if action.pre.get(v) != x}
-        self.holds_goal = changes.get("g") == "open"
-        self._held: Pose | None = None
+        self._last_gripper, self._overtime = 0.0, 0.0
+        self._held: Pose | None = None  # a release's goal, fixed when it began
 
     def setup(self, **kwargs) -> None:
         """Connect to the robot's view: ``world=`` (see :func:`connect`)."""
@@ -322,11 +310,9 @@ class Action(Leaf):
         self._held = None
         if self.world is None:
             return
-        if self.holds_goal:
-            self._held = self._goal()
+        self._held = self._goal() if self.action.label == "release" else None
         self.runner = PrimitiveRunner(self.action.primitive, self.world.ee_pose(), self._goal())
-        self._last_gripper = self.world.gripper()
-        self._overtime = 0.0
+        self._last_gripper, self._overtime = self.world.gripper(), 0.0
 
     def update(self) -> Status:
         if self.world is None or self.runner is None:
