@@ -27,7 +27,7 @@ import zenoh
 from cobt import __version__ as cobt_version
 from cobt import composition, demonstration, pipeline
 from cobt import explain as explanations
-from cobt.conditions import conditions_to_json, derive_conditions, states_from_json
+from cobt.conditions import answers_kept, conditions_to_json, derive_conditions, states_from_json
 from cobt.errors import CobtError, FigureError
 from cobt.knowledge_base import KnowledgeBase, skill_to_record
 from cobt.query import query
@@ -287,17 +287,18 @@ class Planner:
                     json.dumps(args["arrays"], separators=(",", ":")).encode()
                 ).hexdigest()
         kw = {k: args[k] for k in ("target", "goal", "threshold") if k in args}
-        skill = pipeline.learn(demo, name, timer=timer, **kw)
-        skill = dataclasses.replace(skill, source_sha256=digest)
-        if args["store"]:
-            with self.kb_lock.write():
-                if not args["replace"] and name in self.kb:
-                    raise p.RequestError(
-                        p.EXISTS,
-                        f"a skill {name!r} is already stored; pass replace=true to replace it",
-                    )
-                with timer.stage("store"):
-                    self.kb.save(dataclasses.replace(skill, timing_s=dict(timer.timing)))
+        with answers_kept():  # storing derives the reasons of the facts just solved
+            skill = pipeline.learn(demo, name, timer=timer, **kw)
+            skill = dataclasses.replace(skill, source_sha256=digest)
+            if args["store"]:
+                with self.kb_lock.write():
+                    if not args["replace"] and name in self.kb:
+                        raise p.RequestError(
+                            p.EXISTS,
+                            f"a skill {name!r} is already stored; pass replace=true to replace it",
+                        )
+                    with timer.stage("store"):
+                        self.kb.save(dataclasses.replace(skill, timing_s=dict(timer.timing)))
         timing = dict(timer.timing)
         timing["total"] = round(time.perf_counter() - t0, 5)
         summary = skill_summary(dataclasses.replace(skill, timing_s=timing))
