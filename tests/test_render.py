@@ -80,3 +80,40 @@ def test_eval_draws_the_key_frames_of_a_failed_trial(tmp_path, monkeypatch):
     sheet = Path(result.failure_sheet)
     assert sheet.name == "failed_trial_0.png" and sheet.stat().st_size > 10_000
     assert any(f"-> {sheet}" in line for line in lines)
+
+
+FAULT_SCRIPT = """
+import sys
+from synthetic import pick_place
+from cobt import pipeline
+from cobt.sim import trial
+skill = pipeline.learn(pick_place(seed=0), "cube_to_tray")
+real = trial.physics_fault
+trial.physics_fault = lambda robot: "a test fault" if robot.time > 0.5 else real(robot)
+try:
+    r = trial.run_trial(skill, "pick_place", 1, render=sys.argv[1])
+except Exception as exc:
+    if "GL" in str(exc) or "render" in str(exc):
+        print(exc)
+        sys.exit(3)
+    raise
+print(r.failure)
+"""
+
+
+def test_a_trial_stopped_by_a_physics_fault_still_draws_its_sheet(tmp_path):
+    # Both failed trials of the evaluation at seed 78075 were physics faults, and their sheets
+    # were announced but never written: the fault's early return skipped saving them.
+    png = tmp_path / "sheet.png"
+    done = subprocess.run(
+        [sys.executable, "-c", FAULT_SCRIPT, str(png)],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parent,
+        timeout=300,
+    )
+    if done.returncode == 3:
+        pytest.skip(f"no offscreen GL here: {done.stdout.strip()}")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().endswith("physics fault")
+    assert png.stat().st_size > 10_000

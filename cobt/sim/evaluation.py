@@ -409,6 +409,9 @@ def _draw_first_failures(
             task = result.task
             try:
                 future.result()
+                if not sheet.is_file():
+                    progress(f"{task}: could not draw the failed trial {seed}: no sheet written")
+                    continue
                 result.failure_sheet = str(sheet)
                 progress(f"{task}: key frames of the failed trial {seed} -> {sheet}")
             except SimulationError as exc:  # no offscreen GL: the figures stand without it

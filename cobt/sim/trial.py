@@ -441,6 +441,8 @@ def run_trial(
             raise
         kind = JOINT_LIMIT if "joint limits" in str(exc) else SIMULATION
         kind = PHYSICS_FAULT if isinstance(exc, PhysicsFault) else kind
+        if recorder is not None:
+            recorder.save()  # the frames up to the fault: what the sheet is for
         return TrialResult(
             seed,
             reverse,
