@@ -123,7 +123,8 @@ def _bowl_xml(name: str) -> str:
 
 
 mdl.register_kind("cup", _cup_xml, GRASP_HEIGHT)
-mdl.register_kind("bowl", _bowl_xml, BOWL_BASE_THICKNESS)
+# Square, so the same turned by 90° about the vertical through its inner floor's centre.
+mdl.register_kind("bowl", _bowl_xml, BOWL_BASE_THICKNESS, symmetry=(4, (-BOWL_FRAME_X, 0.0)))
 
 
 def bowl_centre(bowl: Pose) -> np.ndarray:
