@@ -16,11 +16,12 @@ import py_trees
 from py_trees.common import Status
 
 from .errors import ExecutionError
-from .geometry import Pose, length
+from .geometry import Pose, Symmetry, length
 from .grounding import GroundedState
 from .primitives import DMP_DT
 from .robot import Robot
 from .skill import Skill
+from .symmetry import choose_turns
 from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree, connect
 
 OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
@@ -28,7 +29,12 @@ OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
 
 class RobotWorld:
     """The tree's view of a :class:`~cobt.robot.Robot`: the grounded state of each skill computed
-    from what the robot observes, once per tick."""
+    from what the robot observes, once per tick.
+
+    A symmetric object (the robot's ``object_symmetry``, where it has one) is seen in the one of
+    its equivalent frames chosen when the view is made (:func:`cobt.symmetry.choose_turns`;
+    ``turns_`` object → turn, 0 the tracked frame): the goals relative to it, and its part in the
+    grounded states, are all in that frame."""
 
     def __init__(self, robot: Robot, skills: Sequence[Skill]):
         self.robot = robot
@@ -40,10 +46,21 @@ class RobotWorld:
                     f"skill {s.name!r} needs object(s) {', '.join(missing)}, which the scene lacks; "
                     f"the scene has {', '.join(robot.object_names)}"
                 )
+        symmetry_of = getattr(robot, "object_symmetry", None)  # optional (cobt.robot.Robot)
+        used = {a.primitive.relative_object for s in skills for a in s.actions}
+        self._symmetries: dict[str, Symmetry] = {}
+        if symmetry_of is not None:
+            for name in sorted(used & set(robot.object_names)):
+                sym = symmetry_of(name)
+                if sym is not None:
+                    self._symmetries[name] = sym
+        self.turns_: dict[str, int] = {}
+        if self._symmetries:
+            self.turns_ = choose_turns(skills, robot.ee_pose(), robot.object_pose, self._symmetries)
         self._start_distance = {}
         for s in skills:
-            tgt = robot.object_pose(s.target).position
-            goal = s.grounder.goal_position(robot.object_pose(s.goal))
+            tgt = self._seen(s.target).position
+            goal = s.grounder.goal_position(self._seen(s.goal))
             self._start_distance[s.name] = float(np.linalg.norm(tgt - goal))
         self._near: set[str] = set()  # skills whose held target has come near its goal
         # The snapshot of the robot's current instant (robot.time): every leaf of a tick reads
@@ -53,6 +70,12 @@ class RobotWorld:
         self._poses: dict[str, Pose] = {}
         self._ee: Pose | None = None
         self._gripper: float | None = None
+
+    def _seen(self, name: str) -> Pose:
+        """Object ``name``'s frame as the tree sees it: tracked, or turned (``turns_``)."""
+        pose = self.robot.object_pose(name)
+        k = self.turns_.get(name, 0)
+        return self._symmetries[name].turned(pose, k) if k else pose
 
     def _now(self) -> None:
         """Forget the snapshot when the robot's time has moved on."""
@@ -105,7 +128,7 @@ class RobotWorld:
         self._now()
         pose = self._poses.get(name)
         if pose is None:
-            pose = self._poses[name] = _frozen(self.robot.object_pose(name))
+            pose = self._poses[name] = _frozen(self._seen(name))
         return pose
 
     def gripper(self) -> float:
