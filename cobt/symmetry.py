@@ -15,6 +15,10 @@ its plan stretches the arm beyond COMFORT_REACH_M; then it takes the equivalent 
 stretches it least. The plan is each action relative to the object rolled out from the goal of the
 action before it (the first from the current TCP pose), the others' goals as tracked; its stretch
 is the largest distance of the tool flange from the shoulder joint along it.
+
+Not yet considered: how far a turned frame turns the hand about the vertical. A goal turned 180°
+turns the carried cup's hand by up to ~170°, and from some grasps wrist_3 reaches its limit
+(seed 31337, trial 31337006, a `joint limit` the tracked frame does not have).
 """
 
 from __future__ import annotations
