@@ -16,12 +16,11 @@ import py_trees
 from py_trees.common import Status
 
 from .errors import ExecutionError
-from .geometry import Pose, Symmetry, length
+from .geometry import Pose, length
 from .grounding import GroundedState
 from .primitives import DMP_DT
 from .robot import Robot
 from .skill import Skill
-from .symmetry import choose_turns
 from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree, connect
 
 OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
@@ -29,12 +28,7 @@ OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
 
 class RobotWorld:
     """The tree's view of a :class:`~cobt.robot.Robot`: the grounded state of each skill computed
-    from what the robot observes, once per tick.
-
-    A symmetric object (the robot's ``object_symmetry``, where it has one) is seen in the one of
-    its equivalent frames chosen when the view is made (:func:`cobt.symmetry.choose_turns`;
-    ``turns_`` object → turn, 0 the tracked frame): the goals relative to it, and its part in the
-    grounded states, are all in that frame."""
+    from what the robot observes, once per tick."""
 
     def __init__(self, robot: Robot, skills: Sequence[Skill]):
         self.robot = robot
@@ -46,24 +40,10 @@ class RobotWorld:
                     f"skill {s.name!r} needs object(s) {', '.join(missing)}, which the scene lacks; "
                     f"the scene has {', '.join(robot.object_names)}"
                 )
-        symmetry_of = getattr(robot, "object_symmetry", None)  # optional (cobt.robot.Robot)
-        used = {a.primitive.relative_object for s in skills for a in s.actions}
-        self._symmetries: dict[str, Symmetry] = {}
-        if symmetry_of is not None:
-            for name in sorted(used & set(robot.object_names)):
-                sym = symmetry_of(name)
-                if sym is not None:
-                    self._symmetries[name] = sym
-        self.turns_: dict[str, int] = {}
-        self._plan_skills = list(skills)
-        self._rechoose_m = min(s.grounder.threshold for s in skills)
-        self._chosen_at: dict[str, np.ndarray] = {}
-        if self._symmetries:
-            self._choose()
         self._start_distance = {}
         for s in skills:
-            tgt = self._seen(s.target).position
-            goal = s.grounder.goal_position(self._seen(s.goal))
+            tgt = robot.object_pose(s.target).position
+            goal = s.grounder.goal_position(robot.object_pose(s.goal))
             self._start_distance[s.name] = float(np.linalg.norm(tgt - goal))
         self._near: set[str] = set()  # skills whose held target has come near its goal
         # The snapshot of the robot's current instant (robot.time): every leaf of a tick reads
@@ -73,25 +53,6 @@ class RobotWorld:
         self._poses: dict[str, Pose] = {}
         self._ee: Pose | None = None
         self._gripper: float | None = None
-
-    def _seen(self, name: str) -> Pose:
-        """Object ``name``'s frame as the tree sees it: tracked, or turned (``turns_``). A
-        symmetric object moved by more than the grounding's threshold since the frames were
-        chosen (someone moved it: every goal relative to it jumps anyway) has them chosen again."""
-        pose = self.robot.object_pose(name)
-        at = self._chosen_at.get(name)
-        if at is not None and length(pose.position - at) > self._rechoose_m:
-            self._choose()
-        k = self.turns_.get(name, 0)
-        return self._symmetries[name].turned(pose, k) if k else pose
-
-    def _choose(self) -> None:
-        """Choose the symmetric objects' frames for the plan from here (cobt.symmetry)."""
-        robot = self.robot
-        self.turns_ = choose_turns(
-            self._plan_skills, robot.ee_pose(), robot.object_pose, self._symmetries
-        )
-        self._chosen_at = {n: robot.object_pose(n).position.copy() for n in self._symmetries}
 
     def _now(self) -> None:
         """Forget the snapshot when the robot's time has moved on."""
@@ -144,7 +105,7 @@ class RobotWorld:
         self._now()
         pose = self._poses.get(name)
         if pose is None:
-            pose = self._poses[name] = _frozen(self._seen(name))
+            pose = self._poses[name] = _frozen(self.robot.object_pose(name))
         return pose
 
     def gripper(self) -> float:

@@ -180,25 +180,3 @@ class Pose:
     def from_array(a) -> Pose:
         a = np.asarray(a, float)
         return Pose.of(a[:3], a[3:7])
-
-
-@dataclass(frozen=True)
-class Symmetry:
-    """An object's rotational symmetry: it looks the same turned by every multiple of
-    2π / ``order`` rad about the line along ``axis`` (3,) unit vector through ``point`` (3,) m,
-    both in the object's frame as its tracker reports it."""
-
-    order: int
-    axis: np.ndarray
-    point: np.ndarray
-
-    def turn(self, k: int) -> Pose:
-        """The object frame turned by k / order of a full turn, in the object's frame."""
-        angle = 2.0 * np.pi * k / self.order
-        axis = self.axis / np.linalg.norm(self.axis)
-        q = quat_normalize(np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis]))
-        return Pose(self.point - quat_to_matrix(q) @ self.point, q)
-
-    def turned(self, pose: Pose, k: int) -> Pose:
-        """The equivalent frame k / order of a full turn from the object's frame at ``pose``."""
-        return pose if k % self.order == 0 else pose.compose(self.turn(k))

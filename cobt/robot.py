@@ -19,11 +19,6 @@ class Robot(Protocol):
 
     ``dt``: the control period in seconds (0.002 s, 500 Hz, like UR's RTDE); ``object_names``: the
     tracked objects whose poses :meth:`object_pose` reports.
-
-    Optionally, ``object_symmetry(name) -> cobt.symmetry.Symmetry | None``: what the tracker's
-    object model knows of an object's rotational symmetry, in the frame it reports (the simulator
-    has it; a robot without it has its objects run in their tracked frames, see
-    :mod:`cobt.symmetry`).
     """
 
     dt: float

@@ -44,7 +44,7 @@ import mujoco
 import numpy as np
 
 from ..errors import ExecutionError
-from ..geometry import Pose, Symmetry, quat_multiply, quat_normalize, quat_to_matrix
+from ..geometry import Pose, quat_multiply, quat_normalize
 from . import tasks
 from .robot import SimRobot
 
@@ -235,15 +235,6 @@ class TrackedRobot:
                 break
             chosen = poses
         return chosen[name]
-
-    def object_symmetry(self, name: str) -> Symmetry | None:
-        """The object's symmetry (:meth:`SimRobot.object_symmetry`) in the frame this tracker
-        reports, turned by its convention for the object (``frames``)."""
-        sym = self.robot.object_symmetry(name)
-        if sym is None or name not in self.frames:
-            return sym
-        back = quat_to_matrix(self.frames[name]).T
-        return Symmetry(sym.order, back @ sym.axis, back @ sym.point)
 
     def _record(self) -> None:
         if self._reports and self.model.drop_rate and self.rng.random() < self.model.drop_rate:

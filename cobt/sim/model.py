@@ -264,24 +264,10 @@ def _tray_xml(name: str) -> str:
 _OBJECT_BUILDERS = {"cube": _cube_xml, "tray": _tray_xml}
 
 
-# kind -> its rotational symmetry about a vertical axis: (order, (x, y) m of the axis in the
-# object's frame); kinds without one are not listed (cobt.symmetry: which frame a tree runs in).
-SYMMETRY: dict[str, tuple[int, tuple[float, float]]] = {}
-
-
-def register_kind(
-    kind: str,
-    builder,
-    rest_height: float,
-    symmetry: tuple[int, tuple[float, float]] | None = None,
-) -> None:
-    """Add an object kind: ``builder(name) -> MJCF body text`` (see _OBJECT_BUILDERS);
-    ``symmetry`` (order, (x, y) m): the kind looks the same turned by every multiple of
-    2π / order about the vertical line through (x, y) of its frame (see SYMMETRY)."""
+def register_kind(kind: str, builder, rest_height: float) -> None:
+    """Add an object kind: ``builder(name) -> MJCF body text`` (see _OBJECT_BUILDERS)."""
     _OBJECT_BUILDERS[kind] = builder
     REST_HEIGHT[kind] = float(rest_height)
-    if symmetry is not None:
-        SYMMETRY[kind] = symmetry
 
 
 def object_kinds() -> tuple[str, ...]:

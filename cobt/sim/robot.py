@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from ..errors import SimulationError
-from ..geometry import Pose, Symmetry, length, quat_from_yaw, quat_multiply
+from ..geometry import Pose, length, quat_from_yaw, quat_multiply
 from . import model as mdl
 from .tasks import TASKS, TaskSpec
 
@@ -513,17 +513,6 @@ class SimRobot:
         """Pose of an object's frame in the base frame (cube: its centre; tray: its floor centre)."""
         body = self._body(name)
         return self._in_base(self.data.xpos[body], self.data.xquat[body])
-
-    def object_symmetry(self, name: str) -> Symmetry | None:
-        """Object ``name``'s rotational symmetry in its frame (its kind's, ``model.SYMMETRY``,
-        scaled with its size), or None."""
-        self._body(name)
-        kind = dict(self.task.objects).get(name)
-        if kind not in mdl.SYMMETRY:
-            return None
-        order, (x, y) = mdl.SYMMETRY[kind]
-        point = np.array([x, y, 0.0]) * self.size(name)
-        return Symmetry(order, np.array([0.0, 0.0, 1.0]), point)
 
     def object_velocity(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(linear m/s in the world frame, angular rad/s in the object's frame) of an object."""

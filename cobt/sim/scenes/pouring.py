@@ -123,8 +123,7 @@ def _bowl_xml(name: str) -> str:
 
 
 mdl.register_kind("cup", _cup_xml, GRASP_HEIGHT)
-# Square, so the same turned by 90° about the vertical through its inner floor's centre.
-mdl.register_kind("bowl", _bowl_xml, BOWL_BASE_THICKNESS, symmetry=(4, (-BOWL_FRAME_X, 0.0)))
+mdl.register_kind("bowl", _bowl_xml, BOWL_BASE_THICKNESS)
 
 
 def bowl_centre(bowl: Pose) -> np.ndarray:
