@@ -19,6 +19,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from importlib import import_module
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -219,25 +220,11 @@ def _time_limit(result: TaskResult) -> float:
     return 2.0 * result.demo_time_s + 20.0 * skills
 
 
-def evaluate_task(
-    task: str,
-    trials: int,
-    reactive: int,
-    seed: int,
-    out_dir: Path,
-    jobs: int = 1,
-    progress: Callable[[str], None] = lambda line: None,
-    cell: str = "none",
-    advance: Callable[[str, int, int], None] = lambda what, done, total: None,
-) -> TaskResult:
-    """Record the demonstration(s) of ``task``, learn (and compose), run ``trials`` normal and
-    ``reactive`` reactive trials; ``progress`` gets a line per step and per trial. ``cell``: the
-    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`). ``advance(what, trials
-    done, trials)`` is told what runs now (for a progress line). One task of
-    :func:`evaluate_tasks`, in ``out_dir`` itself."""
-    return evaluate_tasks(
-        [task], trials, reactive, seed, out_dir, jobs, progress, cell, advance, nest=False
-    )[0]
+def evaluate_task(task: str, *args: Any, **kwargs: Any) -> TaskResult:
+    """:func:`evaluate_tasks` of the one task ``task``, in ``out_dir`` itself: record its
+    demonstration(s), learn (and compose), run its ``trials`` normal and ``reactive`` reactive
+    trials; the same arguments after ``tasks``, but ``nest``."""
+    return evaluate_tasks([task], *args, nest=False, **kwargs)[0]
 
 
 def evaluate_tasks(
@@ -252,8 +239,12 @@ def evaluate_tasks(
     advance: Callable[[str, int, int], None] = lambda what, done, total: None,
     nest: bool = True,
 ) -> list[TaskResult]:
-    """:func:`evaluate_task` of each of ``tasks``, each in ``out_dir``/TASK (``nest`` False: one
-    task, in ``out_dir``), sharing one pool of ``jobs`` processes: every task's demonstrations
+    """Record the demonstration(s) of each of ``tasks``, learn (and compose), run ``trials``
+    normal and ``reactive`` reactive trials, each task in ``out_dir``/TASK (``nest`` False: one
+    task, in ``out_dir``); ``progress`` gets a line per step and per trial; ``cell``: the
+    perturbation level the trials run at (:data:`cobt.sim.cell.LEVELS`); ``advance(what, trials
+    done, trials)`` is told what runs now (for a progress line). The tasks share one pool of
+    ``jobs`` processes: every task's demonstrations
     are recorded and learned side by side, then all trials of all tasks are queued together,
     the tasks whose trials may run longest first, so that no process waits for another to end
     a task (the last trials are the shortest). Each trial's outcome depends on its arguments
