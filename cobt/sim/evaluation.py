@@ -220,11 +220,13 @@ def _time_limit(result: TaskResult) -> float:
     return 2.0 * result.demo_time_s + 20.0 * skills
 
 
-def evaluate_task(task: str, *args: Any, **kwargs: Any) -> TaskResult:
+def evaluate_task(
+    task: str, trials: int, reactive: int, seed: int, out_dir: Path, **options: Any
+) -> TaskResult:
     """:func:`evaluate_tasks` of the one task ``task``, in ``out_dir`` itself: record its
     demonstration(s), learn (and compose), run its ``trials`` normal and ``reactive`` reactive
-    trials; the same arguments after ``tasks``, but ``nest``."""
-    return evaluate_tasks([task], *args, nest=False, **kwargs)[0]
+    trials; ``options`` are evaluate_tasks' (``jobs``, ``progress``, ``cell``, ``advance``)."""
+    return evaluate_tasks([task], trials, reactive, seed, out_dir, nest=False, **options)[0]
 
 
 def evaluate_tasks(
