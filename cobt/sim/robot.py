@@ -612,19 +612,9 @@ class SimRobot:
                 f"cannot place {name!r}: it is part of another object; objects that can be placed: "
                 f"{', '.join(self.free_objects)}"
             )
-        adr, dof, before = self._free_pose(self._body(name))
-        loose = [(self._free_pose(b), b) for b in self._loose[name]]
         kind = dict(self.task.objects)[name]
         rest = mdl.REST_HEIGHT[kind] * self.size(name)
-        self.data.qpos[adr : adr + 3] = (x, y, mdl.TABLE_TOP_Z + rest)
-        self.data.qpos[adr + 3 : adr + 7] = quat_from_yaw(yaw)
-        self.data.qvel[dof : dof + 6] = 0.0
-        after = self._free_pose(self._body(name))[2]
-        for (b_adr, b_dof, pose), _ in loose:
-            moved = after.compose(pose.relative_to(before))
-            self.data.qpos[b_adr : b_adr + 3] = moved.position
-            self.data.qpos[b_adr + 3 : b_adr + 7] = moved.quaternion
-            self.data.qvel[b_dof : b_dof + 6] = 0.0
+        self._place_pose(name, Pose.of((x, y, mdl.TABLE_TOP_Z + rest), quat_from_yaw(yaw)))
 
     def _check_on_table(self, name: str, x: float, y: float, yaw: float | None) -> None:
         x_range = (mdl.TABLE_CENTRE_X - mdl.TABLE_HALF[0], mdl.TABLE_CENTRE_X + mdl.TABLE_HALF[0])
@@ -663,8 +653,9 @@ class SimRobot:
         self.data.qpos[adr : adr + 3] = pose.position
         self.data.qpos[adr + 3 : adr + 7] = pose.quaternion
         self.data.qvel[dof : dof + 6] = 0.0
+        after = self._free_pose(self._body(name))[2]  # as stored
         for b_adr, b_dof, b_pose in loose:
-            moved = pose.compose(b_pose.relative_to(before))
+            moved = after.compose(b_pose.relative_to(before))
             self.data.qpos[b_adr : b_adr + 3] = moved.position
             self.data.qpos[b_adr + 3 : b_adr + 7] = moved.quaternion
             self.data.qvel[b_dof : b_dof + 6] = 0.0
