@@ -6,7 +6,7 @@ import pytest
 from cobt.errors import SimulationError
 from cobt.geometry import Pose, quat_angle, quat_from_yaw, quat_multiply, quat_to_matrix
 from cobt.sim import model as mdl
-from cobt.sim.robot import HOME_TCP, SimRobot
+from cobt.sim.robot import ELBOW_MIN_BEND, HOME_TCP, SimRobot
 from cobt.sim.tasks import (
     MAX_YAW,
     MIN_SEPARATION,
@@ -102,6 +102,23 @@ def test_joint_positions_stay_inside_their_limits_when_asked_to_wind_the_wrist()
         robot.step(400)
     limits = np.array(mdl.JOINT_LIMITS)
     assert np.all(np.abs(robot.joint_positions()) <= limits + 1e-3)
+
+
+def test_a_target_out_of_reach_leaves_the_arm_elbow_up():
+    """Straining for a target beyond the reach stretches the arm and stops there; the arm comes
+    back elbow-up. Through the straight elbow the differential IK had flipped it into elbow-down
+    (-1.6 rad here), and pours at the reach's edge flung their cup."""
+    robot = SimRobot()
+    down = robot.ee_pose().quaternion
+    elbow = []
+    for position in ((0.95, -0.4, 0.12), (0.55, -0.35, 0.12)):
+        for _ in range(300):
+            robot.command(Pose(np.array(position), down), 0.0)
+            robot.step(5)
+            elbow.append(robot.joint_positions()[2])
+    assert min(elbow) >= ELBOW_MIN_BEND - 0.01
+    assert elbow[-1] > 1.0
+    assert np.linalg.norm(robot.ee_pose().position - (0.55, -0.35, 0.12)) < 0.005
 
 
 def test_the_cube_is_held_by_friction_while_carried_and_then_rests_in_the_tray():

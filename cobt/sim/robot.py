@@ -174,6 +174,12 @@ class _Reference:
         return Pose(self.position, self.quaternion)
 
 
+# rad: the IK's elbow stays bent at least this much, on the elbow-up side it starts on. At a
+# straight elbow the arm is singular; a differential IK that passes it flips the arm into elbow-down
+# (pours at the reach's edge did: the elbow went through 0 and on to -1.6 rad while the TCP stood
+# still, and the turning arm flung the cup, seeds 78075500 and 15292003). A real arm's Cartesian
+# servo stops there instead; here the arm stays stretched and the TCP lags its command.
+ELBOW_MIN_BEND = 0.1
 IK_DAMPING = 1e-6  # mink's Levenberg-Marquardt damping of the IK's QP
 
 
@@ -272,6 +278,8 @@ class _DifferentialIK:
 
     def __init__(self, q0: np.ndarray):
         self.model = mujoco.MjModel.from_xml_string(mdl.arm_xml())
+        # The IK keeps the elbow bent to its starting (elbow-up) side: see ELBOW_MIN_BEND.
+        self.model.jnt_range[self.model.joint("elbow").id] = (ELBOW_MIN_BEND, np.pi)
         self.configuration = mink.Configuration(self.model, q0)
         self.task = mink.FrameTask("tcp", "site", position_cost=1.0, orientation_cost=0.5)
         self.position_limit = mink.ConfigurationLimit(self.model)
