@@ -21,6 +21,7 @@ from .grounding import GroundedState
 from .primitives import DMP_DT
 from .robot import Robot
 from .skill import Skill
+from .symmetry import SymmetricFrames
 from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree, connect
 
 OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
@@ -28,7 +29,8 @@ OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
 
 class RobotWorld:
     """The tree's view of a :class:`~cobt.robot.Robot`: the grounded state of each skill computed
-    from what the robot observes, once per tick."""
+    from what the robot observes, once per tick; an object the cell declares symmetric is seen in
+    the equivalent frame the arm can follow (:mod:`cobt.symmetry`)."""
 
     def __init__(self, robot: Robot, skills: Sequence[Skill]):
         self.robot = robot
@@ -46,6 +48,7 @@ class RobotWorld:
             goal = s.grounder.goal_position(robot.object_pose(s.goal))
             self._start_distance[s.name] = float(np.linalg.norm(tgt - goal))
         self._near: set[str] = set()  # skills whose held target has come near its goal
+        self.frames = SymmetricFrames(robot, skills)
         # The snapshot of the robot's current instant (robot.time): every leaf of a tick reads
         # the same poses and grounded states, each measured or grounded once.
         self._time = -1.0
@@ -105,7 +108,8 @@ class RobotWorld:
         self._now()
         pose = self._poses.get(name)
         if pose is None:
-            pose = self._poses[name] = _frozen(self.robot.object_pose(name))
+            seen = self.frames.view(name, self.robot.object_pose(name), self.object_pose)
+            pose = self._poses[name] = _frozen(seen)
         return pose
 
     def gripper(self) -> float:

@@ -5,13 +5,33 @@ implements the same few members, and nothing else changes.
 
 Frames and units: every pose is in the robot base frame, positions in metres, unit quaternions
 scalar first (w, x, y, z). The TCP is the tool centre point between the fingertip pads.
+
+Two members are optional, and a robot without them runs every tree as before:
+``object_symmetry(name) -> Symmetry | None``, what the cell knows of an object's shape, and
+``path_error(poses, dt) -> float``, the arm's own check of a planned TCP path (a real arm's driver
+answers it with its IK, as ur_rtde's ``getInverseKinematics`` does). With both, a tree may run a
+symmetric object's actions in whichever of its equivalent frames the arm can follow
+(:mod:`cobt.symmetry`).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
+import numpy as np
+
 from .geometry import Pose
+
+
+@dataclass(frozen=True)
+class Symmetry:
+    """An object that looks the same turned by 2π/``order`` about the vertical axis through
+    ``centre`` (m, in the object's tracked frame): a square bowl has order 4 about the centre of
+    its floor, wherever its tracked frame's origin lies."""
+
+    order: int
+    centre: np.ndarray
 
 
 class Robot(Protocol):

@@ -37,14 +37,15 @@ another; placements on the trial's own, so that a level without a wider area pla
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from ..errors import ExecutionError
-from ..geometry import Pose, quat_multiply, quat_normalize
+from ..geometry import Pose, quat_multiply, quat_normalize, quat_to_matrix
+from ..robot import Symmetry
 from . import tasks
 from .robot import SimRobot
 
@@ -225,6 +226,17 @@ class TrackedRobot:
         for _ in range(n):
             self.robot.step(1)
             self._record()
+
+    def object_symmetry(self, name: str) -> Symmetry | None:
+        """The robot's, its centre in the frame this tracker reports (``frames``)."""
+        symmetry = self.robot.object_symmetry(name)
+        if symmetry is None or name not in self.frames:
+            return symmetry
+        centre = quat_to_matrix(self.frames[name]).T @ np.asarray(symmetry.centre)
+        return Symmetry(symmetry.order, centre)
+
+    def path_error(self, poses: Sequence[Pose], dt: float) -> float:
+        return self.robot.path_error(poses, dt)
 
     def object_pose(self, name: str) -> Pose:
         """The newest report at least ``latency_s`` old (the oldest kept one early on)."""

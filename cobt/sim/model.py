@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from ..errors import SimulationError
+from ..robot import Symmetry
 
 # Universal Robots' published DH parameters of the UR5e (m, rad).
 UR5E_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
@@ -264,10 +265,17 @@ def _tray_xml(name: str) -> str:
 _OBJECT_BUILDERS = {"cube": _cube_xml, "tray": _tray_xml}
 
 
-def register_kind(kind: str, builder, rest_height: float) -> None:
-    """Add an object kind: ``builder(name) -> MJCF body text`` (see _OBJECT_BUILDERS)."""
+# kind -> its symmetry (kinds that declare one), what the cell tells the tree of its shape
+SYMMETRY: dict[str, Symmetry] = {}
+
+
+def register_kind(kind: str, builder, rest_height: float, symmetry: Symmetry | None = None) -> None:
+    """Add an object kind: ``builder(name) -> MJCF body text`` (see _OBJECT_BUILDERS), resting
+    ``rest_height`` above the table, with a ``symmetry`` the robot declares (cobt.robot)."""
     _OBJECT_BUILDERS[kind] = builder
     REST_HEIGHT[kind] = float(rest_height)
+    if symmetry is not None:
+        SYMMETRY[kind] = symmetry
 
 
 def object_kinds() -> tuple[str, ...]:

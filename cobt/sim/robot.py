@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..geometry import Pose, length, quat_from_yaw, quat_multiply
+from ..robot import Symmetry
 from . import model as mdl
 from .tasks import TASKS, TaskSpec
 
@@ -180,6 +181,9 @@ class _Reference:
 # still, and the turning arm flung the cup, seeds 78075500 and 15292003). A real arm's Cartesian
 # servo stops there instead; here the arm stays stretched and the TCP lags its command.
 ELBOW_MIN_BEND = 0.1
+# IK steps of 0.05 s that bring path_error's arm from its present target onto a plan's first pose
+# (where the action before the plan ends: within a carry of where the arm is)
+CHECK_CONVERGE_STEPS = 100
 IK_DAMPING = 1e-6  # mink's Levenberg-Marquardt damping of the IK's QP
 
 
@@ -454,6 +458,7 @@ class SimRobot:
         home_q = home_configuration()
         self.data.qpos[self._arm_qpos] = home_q
         self._ik = _DifferentialIK(home_q)
+        self._checker: _DifferentialIK | None = None  # path_error's own IK, made when first asked
         self._v = np.zeros(6)  # rad/s, planned joint velocity of this step
         self._a = np.zeros(6)  # rad/s², planned joint acceleration of this step
         self._qacc_ff = np.zeros(self.model.nv)
@@ -546,6 +551,41 @@ class SimRobot:
     def joint_velocities(self) -> np.ndarray:
         """Arm joint speeds (6,), rad/s, measured."""
         return self.data.qvel[self._arm_dof].copy()
+
+    def object_symmetry(self, name: str) -> Symmetry | None:
+        """The symmetry of object ``name``'s kind, if it declares one (its centre scaled with
+        the object), in the object's frame; None for the others (cobt.robot)."""
+        kind = dict(self.task.objects).get(name)
+        symmetry = mdl.SYMMETRY.get(kind) if kind is not None else None
+        if symmetry is None:
+            return None
+        return Symmetry(symmetry.order, np.asarray(symmetry.centre) * self.size(name))
+
+    def path_error(self, poses: Sequence[Pose], dt: float) -> float:
+        """The largest TCP position error (m) of the arm following ``poses`` (base frame, ``dt``
+        s apart) with its IK alone, joint position and speed limits included: from its present
+        joint target, brought onto the first pose, then one IK step per pose. Physics, the
+        objects and the TCP's speed limits are left out; the arm does not move (cobt.robot)."""
+        if not poses:
+            return 0.0
+        if self._checker is None:
+            self._checker = _DifferentialIK(self._ik.q.copy())
+        checker = self._checker
+        checker.q[:] = self._ik.q
+
+        def aim(pose: Pose) -> np.ndarray:
+            position = self._base_position + _rotate(self._base_quaternion, pose.position)
+            checker.set_target(position, _qmul(self._base_quaternion, pose.quaternion))
+            return position
+
+        aim(poses[0])
+        checker.converge(CHECK_CONVERGE_STEPS)
+        worst = 0.0
+        for pose in poses:
+            position = aim(pose)
+            checker.integrate(checker.velocity(dt), dt)
+            worst = max(worst, float(np.linalg.norm(checker.tcp_pose_world().position - position)))
+        return worst
 
     # --- control -----------------------------------------------------------------------------
 

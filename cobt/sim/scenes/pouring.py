@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ...geometry import Pose, quat_to_matrix
+from ...robot import Symmetry
 from .. import model as mdl
 from ..model import _WORLD, _f
 from ..tasks import carry_task, register_task, release_problems, verdict
@@ -123,7 +124,10 @@ def _bowl_xml(name: str) -> str:
 
 
 mdl.register_kind("cup", _cup_xml, GRASP_HEIGHT)
-mdl.register_kind("bowl", _bowl_xml, BOWL_BASE_THICKNESS)
+# Square: the same from each of its four sides, about its floor's centre (cobt.symmetry).
+mdl.register_kind(
+    "bowl", _bowl_xml, BOWL_BASE_THICKNESS, Symmetry(4, np.array([-BOWL_FRAME_X, 0.0, 0.0]))
+)
 
 
 def bowl_centre(bowl: Pose) -> np.ndarray:
