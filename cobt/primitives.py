@@ -21,6 +21,18 @@ rushed 11 cm forwards before it had lifted and swept a finger through a piece in
 2026, trial 2026012). A motion that turns back along x (an erasing stroke, a pour beyond the
 set-down spot) keeps its demonstrated size, as before.
 
+A longer run stretches all but its approach: the last APPROACH_M of travel, where the hand comes
+down onto its goal, keeps its demonstrated size (the transit stretches, the approach does not, as
+a planner keeps a pre-grasp approach). Stretched evenly, the descent onto the goal flattened with
+the travel, its height being kept: a reach 1.9 times as long as demonstrated was down to the height
+the demonstration had 5.4 cm from the cube already 9.6 cm from it, and pushed a finger 15–20 mm
+into the top of the cabinet beside the cube (drawer_pick_place, seed 78075, trial 78075010, which
+knocked the cabinet off the table). The approach is kept by a warp of x, not of the forcing term:
+the DMP runs at the demonstrated size along x (the even stretch is the warp x ↦ scale · x, the same
+as the forcing term scaled by ``scale``) and the x of its output is mapped with a constant slope up
+to the approach and slope 1 over it (:meth:`PrimitiveRunner._warp`). A shorter run shrinks evenly:
+that steepens the descent, it never brings the hand lower near its goal.
+
 An action gets one forcing-term weight per dimension for every WEIGHT_PERIOD of its duration and at
 least N_WEIGHTS: the 12 of a short reach reproduce it within a few millimetres, and a 12 s pour,
 set-down included, gets 50 (43 mm off its demonstrated path with 12, 12 mm with 50).
@@ -50,6 +62,11 @@ MIN_HEADING_TRAVEL_M = 0.02
 # is no motion from start to goal), so its shape is not scaled with the distance.
 TURN_BACK_M = 0.02
 DECREASE_M = 0.025  # the end effector "approaches" an object when its distance falls by this much
+# m of travel before a stretched motion's goal kept at its demonstrated size: about an open hand's
+# reach from the TCP (the UR5e model's: 5.4 cm to a pad's outer corner, 6.3 cm to the palm's), the
+# part of a reach or a carry where the hand is over or beside the object it comes down onto.
+APPROACH_M = 0.06
+MAX_APPROACH_FRACTION = 0.25  # of the demonstrated travel: the rest of a short motion stretches
 
 
 @dataclass(frozen=True)
@@ -350,19 +367,24 @@ class PrimitiveRunner:
         from movement_primitives.dmp import CartesianDMP
 
         self.scale = self._stretch(travel)
-        # A stretched motion longer than demonstrated takes longer in proportion: its speeds stay
-        # the demonstrated ones (a carry 1.5 times as long at the demonstrated duration ran 1.5
-        # times as fast, and a cylinder slid 2 cm along the finger pads: kitting, seed 41110).
-        self.duration = primitive.duration * max(1.0, self.scale)
+        # The fraction of the demonstrated travel before the goal kept unstretched (the approach,
+        # see the module), and the stretch of the rest, the warp's slope there.
+        self._approach = 0.0
+        if self.scale > 1.0:
+            self._approach = min(APPROACH_M / primitive.travel, MAX_APPROACH_FRACTION)
+        self.peak_stretch = 1.0 + (self.scale - 1.0) / self._warp_length()
+        # A stretched motion longer than demonstrated takes longer in proportion to its most
+        # stretched part: its speeds stay the demonstrated ones (a carry 1.5 times as long at the
+        # demonstrated duration ran 1.5 times as fast, and a cylinder slid 2 cm along the finger
+        # pads: kitting, seed 41110); the unstretched approach runs slower than demonstrated.
+        self.duration = primitive.duration * max(1.0, self.peak_stretch)
         self._dmp = CartesianDMP(
             execution_time=self.duration,
             dt=DMP_DT,
             n_weights_per_dim=primitive.n_weights,
             int_dt=DMP_DT,
         )
-        weights = primitive.weights.copy()
-        weights[: primitive.n_weights] *= self.scale  # the forcing term along x (task frame)
-        self._dmp.set_weights(weights)
+        self._dmp.set_weights(primitive.weights)  # at the demonstrated size; x warped in current()
         self._y = np.concatenate([np.zeros(3), quat_multiply(self._to_task, start.quaternion)])
         self._yd = np.zeros(6)
         self._dmp.configure(start_y=self._y.copy(), goal_y=self._goal_vector(goal))
@@ -378,7 +400,10 @@ class PrimitiveRunner:
         return distance / self.primitive.travel
 
     def _goal_vector(self, goal: Pose) -> np.ndarray:
+        """The DMP's goal: in the task frame, x at the demonstrated size (divided by the
+        stretch, which :meth:`_warp` undoes), and the orientation."""
         g = self._rot.T @ (goal.position - self.start.position)
+        g[0] /= self.scale
         q = quat_multiply(self._to_task, goal.quaternion)
         q = q if np.dot(q, self._y[3:]) >= 0 else -q
         return np.concatenate([g, q])
@@ -400,9 +425,36 @@ class PrimitiveRunner:
             self.elapsed += DMP_DT
         return self.current()
 
+    def _warp_length(self) -> float:
+        """The integral of W′ over the way (see :meth:`_warp`): 1 when evenly stretched."""
+        return 1.0 - 1.25 * self._approach
+
+    def _warp(self, x: float) -> float:
+        """Task-frame x of the run for the DMP's ``x`` (at the demonstrated size): x plus
+        (scale − 1) · length · W(x / length), length the DMP's goal x. W′ is 1/``_warp_length``
+        up to the approach, 0 over its ``_approach`` of the way (the run moves as demonstrated:
+        W stays 1) and the two are joined by a linear fall of W′ over half an approach before it,
+        so that the speed does not jump. Evenly stretched (no approach kept) W(u) = u: x ↦
+        scale · x. Beyond the goal (a reach that overshoots) the run is shifted, not stretched.
+        """
+        length, approach = float(self._dmp.goal_y[0]), self._approach
+        if not approach or length <= 0.0:
+            return self.scale * x
+        u, blend = x / length, approach / 2
+        knee = 1.0 - approach - blend  # W′ starts to fall here
+        if u <= knee:
+            w = u
+        elif u < 1.0 - approach:
+            w = knee + blend / 2 - (1.0 - approach - u) ** 2 / (2 * blend)
+        else:
+            w = knee + blend / 2
+        return x + (self.scale - 1.0) * length * w / self._warp_length()
+
     def current(self) -> Pose:
+        y = self._y[:3].copy()
+        y[0] = self._warp(float(y[0]))
         return Pose(
-            self.start.position + self._rot @ self._y[:3],
+            self.start.position + self._rot @ y,
             quat_normalize(quat_multiply(self._from_task, self._y[3:])),
         )
 

@@ -235,10 +235,51 @@ def test_a_carry_longer_than_demonstrated_takes_longer_at_the_demonstrated_speed
     goal = a + factor * (b - a) * [1, 1, 0]
     goal[2] = b[2]
     runner = PrimitiveRunner(prim, Pose.of(a, DOWN), Pose.of(goal, DOWN))
-    assert runner.duration == pytest.approx(prim.duration * max(1.0, factor), rel=1e-6)
+    # In proportion to its most stretched part (all but the approach, stretched more than the
+    # whole: see test_a_stretched_reach_comes_down_onto_its_goal_as_demonstrated).
+    assert runner.peak_stretch >= factor - 1e-9
+    assert runner.duration == pytest.approx(prim.duration * max(1.0, runner.peak_stretch), rel=1e-6)
     shown = _run(prim, Pose.of(a, DOWN), Pose.of(b, DOWN))
     path = _run(prim, Pose.of(a, DOWN), Pose.of(goal, DOWN))
     peak = np.linalg.norm(np.diff(path, axis=0), axis=1).max()
     shown_peak = np.linalg.norm(np.diff(shown, axis=0), axis=1).max()
-    # Longer: as fast as demonstrated, not faster; shorter: slower, in the demonstrated time.
-    assert peak == pytest.approx(shown_peak, rel=0.1) if factor >= 1 else peak < shown_peak
+    # Longer: as fast as demonstrated, not faster (its height, not stretched, changes slower than
+    # demonstrated, and so may its approach); shorter: slower, in the demonstrated time.
+    if factor >= 1:
+        assert 0.85 * shown_peak < peak < 1.1 * shown_peak
+    else:
+        assert peak < shown_peak
+
+
+def _height_at(path, goal, distance):
+    """The height of ``path`` when it first comes within ``distance`` m (horizontally) of ``goal``."""
+    near = np.linalg.norm(path[:, :2] - goal[:2], axis=1) <= distance
+    return float(path[np.argmax(near), 2])
+
+
+@pytest.mark.parametrize("factor", [1.5, 1.9, 2.5])
+def test_a_stretched_reach_comes_down_onto_its_goal_as_demonstrated(demo, factor):
+    # drawer_pick_place, seed 78075, trial 78075010: a reach 1.9 times as long as demonstrated,
+    # stretched evenly, came down onto the cube 1.9 times as flat and pushed a finger into the top
+    # of the cabinet beside it (this reach, so stretched, is 3.6 cm lower than demonstrated 6 cm
+    # from its goal).
+    (r0, r1), _, _ = _segments(demo)
+    prim = learn_primitive(demo, 1, r0, r1, demo.gripper > 0.25)
+    a, b = demo.ee_positions[r0], demo.ee_positions[r1]
+    goal = a + factor * (b - a) * [1, 1, 0]
+    goal[2] = b[2]
+    shown = _run(prim, Pose.of(a, DOWN), Pose.of(b, DOWN))
+    path = _run(prim, Pose.of(a, DOWN), Pose.of(goal, DOWN))
+    assert np.linalg.norm(path[-1] - goal) < 0.005
+    # Over the approach (primitives.APPROACH_M, the last 6 cm), at each distance from the goal as
+    # high as demonstrated there.
+    for distance in np.linspace(0.01, 0.06, 6):
+        assert _height_at(path, goal, distance) == pytest.approx(
+            _height_at(shown, b, distance), abs=0.003
+        )
+    # The stretch is in the rest of the way: no lower there than the evenly stretched reach went
+    # (as high as the demonstration at the distance over ``factor``), nor beyond the goal.
+    for distance in (0.08, 0.12, 0.16):
+        assert _height_at(path, goal, distance) > _height_at(shown, b, distance / factor) - 0.002
+    along, travel = _along(path, a, goal), float(np.linalg.norm((goal - a)[:2]))
+    assert along.min() > -0.005 and along.max() < travel + 0.005
