@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from ..errors import SimulationError
-from ..geometry import Pose, length, quat_from_yaw, quat_multiply
+from ..geometry import Pose, length, quat_from_yaw, quat_multiply, quat_to_matrix
 from ..robot import Symmetry
 from . import model as mdl
 from .tasks import TASKS, TaskSpec
@@ -562,10 +562,13 @@ class SimRobot:
         return Symmetry(symmetry.order, np.asarray(symmetry.centre) * self.size(name))
 
     def path_error(self, poses: Sequence[Pose], dt: float) -> float:
-        """The largest TCP position error (m) of the arm following ``poses`` (base frame, ``dt``
-        s apart) with its IK alone, joint position and speed limits included: from its present
-        joint target, brought onto the first pose, then one IK step per pose. Physics, the
-        objects and the TCP's speed limits are left out; the arm does not move (cobt.robot)."""
+        """How far (m) the arm strays from the path of ``poses`` (base frame, ``dt`` s apart)
+        following it with its IK alone, joint position and speed limits included: from its
+        present joint target, brought onto the first pose, then one IK step per pose, each step's
+        TCP measured to the nearest pose of the path so far. An arm that falls behind on the path
+        (a quick turn of the hand) can follow it; one that leaves it (a stretched elbow) cannot.
+        Physics, the objects and the TCP's speed limits are left out; the arm does not move
+        (cobt.robot)."""
         if not poses:
             return 0.0
         if self._checker is None:
@@ -581,10 +584,14 @@ class SimRobot:
         aim(poses[0])
         checker.converge(CHECK_CONVERGE_STEPS)
         worst = 0.0
-        for pose in poses:
-            position = aim(pose)
+        plan = np.array([p.position for p in poses])
+        plan = self._base_position + plan @ quat_to_matrix(self._base_quaternion).T
+        for j, pose in enumerate(poses):
+            aim(pose)
             checker.integrate(checker.velocity(dt), dt)
-            worst = max(worst, float(np.linalg.norm(checker.tcp_pose_world().position - position)))
+            tcp = checker.tcp_pose_world().position
+            off = float(np.sqrt(np.min(np.sum((plan[: j + 1] - tcp) ** 2, axis=1))))
+            worst = max(worst, off)
         return worst
 
     # --- control -----------------------------------------------------------------------------
