@@ -14,8 +14,10 @@ can follow it there:
 
 So, where the robot can check a planned TCP path (``path_error``, see :mod:`cobt.robot`), the
 tree sees such an object in the equivalent frame whose plan the arm can follow: the frame it saw
-it in before (at first, the tracked one) while that plan stays within GOAL_TOLERANCE_M of the
-path, else the tracked one if its plan does, else the one with the smallest error. The plan is
+it in before (at first, the tracked one) while the arm strays no more than GOAL_TOLERANCE_M from
+that plan's path, else the tracked one if it does not, else the one it strays least from. Straying,
+not lagging: a quick turn of the hand at a carry's start leaves the arm behind on the path, and
+measured as lag it ruled out the frames that work at a far corner (seed 40022, trial 40022001). The plan is
 what the tree will run relative to the object: each run of consecutive actions relative to it,
 rolled out from the goal of the action before (the end effector for the first action) with the
 same :class:`~cobt.primitives.PrimitiveRunner` the tree uses. The choice holds until the object
