@@ -45,7 +45,7 @@ from .tree import GOAL_TOLERANCE_M
 
 class SymmetricFrames:
     """The frames a tree sees the symmetric objects of ``robot`` in, for ``skills`` (see the
-    module). ``log`` lists each turn chosen, with the plans' errors."""
+    module). ``log`` lists each turn chosen, with how far the arm strays from each plan."""
 
     def __init__(self, robot: Robot, skills: Sequence[Skill]):
         self.robot, self.skills = robot, list(skills)
@@ -107,13 +107,13 @@ class SymmetricFrames:
             )
             self.log.append(
                 f"t={self.robot.time:.1f}s {name} seen turned by {360 * turn // symmetry.order}° "
-                f"(largest TCP error of each plan: {degrees})"
+                f"(how far the arm strays from each plan: {degrees})"
             )
         return turn
 
     def _plan_error(self, name: str, frame: Pose, observe: Callable[[str], Pose]) -> float:
-        """The largest TCP error of the arm following the plan relative to ``name`` seen at
-        ``frame`` (0 when no action is relative to it)."""
+        """How far the arm strays from the plan relative to ``name`` seen at ``frame``
+        (``path_error``; 0 when no action is relative to it)."""
         assert self.check is not None
         worst = 0.0
         for skill in self.skills:

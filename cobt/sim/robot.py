@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from ..errors import SimulationError
-from ..geometry import Pose, length, quat_from_yaw, quat_multiply, quat_to_matrix
+from ..geometry import Pose, length, quat_from_yaw, quat_multiply
 from ..robot import Symmetry
 from . import model as mdl
 from .tasks import TASKS, TaskSpec
@@ -584,10 +584,9 @@ class SimRobot:
         aim(poses[0])
         checker.converge(CHECK_CONVERGE_STEPS)
         worst = 0.0
-        plan = np.array([p.position for p in poses])
-        plan = self._base_position + plan @ quat_to_matrix(self._base_quaternion).T
+        plan = np.empty((len(poses), 3))  # the path's positions in the world, as aimed at
         for j, pose in enumerate(poses):
-            aim(pose)
+            plan[j] = aim(pose)
             checker.integrate(checker.velocity(dt), dt)
             tcp = checker.tcp_pose_world().position
             off = float(np.sqrt(np.min(np.sum((plan[: j + 1] - tcp) ** 2, axis=1))))
