@@ -344,6 +344,16 @@ def _normalized_axis_angle(axis: np.ndarray, angle: np.ndarray):
     return axis, angle, zero
 
 
+@functools.cache
+def cartesian_dmp():
+    """movement_primitives' ``CartesianDMP`` class, which runs every primitive. Its package loads
+    scipy.interpolate and pytransform3d (0.15 s): :func:`cobt.tree.connect` calls this before a
+    tree's first tick, so that the tick that starts the first action does not wait for them."""
+    from movement_primitives.dmp import CartesianDMP
+
+    return CartesianDMP
+
+
 class PrimitiveRunner:
     """Runs a primitive from the current end-effector pose towards a goal that may move.
 
@@ -364,8 +374,6 @@ class PrimitiveRunner:
         # The orientation's frame: turned by the heading (task) or not (base, older skills).
         turn = self.heading_ if primitive.orientation_frame == "task" else 0.0
         self._to_task, self._from_task = quat_from_yaw(-turn), quat_from_yaw(turn)
-        from movement_primitives.dmp import CartesianDMP
-
         self.scale = self._stretch(travel)
         # The fraction of the demonstrated travel before the goal kept unstretched (the approach,
         # see the module), and the stretch of the rest, the warp's slope there.
@@ -378,7 +386,7 @@ class PrimitiveRunner:
         # demonstrated duration ran 1.5 times as fast, and a cylinder slid 2 cm along the finger
         # pads: kitting, seed 41110); the unstretched approach runs slower than demonstrated.
         self.duration = primitive.duration * max(1.0, self.peak_stretch)
-        self._dmp = CartesianDMP(
+        self._dmp = cartesian_dmp()(
             execution_time=self.duration,
             dt=DMP_DT,
             n_weights_per_dim=primitive.n_weights,

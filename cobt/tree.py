@@ -22,7 +22,7 @@ from py_trees.common import ParallelPolicy, Status
 from .errors import ExecutionError
 from .geometry import Pose, length
 from .grounding import GroundedState
-from .primitives import DMP_DT, PrimitiveRunner
+from .primitives import DMP_DT, PrimitiveRunner, cartesian_dmp
 from .skill import LearnedAction, Skill, TreeSpec
 
 GOAL_TOLERANCE_M = 0.01
@@ -386,7 +386,9 @@ def build_tree(skill: Skill, memory: TreeMemory | None = None) -> py_trees.behav
 
 def connect(root: py_trees.behaviour.Behaviour, world: World) -> py_trees.behaviour.Behaviour:
     """The py_trees lifecycle's ``setup``: every leaf of ``root`` connected to ``world``, the
-    robot's view it checks and commands; returns ``root``."""
+    robot's view it checks and commands; returns ``root``. The primitives' library is loaded
+    here, not in the tick that starts the first action."""
+    cartesian_dmp()
     py_trees.trees.setup(root, world=world)
     return root
 
