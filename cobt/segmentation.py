@@ -439,9 +439,7 @@ class SegmentationTrace:
     def as_dict(self) -> dict:
         """The trace as JSON (``trace.json`` of a skill version): 1 ms, 0.1 mm/s, 1e-4 closedness."""
 
-        def r(x: np.ndarray, digits: int) -> list[float]:
-            return [round(v, digits) + 0.0 for v in np.asarray(x, float).tolist()]
-
+        r = _rounded
         return {
             "format": TRACE_FORMAT,
             "version": TRACE_VERSION,
@@ -541,3 +539,17 @@ def segmentation_trace(
         n_samples=demo.n_samples,
         duration=demo.duration,
     )
+
+
+def _rounded(x: np.ndarray, digits: int) -> list[float]:
+    """``[round(v, digits) + 0.0 for v in x]`` (``+ 0.0``: no -0.0), to the bit, in numpy.
+    ``np.round`` scales, rounds to an integer and scales back: the same float as Python's
+    correctly rounded ``round`` but where the scaled value lies within rounding error of a
+    half, which ``round`` decides again, as it does values too large to scale exactly."""
+    x = np.asarray(x, float)
+    scaled = x * 10.0**digits
+    values = (np.round(x, digits) + 0.0).tolist()
+    again = (np.abs(scaled - np.floor(scaled) - 0.5) < 1e-6) | ~(np.abs(scaled) < 2.0**52)
+    for i in np.flatnonzero(again).tolist():
+        values[i] = round(float(x[i]), digits) + 0.0
+    return values

@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 from synthetic import along_x, pick_place, slow_down_speed
@@ -156,3 +158,16 @@ def test_a_ten_minute_recording_of_a_resting_hand_still_never_moves():
     box[:, 1] = np.linspace(0, 0.2, n)  # pushed by someone else
     with pytest.raises(SegmentationError, match="never moves"):
         segment(from_arrays(t, ee, np.zeros(n), {"box": box}))
+
+
+def test_the_trace_rounds_as_python_does_to_the_bit():
+    """trace.json's figures are rounded in numpy; halves and huge values are decided by
+    Python's ``round``, so the file is what rounding each value in Python wrote."""
+    from cobt.segmentation import _rounded
+
+    rng = np.random.default_rng(5)
+    halves = np.round(rng.uniform(-30, 30, 2000), 3) + 5e-4  # each a half at 3 digits
+    x = np.concatenate([rng.uniform(-30, 30, 2000), halves, [1e18, -1e17, -1e-9, -0.0, 0.0]])
+    for digits in (3, 4, 6):
+        expected = [round(v, digits) + 0.0 for v in x.tolist()]
+        assert json.dumps(_rounded(x, digits)) == json.dumps(expected)
