@@ -12,11 +12,8 @@ demonstration CSV; and the same options for ``cobt learn BAG``.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import time
 from pathlib import Path
-
-import numpy as np
 
 from ..errors import CobtError
 from .common import subcommand, subcommands
@@ -155,6 +152,8 @@ def _objects(pairs) -> dict[str, str]:
 
 def digest(path: str | Path) -> str:
     """SHA-256 of a file, or of a bag directory's files (names and contents, in name order)."""
+    import hashlib  # not at the top: every ``cobt`` command registers this module's options
+
     p = Path(path)
     h = hashlib.sha256()
     files = sorted(x for x in p.rglob("*") if x.is_file()) if p.is_dir() else [p]
@@ -169,6 +168,8 @@ def digest(path: str | Path) -> str:
 
 def summary(demo, cal, seconds: float) -> str:
     """What was read, for the terminal."""
+    import numpy as np  # not at the top: ``cobt --help`` registers this module's options
+
     dt = np.diff(demo.t)
     rate = 1.0 / float(np.median(dt)) if len(dt) and np.median(dt) > 0 else float("nan")
     lines = [

@@ -22,18 +22,23 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import logging
 import os
 import signal
 import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..services import protocol as p
-from ..services.config import LOCAL_ENDPOINT, Network
+from ..services.endpoints import LOCAL_ENDPOINT
 from .common import bounded_float, positive_int
+
+if TYPE_CHECKING:
+    from ..services.config import Network
+
+# The services' modules (zenoh's configuration, the protocol, access rules, TLS) are imported
+# in the functions that run a service or a call: every ``cobt`` command registers this module's
+# options, and ``cobt learn`` needs none of them.
 
 EXIT_FAILED, EXIT_ERROR, EXIT_UNREACHABLE, EXIT_TIMEOUT = 1, 2, 3, 4
 
@@ -447,6 +452,7 @@ def add_network_args(parser, suppress: bool = False) -> None:
 
 def network_from_args(args, mode: str | None = None) -> Network:
     from ..services.access import read_access, read_credentials
+    from ..services.config import Network
     from ..services.tls import read_tls
 
     credentials = getattr(args, "credentials", None)
@@ -529,6 +535,8 @@ def _serving(network: Network, role: str) -> Iterator[tuple[Any, threading.Event
 
 
 def _logging() -> None:
+    import logging  # not at the top: every ``cobt`` command imports this module
+
     logging.basicConfig(
         level=logging.INFO,
         stream=sys.stderr,
@@ -551,6 +559,7 @@ def _key_file(given: str | None, tls: str | None, name: str) -> str | None:
 def _serve_planner(args) -> int:
     from ..knowledge_base import KnowledgeBase
     from ..services import planner, signing
+    from ..services import protocol as p
 
     _logging()
     p.check_prefix(args.prefix)
@@ -570,6 +579,7 @@ def _serve_planner(args) -> int:
 
 
 def _serve_robot(args) -> int:
+    from ..services import protocol as p
     from ..services import robot, signing
     from ..sim.tasks import get_task
 
@@ -607,6 +617,7 @@ def _serve_router(args) -> int:
 
 
 def _serve_web(args) -> int:
+    from ..services import protocol as p
     from ..web import server
 
     _logging()
@@ -679,6 +690,8 @@ def _calling(fn):
     """Run a ``cobt call`` method with a client, mapping failures to exit codes."""
 
     def run(args) -> int:
+        from ..services import protocol as p
+
         try:
             with _client(network_from_args(args), args.prefix) as client:
                 return fn(client, args)
@@ -704,6 +717,8 @@ def _timeout_of(args, default: float) -> float:
 def _out(args, result, text: str | None = None) -> None:
     """Print the answer: JSON, or ``text`` with the control characters it may carry from the
     request or the knowledge base (a skill's ``source``) escaped."""
+    from ..services import protocol as p
+
     if args.json or text is None:
         print(json.dumps(result, indent=2))
     else:
@@ -786,6 +801,8 @@ def _call_learn(client, args) -> int:
 
 
 def _call_skills(client, args) -> int:
+    from ..services import protocol as p
+
     r = client.planner("skills/list", timeout=_timeout_of(args, 10.0))
     lines = [
         f"{s['skill']:<24} {s['target']} -> {s['goal']}  {s['actions']} actions  "
@@ -802,6 +819,8 @@ def _call_skills(client, args) -> int:
 
 
 def _call_show(client, args) -> int:
+    from ..services import protocol as p
+
     s = client.planner("skills/show", {"name": args.name}, _timeout_of(args, 10.0))
     text = (
         f"skill {s['skill']}: target {s['target']}, goal {s['goal']}, "
@@ -828,6 +847,8 @@ def _call_delete(client, args) -> int:
 
 
 def _read_json(path: str):
+    from ..services import protocol as p
+
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError) as exc:
@@ -870,6 +891,8 @@ def _call_robots(client, args) -> int:
 
 
 def _status_line(m: dict) -> str:
+    from ..services import protocol as p
+
     if m.get("state") == "refused" and isinstance(m.get("error"), dict):
         e = m["error"]
         why = p.printable(f"[{e.get('code')}] {e.get('message')}")
@@ -945,6 +968,8 @@ def _call_status(client, args) -> int:
 
 
 def _call_watch(client, args) -> int:
+    from ..services import protocol as p
+
     if not client.wait_for_robot(args.robot, _timeout_of(args, 3.0)):
         raise p.Unreachable(p.UNREACHABLE, f"robot {args.robot} is not alive")
 

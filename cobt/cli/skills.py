@@ -8,21 +8,22 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from .. import explain as explanations
-from ..conditions import conditions_to_json, derive_conditions, format_table, load_states_json
 from ..errors import CobtError
-from ..explain import repair_report
-from ..knowledge_base import KnowledgeBase, check_name
-from ..pipeline import learn_file
-from ..query import query
-from ..services.protocol import printable
-from ..skill import skill_summary
-from ..tree import build_tree, render_text, to_btcpp_xml
-from . import common, compose, imports
+from . import common, imports
+
+if TYPE_CHECKING:
+    from ..knowledge_base import KnowledgeBase
+
+# Each command imports what it runs: ``cobt learn`` loads neither the explanations nor the
+# queries' engine, the composition or the services' protocol.
 
 
 def cmd_learn(args: argparse.Namespace) -> int:
+    from ..pipeline import learn_file
+    from ..skill import skill_summary
+
     kb = common.kb(args)
     if args.plot:
         common.figures().figure_path(
@@ -43,6 +44,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     if args.plot:
         common.plot(skill, args.plot, quiet=args.json)
     for warning in skill.warnings:  # stderr: the --json output stays one document
+        from ..services.protocol import printable
+
         print(f"cobt: warning: {printable(warning)}", file=sys.stderr)
     if args.json:
         print(json.dumps(dict(skill_summary(skill), stored=str(kb.path(skill.name))), indent=2))
@@ -54,6 +57,8 @@ def cmd_learn(args: argparse.Namespace) -> int:
     )
     print(common.table(skill))
     if getattr(args, "repair", False) and (skill.repairs or skill.conflicts):
+        from ..explain import repair_report
+
         print("\n" + repair_report(skill))
     if skill.conflicts:
         print(f"\n{len(skill.conflicts)} conflict(s): `cobt run` refuses this skill unless --force")
@@ -67,7 +72,11 @@ def _composite(args: argparse.Namespace) -> KnowledgeBase | None:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
+    from ..tree import build_tree, render_text, to_btcpp_xml
+
     if (kb := _composite(args)) is not None:
+        from . import compose
+
         return compose.show(args, kb)
     for option in ("plot", "tree"):
         if getattr(args, option, None):
@@ -92,6 +101,8 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_conditions(args: argparse.Namespace) -> int:
+    from ..conditions import conditions_to_json, derive_conditions, format_table, load_states_json
+
     states = load_states_json(args.states)
     cs = derive_conditions(states)
     if args.json:
@@ -103,7 +114,11 @@ def cmd_conditions(args: argparse.Namespace) -> int:
 
 def cmd_explain(args: argparse.Namespace) -> int:
     """``cobt explain NAME [--action K] [--why-not ATOM] [--json]``: a skill's or a composite's."""
+    from .. import explain as explanations
+
     if (kb := _composite(args)) is not None:
+        from . import compose
+
         return compose.explain(args, kb)
     skill = common.kb(args).load(args.name)
     if args.why_not is not None:
@@ -118,6 +133,8 @@ def cmd_explain(args: argparse.Namespace) -> int:
 
 def cmd_query(args: argparse.Namespace) -> int:
     """``cobt query QUERY [--kb DIR] [--json]``."""
+    from ..query import query
+
     # In this process: the directives are refused and the answers capped; time and memory are
     # the user's own (Ctrl-C). The planner runs every query in its sandbox's worker processes.
     answers = query(common.kb(args), args.query, isolated=False)
@@ -159,6 +176,8 @@ def _current_version(kb: KnowledgeBase, name: str) -> str:
 
 
 def _delete(kb: KnowledgeBase, name: str) -> int:
+    from ..knowledge_base import check_name
+
     check_name(name)
     kind = kb.kind(name)
     if kind is None:
@@ -200,6 +219,7 @@ def _history(kb: KnowledgeBase, name: str) -> int:
 def cmd_tree_import(args: argparse.Namespace) -> int:
     """``cobt tree import SKILL FILE.xml --name NEW``: an edited tree stored as a new skill."""
     from ..btcpp import import_tree, imported_skill  # BT.CPP's bindings only when asked for
+    from ..tree import build_tree, render_text
 
     kb = common.kb(args)
     skill = kb.load(args.skill)

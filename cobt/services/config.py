@@ -33,12 +33,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from .access import Access, AccessError, Credentials, acl_config, dictionary_file
+from .endpoints import LOCAL_ENDPOINT
 from .protocol import UNREACHABLE, Unreachable, log
 from .tls import Tls, TlsError
 
-LOCAL_ENDPOINT = "tcp/127.0.0.1:7448"
-"""Where the planner listens, and the others connect, on one machine (zenoh's usual 7447 is left
-to a local zenohd)."""
 ROUTER_ENDPOINT = "tcp/0.0.0.0:7447"
 """Where ``cobt serve router`` listens by default (zenohd's default)."""
 EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
