@@ -76,6 +76,11 @@ def _pelt_l2(speed: np.ndarray, penalty: float, min_size: int) -> list[int]:
     return list(rpt.Pelt(model="l2").fit(speed[:, None]).predict(pen=penalty))
 
 
+def _core(timing: dict[str, float]) -> float:
+    """A learning's seconds (``Skill.timing_s``) but reading the file and storing the skill."""
+    return timing["total"] - timing.get("read", 0.0) - timing.get("store", 0.0)
+
+
 def _same_table(a: Skill, b: Skill) -> bool:
     return a.boundaries == b.boundaries and [(x.pre, x.eff) for x in a.actions] == [
         (x.pre, x.eff) for x in b.actions
@@ -193,6 +198,15 @@ def bench(
         figures["learn_naive_cpu_s"] = round(statistics.median(naive_cpu), 5)
         figures["learn_ratio"] = round(figures["learn_naive_s"] / figures["learn_s"], 1)
         figures["learn_cpu_ratio"] = round(figures["learn_naive_cpu_s"] / figures["learn_cpu_s"], 1)
+        # Without the file's reading and the skill's storing, which the two pipelines share:
+        # what the learner itself costs, demonstration in memory → skill.
+        figures["learn_core_s"] = round(statistics.median(_core(r) for r in runs), 5)
+        figures["learn_naive_core_s"] = round(
+            statistics.median(_core(r.timing_s) for r in naive_runs), 5
+        )
+        figures["learn_core_ratio"] = round(
+            figures["learn_naive_core_s"] / figures["learn_core_s"], 1
+        )
         figures["naive_same_table"] = _same_table(skill, naive_runs[0])
         figures["path_error_mm"] = path_errors_mm(demo, skill)
         figures["path_error_naive_mm"] = path_errors_mm(demo, naive_runs[0])
@@ -208,6 +222,11 @@ def bench(
             f"time; CPU {figures['learn_naive_cpu_s'] * 1e3:.0f} ms against "
             f"{figures['learn_cpu_s'] * 1e3:.0f} ms = {figures['learn_cpu_ratio']:.1f}×; same table: "
             f"{'yes' if figures['naive_same_table'] else 'NO'}"
+        )
+        out(
+            "without reading the file and storing the skill, which both pipelines do alike: "
+            f"learning {figures['learn_core_s'] * 1e3:.1f} ms, naive pipeline "
+            f"{figures['learn_naive_core_s'] * 1e3:.0f} ms = {figures['learn_core_ratio']:.1f}×"
         )
         out(
             "accuracy kept: each primitive run from the demonstrated start to the demonstrated "

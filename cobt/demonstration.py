@@ -24,6 +24,7 @@ import codecs
 import hashlib
 import io
 import stat
+import threading
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -229,9 +230,19 @@ def _read_csv(path: Path, digest: bool) -> tuple[Demonstration, str]:
         raise DemonstrationError(f"{path}: too large to read into memory") from None
     except OSError as exc:
         raise DemonstrationError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    sha256 = hashlib.sha256(data).hexdigest() if digest else ""
+    # The digest is taken on the other core while the table is parsed: hashlib lets go of the
+    # interpreter's lock over large data, numpy's parser does not.
+    hasher = hashlib.sha256()
+    hashing = threading.Thread(target=hasher.update, args=(data,), daemon=True)
+    if digest:
+        hashing.start()
     source = str(path)
-    parsed = _table_of_bytes(data, source)
+    try:
+        parsed = _table_of_bytes(data, source)
+    finally:
+        if digest:
+            hashing.join()
+    sha256 = hasher.hexdigest() if digest else ""
     if parsed is not None:
         del data  # not held while the table is checked: a long recording's peak memory
         return _checked(*parsed, source), sha256

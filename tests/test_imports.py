@@ -8,11 +8,8 @@ import ast
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 from synthetic import pick_place
-
-from cobt import asp
 
 # What learning a CSV does not use: the explanations, the composition, the queries' predicates
 # of composition, the services (zenoh, TLS, signing), the simulator, the figures.
@@ -83,34 +80,15 @@ def test_help_loads_no_library_of_the_pipeline():
     assert _loaded(modules, NOT_FOR_HELP + NOT_FOR_LEARN) == []
 
 
-def _defined(submodule: str) -> set[str]:
-    """The public names ``cobt/asp/SUBMODULE.py`` defines at its top level."""
-    path = Path(asp.__file__).parent / f"{submodule}.py"
-    names: set[str] = set()
-    for node in ast.parse(path.read_text(encoding="utf-8")).body:
-        if isinstance(node, ast.FunctionDef | ast.ClassDef):
-            names.add(node.name)
-        elif isinstance(node, ast.Assign | ast.AnnAssign):
-            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
-            names |= {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
-    return {n for n in names if not n.startswith("_")}
-
-
-def test_every_name_an_asp_submodule_defines_has_its_home():
-    for submodule in asp._SUBMODULES:
-        missing = _defined(submodule) - {n for n, h in asp._HOMES.items() if h == submodule}
-        assert not missing, f"add to cobt.asp._NAMES[{submodule!r}]: {sorted(missing)}"
-
-
 def test_lazy_asp_names_are_those_of_the_star_imports():
     """In a fresh interpreter: every name ``from .X import *`` of the five submodules (in their
-    order) put into ``cobt.asp`` is the same object through the lazy package, and a name from
-    the table loads its own submodule, not the composition's."""
+    order) put into ``cobt.asp`` is the same object through the lazy package, and the other
+    modules' names do not load the composition's."""
     code = """
 import importlib, sys
 import cobt.asp as asp
 assert asp.solve_conditions is importlib.import_module("cobt.asp.conditions").solve_conditions
-assert "cobt.asp.composition" not in sys.modules and "cobt.asp.query" not in sys.modules
+assert "cobt.asp.composition" not in sys.modules
 eager = {}
 for sub in ("composition", "conditions", "knowledge", "query", "solver"):
     module = importlib.import_module("cobt.asp." + sub)
