@@ -240,8 +240,9 @@ def bench(
         figures["learn_process_s"] = learn_process(csv, Path(tmp) / "kb_cli", process_repeats)
         p = figures["learn_process_s"]
         out(
-            f"the whole `cobt learn` process (median of {process_repeats}): {p['wall']:.2f} s "
-            f"wall, of which learning {p['learn']:.3f} s, the rest interpreter start and imports"
+            f"the whole `cobt learn` process (median of {process_repeats}, bytecode compiled as "
+            f"installed): {p['wall']:.2f} s wall: interpreter start {p['start']:.3f} s, imports "
+            f"(and printing) {p['imports']:.3f} s, learning {p['learn']:.3f} s"
         )
         if not quick:
             stage("composition")
@@ -365,13 +366,16 @@ _PEAK = (
 rusage of a child counts the parent's memory it was forked from, /proc/self/status does not."""
 
 
-def _learn_child(csv: Path, kb_dir: Path) -> dict[str, Any]:
-    """``cobt learn CSV --json`` in a process of its own: its wall and CPU seconds, its peak
-    resident memory (MB; -1 where /proc is not there) and its in-process stage times."""
+def _learn_child(csv: Path, kb_dir: Path, env: dict[str, str]) -> dict[str, Any]:
+    """``cobt learn CSV --json`` in a process of its own (environment ``env``): its wall and CPU
+    seconds, its peak resident memory (MB; -1 where /proc is not there) and its in-process stage
+    times."""
     command = [sys.executable, "-c", _PEAK, "learn", str(csv), "--name", "long"]
     t0 = time.perf_counter()
     cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    done = subprocess.run([*command, "--kb", str(kb_dir), "--json"], capture_output=True, text=True)
+    done = subprocess.run(
+        [*command, "--kb", str(kb_dir), "--json"], capture_output=True, text=True, env=env
+    )
     wall = time.perf_counter() - t0
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode != 0:
@@ -404,12 +408,14 @@ def bench_long(
         write_csv(record(BENCH_TASK, seed=seed), bench_csv)
         short = read_csv(bench_csv)
         rows: dict[str, dict[str, Any]] = {}
+        env = as_installed(Path(tmp) / "pycache")
+        _learn_child(bench_csv, Path(tmp) / "kb_compile", env)  # compiles the bytecode, uncounted
         for label, demo in (("bench", short), ("long", long_recording(short, minutes))):
             csv = Path(tmp) / f"{label}.csv"
             advance(f"learning the {label} recording", 1 + len(rows), 3)
             if label != "bench":
                 demo.write_csv(csv)
-            run = _learn_child(csv, Path(tmp) / f"kb_{label}")
+            run = _learn_child(csv, Path(tmp) / f"kb_{label}", env)
             run.update(samples=demo.n_samples, duration_s=round(demo.duration, 1))
             run["file_mb"] = round(csv.stat().st_size / 1e6, 1)
             run["us_per_sample"] = round(1e6 * run["learn_s"] / demo.n_samples, 2)
@@ -434,21 +440,47 @@ def bench_long(
     return figures
 
 
+def as_installed(cache: Path) -> dict[str, str]:
+    """The environment of a ``cobt`` process as an installed package runs: its modules' bytecode
+    compiled once and kept (in ``cache``, outside the checkout) even where the environment says
+    not to write it (``PYTHONDONTWRITEBYTECODE``, set on some CI machines), as pip compiles an
+    installed package's; otherwise every run compiles each module from source again."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(cache)
+    return env
+
+
 def learn_process(csv: Path, kb_dir: Path, repeats: int) -> dict[str, float]:
-    """``cobt learn CSV --json`` as a user runs it, ``repeats`` times: the median wall time of
-    the process and its in-process learning (``timing_s.total``), s."""
-    walls, learns = [], []
-    for k in range(repeats):
+    """``cobt learn CSV --json`` as a user runs it, ``repeats`` times after one run that compiles
+    the bytecode (:func:`as_installed`): the median wall time of the process, of its in-process
+    learning (``timing_s.total``) and of a bare interpreter's start (``python -c pass``), s. The
+    rest of the process is imports (and printing the answer)."""
+    env = as_installed(kb_dir.parent / "pycache")
+    walls, learns, starts = [], [], []
+    for k in range(repeats + 1):
         command = [sys.executable, "-m", "cobt.cli", "learn", str(csv), "--name", f"p{k}"]
         t0 = time.perf_counter()
         done = subprocess.run(
-            [*command, "--kb", str(kb_dir), "--json"], check=True, capture_output=True, text=True
+            [*command, "--kb", str(kb_dir), "--json"],
+            check=True,
+            capture_output=True,
+            text=True,
+            env=env,
         )
-        walls.append(time.perf_counter() - t0)
-        learns.append(json.loads(done.stdout)["timing_s"]["total"])
+        wall = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", "pass"], check=True, env=env)
+        start = time.perf_counter() - t0
+        if k:  # the first run compiled the bytecode
+            walls.append(wall)
+            learns.append(json.loads(done.stdout)["timing_s"]["total"])
+            starts.append(start)
+    wall, learn, start = (statistics.median(x) for x in (walls, learns, starts))
     return {
-        "wall": round(statistics.median(walls), 3),
-        "learn": round(statistics.median(learns), 4),
+        "wall": round(wall, 3),
+        "learn": round(learn, 4),
+        "start": round(start, 3),
+        "imports": round(wall - learn - start, 3),
     }
 
 

@@ -89,6 +89,7 @@ import importlib, sys
 import cobt.asp as asp
 assert asp.solve_conditions is importlib.import_module("cobt.asp.conditions").solve_conditions
 assert "cobt.asp.composition" not in sys.modules
+assert asp.CollisionDistance.__module__ == "cobt.asp.composition"  # loads it, first of all
 eager = {}
 for sub in ("composition", "conditions", "knowledge", "query", "solver"):
     module = importlib.import_module("cobt.asp." + sub)

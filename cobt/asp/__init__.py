@@ -17,6 +17,7 @@ querying never compose, and its predicates are a fifth of the package's import t
 
 from __future__ import annotations
 
+import sys
 from typing import TYPE_CHECKING, Any
 
 from clorm import Predicate, unify
@@ -36,8 +37,10 @@ if not TYPE_CHECKING:  # for type checkers an unknown name stays an error
     def __getattr__(name: str) -> Any:
         """A name of the composition module: the star import came first, so every other
         module's name of the same spelling is the one already here."""
-        from . import composition
-
+        __import__(f"{__name__}.composition")  # (``from . import`` would ask this function)
+        composition = sys.modules[f"{__name__}.composition"]
+        if name == "composition":
+            return composition
         if name.startswith("__") or not hasattr(composition, name):
             raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
         value = getattr(composition, name)
