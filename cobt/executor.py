@@ -22,7 +22,14 @@ from .primitives import DMP_DT
 from .robot import Robot
 from .skill import Skill
 from .symmetry import SymmetricFrames
-from .tree import CompositeMemory, TreeMemory, build_composite_tree, build_tree, connect
+from .tree import (
+    GOAL_TOLERANCE_M,
+    CompositeMemory,
+    TreeMemory,
+    build_composite_tree,
+    build_tree,
+    connect,
+)
 
 OnTick = Callable[[int, py_trees.behaviour.Behaviour], None]
 
@@ -43,10 +50,13 @@ class RobotWorld:
                     f"the scene has {', '.join(robot.object_names)}"
                 )
         self._start_distance = {}
+        self._near_start: dict[str, float] = {}
         for s in skills:
             tgt = robot.object_pose(s.target).position
             goal = s.grounder.goal_position(robot.object_pose(s.goal))
             self._start_distance[s.name] = float(np.linalg.norm(tgt - goal))
+            if (near := _demonstrated_near(s)) is not None:
+                self._near_start[s.name] = near + GOAL_TOLERANCE_M + s.grounder.threshold
         self._near: set[str] = set()  # skills whose held target has come near its goal
         self.frames = SymmetricFrames(robot, skills)
         # The snapshot of the robot's current instant (robot.time): every leaf of a tick reads
@@ -90,7 +100,13 @@ class RobotWorld:
             # would re-run the transport instead of going on (a pour whose cup was moved near its
             # set-down spot).
             band = gr.threshold if skill in self._near else 0.0
-            st = gr.ground_at(g, ee, target, goal, self._start_distance[skill] + band)
+            # A target picked up less than the threshold farther from its goal than the
+            # demonstration called near (a cup 14 cm from its set-down spot, the pour above the
+            # bowl 10 cm from it: pouring, trial 10971015 at realistic) is near as close as the
+            # demonstration's near, within the tree's goal tolerance: else the carry that ends
+            # there would never make o=near and would run again and again.
+            start = max(self._start_distance[skill], self._near_start.get(skill, 0.0))
+            st = gr.ground_at(g, ee, target, goal, start + band)
             if held and st.o is not None:
                 self._near.add(skill)
             else:
@@ -120,6 +136,16 @@ class RobotWorld:
 
     def command(self, pose: Pose | None, gripper: float | None) -> None:
         self.robot.command(pose, gripper)
+
+
+def _demonstrated_near(skill: Skill) -> float | None:
+    """The farthest the target was from its goal position at a boundary where the demonstration
+    grounded it ``o=near`` (m); None without one (or without measurements)."""
+    m = skill.measurements
+    if m is None:
+        return None
+    near = [d for st, d in zip(skill.states, m.target_goal, strict=False) if st.o == "near"]
+    return max(near) if near else None
 
 
 def _frozen(pose: Pose) -> Pose:

@@ -154,3 +154,35 @@ def test_a_held_target_that_came_near_its_goal_stays_near_until_back_where_it_wa
         robot.time, robot.closed, robot.d = float(t), closed, d
         seen.append(world.state(skill.name).o)
     assert seen == [None, None, None, "near", "near", None, None, None, None, None], seen
+
+
+def test_a_target_picked_up_close_to_its_goal_is_near_as_close_as_the_demonstrations_near(skill):
+    # A demonstration whose carry ended 10 cm from the target's place, grounded o=near there
+    # (a pour above the bowl beside the cup's set-down spot). Picked up 14 cm from its place,
+    # the target is never 5 cm closer at the carry's end: near is then as close as the
+    # demonstration's near within the goal tolerance (11 cm), and never where it was picked up.
+    import dataclasses
+
+    from cobt.grounding import GroundedState
+
+    k = 2
+    states = list(skill.states)
+    states[k] = GroundedState(states[k].g, "near", states[k].e)
+    distances = list(skill.measurements.target_goal)
+    distances[k] = 0.10
+    measurements = dataclasses.replace(skill.measurements, target_goal=tuple(distances))
+    pour = dataclasses.replace(skill, states=tuple(states), measurements=measurements)
+    robot = _Carried(pour)
+    world = SimWorld(robot, [pour])
+    seen = []
+    for t, (closed, d) in enumerate([(0.0, 0.14), (1.0, 0.14), (1.0, 0.12), (1.0, 0.104)]):
+        robot.time, robot.closed, robot.d = float(t), closed, d
+        seen.append(world.state(pour.name).o)
+    assert seen == [None, None, None, "near"], seen
+    # picked up farther away, the rule of design §4 alone: near once 5 cm closer
+    robot = _Carried(pour)
+    far, seen = SimWorld(robot, [pour]), []
+    for t, (closed, d) in enumerate([(0.0, 0.30), (1.0, 0.30), (1.0, 0.26), (1.0, 0.24)]):
+        robot.time, robot.closed, robot.d = float(t), closed, d
+        seen.append(far.state(pour.name).o)
+    assert seen == [None, None, None, "near"], seen
