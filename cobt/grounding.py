@@ -244,11 +244,13 @@ def ground_samples(
     )
     ee_d = np.linalg.norm(demo.ee_positions[idx] - tgt.positions[idx], axis=1)
     th = grounder.threshold
+    # GripperEvents.state_at of every index at once: the last event strictly before it
+    last = (np.searchsorted(events.indices, idx, side="left") - 1).tolist()
     out = []
-    for k, i in enumerate(idx):
-        o = "on_goal" if d[k] <= th else ("near" if d[k] <= start_d - th else None)
-        e = "near" if ee_d[k] <= th else "not_near"
-        out.append(GroundedState(events.state_at(int(i)), o, e))
+    for k, (dk, ek) in enumerate(zip(d.tolist(), ee_d.tolist(), strict=True)):
+        o = "on_goal" if dk <= th else ("near" if dk <= start_d - th else None)
+        e = "near" if ek <= th else "not_near"
+        out.append(GroundedState(events.values[last[k]] if last[k] >= 0 else None, o, e))
     return out
 
 
