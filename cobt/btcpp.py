@@ -50,7 +50,7 @@ from py_trees.common import ParallelPolicy, Status
 from .errors import BtcppError, TreeImportError
 from .executor import RobotWorld
 from .grounding import VALUES, VARIABLES
-from .primitives import DMP_DT
+from .primitives import DMP_DT, cartesian_dmp
 from .skill import Skill, TreeSpec
 from .tree import (
     Action,
@@ -380,6 +380,7 @@ def run_in_btcpp(
         xml = to_xml(build_tree(skills[0]), skills[0].name)
     world = RobotWorld(robot, list(skills))
     tree = BtcppTree(xml, skills, world)
+    cartesian_dmp()  # the primitives' library loaded before the first tick, as connect does
     publisher = None
     if groot_port is not None:
         try:
