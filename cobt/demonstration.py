@@ -148,8 +148,12 @@ class GripperEvents:
 
     def state_at(self, index: int) -> str | None:
         """The last event strictly before sample ``index``; None before the first event."""
-        k = int(np.searchsorted(self.indices, index, side="left")) - 1
-        return self.values[k] if k >= 0 else None
+        return self.states_at([index])[0]
+
+    def states_at(self, indices) -> list[str | None]:
+        """:meth:`state_at` of every sample of ``indices``, from one search."""
+        last = (np.searchsorted(self.indices, np.asarray(indices, int), side="left") - 1).tolist()
+        return [self.values[k] if k >= 0 else None for k in last]
 
 
 GRIPPER_HELD_S = 0.5  # a gripper level is one the signal holds this long, not a spike

@@ -244,13 +244,11 @@ def ground_samples(
     )
     ee_d = np.linalg.norm(demo.ee_positions[idx] - tgt.positions[idx], axis=1)
     th = grounder.threshold
-    # GripperEvents.state_at of every index at once: the last event strictly before it
-    last = (np.searchsorted(events.indices, idx, side="left") - 1).tolist()
     out = []
-    for k, (dk, ek) in enumerate(zip(d.tolist(), ee_d.tolist(), strict=True)):
+    for g, dk, ek in zip(events.states_at(idx), d.tolist(), ee_d.tolist(), strict=True):
         o = "on_goal" if dk <= th else ("near" if dk <= start_d - th else None)
         e = "near" if ek <= th else "not_near"
-        out.append(GroundedState(events.values[last[k]] if last[k] >= 0 else None, o, e))
+        out.append(GroundedState(g, o, e))
     return out
 
 
